@@ -1,0 +1,5 @@
+"""nkbench: continuous vision-language navigation benchmarks for drones."""
+
+__version__ = "0.1.0"
+
+__all__ = ["__version__"]

@@ -1,0 +1,3 @@
+from nkbench.cli.app import main
+
+main()

@@ -1,0 +1,39 @@
+"""The nkbench error family.
+
+Every error a user can cause with bad input is an ``NkbenchError``; the CLI prints its message
+as one line and exits with code 1. Anything else is a bug and shows a traceback.
+"""
+
+from __future__ import annotations
+
+
+class NkbenchError(Exception):
+    """Base of all domain errors: a clear, one-line message meant for the user."""
+
+
+class SpecError(NkbenchError):
+    """A dataset or run does not follow the data spec (or has a newer spec version)."""
+
+
+class DatasetError(NkbenchError):
+    """A dataset is missing, unreadable or cannot be written."""
+
+
+class ConvertError(NkbenchError):
+    """A log cannot be converted."""
+
+
+class RegistryError(NkbenchError):
+    """An unknown name was looked up in a registry."""
+
+
+class CheckpointError(NkbenchError):
+    """A checkpoint is missing, for another model, or has a mismatched config."""
+
+
+class EvalError(NkbenchError):
+    """An evaluation cannot run with the given inputs."""
+
+
+class ReportError(NkbenchError):
+    """Runs cannot be combined into a report."""

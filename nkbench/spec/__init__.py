@@ -1,0 +1,27 @@
+"""The dataset and results specs, built from the JSON files in ``data_specs/``."""
+
+from nkbench.spec.schema import (
+    HINT_WORDS,
+    METRICS_VERSION,
+    RESULTS_SPEC_VERSION,
+    SPEC_VERSION,
+    TableSpec,
+    check_spec_version,
+    load_table_spec,
+    parse_arrow_type,
+    schema_for,
+    spec_metadata,
+)
+
+__all__ = [
+    "HINT_WORDS",
+    "METRICS_VERSION",
+    "RESULTS_SPEC_VERSION",
+    "SPEC_VERSION",
+    "TableSpec",
+    "check_spec_version",
+    "load_table_spec",
+    "parse_arrow_type",
+    "schema_for",
+    "spec_metadata",
+]
