@@ -34,7 +34,7 @@ FRAMES = {
     "quaternion_order": "wxyz",
 }
 STEP_OPTIONAL = ("velocity", "features", "image_refs", "hint")
-EPISODE_OPTIONAL = ("target_description",)
+EPISODE_OPTIONAL = ("target_description", "render_seed")
 ROWS_PER_STEPS_FILE = 250_000
 _EPISODE_BATCH = 256
 
@@ -234,6 +234,7 @@ class DatasetWriter:
             "instruction": rec.instruction,
             "target_category": rec.target_category,
             "target_description": rec.target_description,
+            "render_seed": rec.extra.get("render_seed"),
             "target_position": None
             if rec.target_position is None
             else np.asarray(rec.target_position, dtype=np.float64).tolist(),
