@@ -82,8 +82,13 @@ class EpisodeRecord:
             self.step_arclength = project_onto_path(self.positions, self.reference_path, ref_s)
         if self.lookahead is None:
             self.lookahead = lookahead_labels(
-                self.positions, self.orientations, self.reference_path, self.step_arclength,
-                k, spacing_m, ref_s,
+                self.positions,
+                self.orientations,
+                self.reference_path,
+                self.step_arclength,
+                k,
+                spacing_m,
+                ref_s,
             )
         if self.waypoints is None:
             self.waypoints = step_waypoints(self.positions, self.orientations)
@@ -96,7 +101,9 @@ class EpisodeRecord:
 
 
 def project_onto_path(
-    points: NDArray[np.float64], path: NDArray[np.float64], path_s: NDArray[np.float64] | None = None
+    points: NDArray[np.float64],
+    path: NDArray[np.float64],
+    path_s: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """Arc length along ``path`` of the nearest vertex to each point, kept non-decreasing.
 

@@ -340,7 +340,8 @@ def batch_episodes(eps: list[Episode], k: int) -> EpisodeBatch:
         hints=hints,
         features=feats,
         instructions=[str(e.meta.get("instruction", "")) for e in eps],
-        meta=pd.DataFrame([{k2: v2 for k2, v2 in e.meta.items() if k2 != "reference_path"}
-                           for e in eps]),
+        meta=pd.DataFrame(
+            [{k2: v2 for k2, v2 in e.meta.items() if k2 != "reference_path"} for e in eps]
+        ),
         reference_paths=[e.reference_path for e in eps],
     )

@@ -8,6 +8,7 @@ exception (or a kill) leaves the destination untouched.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -283,8 +284,11 @@ class DatasetWriter:
             "views": self.views,
             "columns": {"steps": self.step_columns, "episodes": list(EPISODE_OPTIONAL)},
             "splits": {s: self._split_counts[s] for s in sorted(self._split_counts)},
-            "scenes": {"count": len(self._scene_ids), "ids": sorted(self._scene_ids),
-                       "format": "scenes/<scene_id>/{scene.json,height.npy,objects.parquet}"}
+            "scenes": {
+                "count": len(self._scene_ids),
+                "ids": sorted(self._scene_ids),
+                "format": "scenes/<scene_id>/{scene.json,height.npy,objects.parquet}",
+            }
             if self._scene_ids
             else None,
             "source": self.source,
@@ -317,15 +321,11 @@ class DatasetWriter:
         """Drop everything written so far; the destination is left as it was."""
         self._closed = True
         for w, *_ in self._split_writers.values():
-            try:
+            with contextlib.suppress(Exception):
                 w.close()
-            except Exception:
-                pass
         if self._episodes_writer is not None:
-            try:
+            with contextlib.suppress(Exception):
                 self._episodes_writer.close()
-            except Exception:
-                pass
         shutil.rmtree(self._tmp, ignore_errors=True)
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -117,7 +117,7 @@ class TableSpec:
         return [c.name for c in self.columns if not c.required]
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_table_spec(table: str) -> TableSpec:
     """Load ``data_specs/<table>.json`` (episodes, steps, scenes, run_episodes, run_steps)."""
     path = _SPEC_DIR / f"{table}.json"

@@ -1,0 +1,54 @@
+"""`nkbench list [sources|models|metrics]`: what the registries hold."""
+
+from __future__ import annotations
+
+import importlib
+from enum import Enum
+
+import typer
+from rich.table import Table
+
+from nkbench.cli.common import console, handle_errors
+
+
+class What(str, Enum):
+    sources = "sources"
+    models = "models"
+    metrics = "metrics"
+
+
+# Where each registry lives (module, attribute); imported lazily so `list` stays fast.
+REGISTRIES = {
+    What.sources: ("nkbench.convert", "SOURCES"),
+    What.models: ("nkbench.models", "MODELS"),
+    What.metrics: ("nkbench.metrics", "METRICS"),
+}
+
+
+def registry_of(what: What):
+    mod_name, attr = REGISTRIES[what]
+    mod = importlib.import_module(mod_name)
+    return getattr(mod, attr)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("list")
+    @handle_errors
+    def list_(
+        what: list[What] = typer.Argument(
+            None, help="Which registries to list: sources, models, metrics (default: all)."
+        ),
+    ) -> None:
+        """List registered log sources, models and metrics."""
+        for w in what or list(What):
+            try:
+                reg = registry_of(w)
+            except (ImportError, AttributeError):
+                console.print(f"[yellow]{w.value}: not available in this install[/]")
+                continue
+            t = Table(title=w.value)
+            t.add_column("name")
+            t.add_column("description")
+            for name in reg.names():
+                t.add_row(name, reg.describe(name))
+            console.print(t)

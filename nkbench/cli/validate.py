@@ -1,0 +1,36 @@
+"""`nkbench validate DIR`: check a dataset against the spec."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from nkbench.cli.common import console, handle_errors, print_json
+from nkbench.dataset.validate import validate as validate_dataset
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("validate")
+    @handle_errors
+    def validate(
+        path: Path = typer.Argument(..., help="Dataset directory (holding meta/info.json)."),
+        json_out: bool = typer.Option(False, "--json", help="Print the verdict as JSON."),
+    ) -> None:
+        """Check a dataset against the spec (schemas, dtypes, NaN/inf, timestamps, row groups,
+        counts, fingerprint). Exit 0 when valid, 1 with a table of problems when not."""
+        rep = validate_dataset(path)
+        if json_out:
+            print_json(rep.to_dict())
+        elif rep.ok:
+            console.print(f"[green]valid[/] {path}")
+        else:
+            t = Table(title=f"{len(rep.problems)} problem(s) in {path}")
+            t.add_column("file")
+            t.add_column("problem")
+            for p in rep.problems:
+                t.add_row(p.file, p.message)
+            console.print(t)
+        if not rep.ok:
+            raise typer.Exit(1)

@@ -1,0 +1,480 @@
+"""Dataset validation: a verdict plus every problem found, each naming the file.
+
+Checks the whole contract of data_specs/: info.json fields and version, schemas and Arrow
+types of every table, spec version in parquet key-value metadata, allowed values, NaN/inf,
+timestamps, row groups against the episodes table, counts against info.json, the fingerprint.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from nkbench.dataset.fingerprint import dataset_fingerprint
+from nkbench.dataset.reader import fixed_list_to_numpy
+from nkbench.errors import DatasetError, SpecError
+from nkbench.spec import check_spec_version, load_table_spec, parse_arrow_type
+from nkbench.spec.schema import METADATA_KEY
+
+INFO_FIELDS = (
+    "spec_version",
+    "creator",
+    "frames",
+    "step_rule",
+    "lookahead",
+    "views",
+    "columns",
+    "splits",
+    "scenes",
+    "source",
+    "fingerprint",
+)
+_MAX_PER_KIND = 20  # problems of one kind per file before summarising
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One problem: the file (relative to the dataset root) and what is wrong."""
+
+    file: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.file}: {self.message}"
+
+
+@dataclass
+class ValidationReport:
+    """The verdict of :func:`validate` with every problem found."""
+
+    path: Path
+    problems: list[Problem] = field(default_factory=list)
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def add(self, file: str, message: str) -> None:
+        self.problems.append(Problem(file, message))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "path": str(self.path),
+            "ok": self.ok,
+            "problems": [{"file": p.file, "message": p.message} for p in self.problems],
+            "stats": self.stats,
+        }
+
+
+def validate(path: str | Path) -> ValidationReport:
+    """Validate a dataset directory against the spec.
+
+    Raises:
+        DatasetError: the path is missing or not a dataset at all.
+        SpecError: the dataset has a spec version this package cannot read.
+    """
+    root = Path(path)
+    if not root.exists():
+        raise DatasetError(f"{root}: no such directory")
+    if not root.is_dir():
+        raise DatasetError(f"{root}: not a directory")
+    info_path = root / "meta" / "info.json"
+    if not info_path.is_file():
+        raise DatasetError(f"{root}: not an nkbench dataset (meta/info.json is missing)")
+    rep = ValidationReport(root)
+    try:
+        info = json.loads(info_path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        rep.add("meta/info.json", f"unreadable JSON ({e})")
+        return rep
+    if not isinstance(info, dict):
+        rep.add("meta/info.json", "not a JSON object")
+        return rep
+    try:
+        check_spec_version(info.get("spec_version"), str(info_path))
+    except SpecError as e:
+        if "newer" in str(e):
+            raise
+        rep.add("meta/info.json", str(e).split(": ", 1)[-1])
+        return rep
+    for name in INFO_FIELDS:
+        if name not in info:
+            rep.add("meta/info.json", f"missing field {name!r}")
+    if not rep.ok:
+        return rep
+
+    sizes = _sizes(info, rep)
+    episodes = _check_episodes(root, info, sizes, rep)
+    _check_steps(root, info, sizes, episodes, rep)
+    _check_scenes(root, info, rep)
+    expected = dataset_fingerprint(root, info)
+    if info.get("fingerprint") != expected:
+        rep.add(
+            "meta/info.json",
+            f"fingerprint mismatch: recorded {info.get('fingerprint')}, content gives {expected}",
+        )
+    return rep
+
+
+def _sizes(info: dict[str, Any], rep: ValidationReport) -> dict[str, int]:
+    sizes: dict[str, int] = {}
+    try:
+        sizes["K"] = int(info["lookahead"]["k"])
+    except (KeyError, TypeError, ValueError):
+        rep.add("meta/info.json", "lookahead.k missing or not an integer")
+    views = info.get("views")
+    if views:
+        try:
+            sizes["V"] = len(views["names"])
+            sizes["D"] = int(views["feature_dim"])
+            chans = views.get("channels") or []
+            if chans and sum(int(c["size"]) for c in chans) != sizes["D"]:
+                rep.add("meta/info.json", "views.channels sizes do not sum to views.feature_dim")
+        except (KeyError, TypeError, ValueError):
+            rep.add("meta/info.json", "views needs names and feature_dim")
+    return sizes
+
+
+def _check_schema(
+    file: str,
+    schema: pa.Schema,
+    table: str,
+    sizes: dict[str, int],
+    present: list[str],
+    rep: ValidationReport,
+) -> None:
+    spec = load_table_spec(table)
+    names = schema.names
+    md = schema.metadata or {}
+    if METADATA_KEY not in md:
+        rep.add(file, "no nkbench.spec_version in the parquet key-value metadata")
+    else:
+        v = md[METADATA_KEY].decode()
+        try:
+            check_spec_version(v, file)
+        except SpecError as e:
+            rep.add(file, str(e).split(": ", 1)[-1])
+    for col in spec.columns:
+        if col.name not in names:
+            if col.required:
+                rep.add(file, f"required column {col.name!r} is missing")
+            elif col.name in present:
+                rep.add(file, f"column {col.name!r} is listed in info.json but missing")
+            continue
+        try:
+            want = parse_arrow_type(col.type, sizes)
+        except SpecError:
+            continue
+        got = schema.field(col.name).type
+        if not got.equals(want):
+            rep.add(file, f"column {col.name!r} has type {got}, the spec says {want}")
+    known = {c.name for c in spec.columns}
+    for n in names:
+        if n not in known and n != "split":
+            rep.add(file, f"column {n!r} is not in the spec")
+
+
+def _read(root: Path, rel: str, rep: ValidationReport) -> pa.Table | None:
+    try:
+        return pq.read_table(root / rel, partitioning=None)
+    except FileNotFoundError:
+        rep.add(rel, "file is missing")
+    except (OSError, pa.ArrowException) as e:
+        rep.add(rel, f"unreadable parquet ({str(e).splitlines()[0]})")
+    return None
+
+
+def _finite_problems(
+    file: str, table: pa.Table, columns: list[str], rep: ValidationReport, what: str = "rows"
+) -> None:
+    for name in columns:
+        if name not in table.column_names:
+            continue
+        col = table.column(name)
+        typ = col.type
+        if pa.types.is_fixed_size_list(typ):
+            arr = col.combine_chunks()
+            valid = np.asarray(arr.is_valid())
+            vals = arr.flatten().to_numpy(zero_copy_only=False).reshape(-1, typ.list_size)
+            bad = ~np.isfinite(vals).all(axis=1)
+            bad_rows = np.flatnonzero(bad)
+            # Map flattened rows of valid entries back to row numbers.
+            bad_rows = np.flatnonzero(valid)[bad_rows] if not valid.all() else bad_rows
+        elif pa.types.is_floating(typ):
+            v = col.to_numpy(zero_copy_only=False)
+            bad_rows = np.flatnonzero(~np.isfinite(v))
+            if col.null_count:
+                bad_rows = np.setdiff1d(bad_rows, np.flatnonzero(~np.asarray(col.is_valid())))
+        else:
+            continue
+        if len(bad_rows):
+            rep.add(
+                file,
+                f"column {name!r} has NaN/inf in {len(bad_rows)} {what} "
+                f"(first at row {int(bad_rows[0])})",
+            )
+
+
+def _check_values(file: str, table: pa.Table, spec_name: str, rep: ValidationReport) -> None:
+    spec = load_table_spec(spec_name)
+    for col in spec.columns:
+        if col.name not in table.column_names:
+            continue
+        c = table.column(col.name)
+        if c.null_count and not col.nullable and col.required:
+            rep.add(file, f"column {col.name!r} has {c.null_count} nulls but is not nullable")
+        if col.allowed is not None:
+            vals = set(v for v in pc.unique(c.combine_chunks()).to_pylist() if v is not None)
+            bad = sorted(vals - set(col.allowed))
+            if bad:
+                rep.add(file, f"column {col.name!r} has values {bad} outside {list(col.allowed)}")
+        if col.pattern is not None:
+            vals = [v for v in pc.unique(c.combine_chunks()).to_pylist() if v is not None]
+            bad = [v for v in vals if not re.fullmatch(col.pattern, str(v))]
+            if bad:
+                rep.add(
+                    file, f"column {col.name!r} has values {bad[:3]} not matching {col.pattern}"
+                )
+
+
+def _check_episodes(
+    root: Path, info: dict[str, Any], sizes: dict[str, int], rep: ValidationReport
+) -> pa.Table | None:
+    rel = "episodes.parquet"
+    if not (root / rel).exists():
+        rep.add(rel, "file is missing")
+        return None
+    try:
+        schema = pq.read_schema(root / rel)
+    except (OSError, pa.ArrowException) as e:
+        rep.add(rel, f"unreadable parquet ({str(e).splitlines()[0]})")
+        return None
+    _check_schema(rel, schema, "episodes", sizes, info.get("columns", {}).get("episodes", []), rep)
+    t = _read(root, rel, rep)
+    if t is None:
+        return None
+    _check_values(rel, t, "episodes", rep)
+    _finite_problems(
+        rel,
+        t,
+        [
+            "target_position",
+            "start_position",
+            "start_orientation",
+            "ref_path_length_m",
+            "duration_s",
+        ],
+        rep,
+        "episodes",
+    )
+    if "episode_index" in t.column_names:
+        idx = t.column("episode_index").to_numpy()
+        if not np.array_equal(idx, np.arange(len(idx))):
+            rep.add(rel, "episode_index is not 0..N-1 in order")
+    if "episode_id" in t.column_names:
+        ids = t.column("episode_id").to_pylist()
+        if len(set(ids)) != len(ids):
+            rep.add(rel, f"episode_id has {len(ids) - len(set(ids))} duplicates")
+    if {"difficulty", "ref_path_length_m"} <= set(t.column_names):
+        length = t.column("ref_path_length_m").to_numpy(zero_copy_only=False)
+        diff = np.array(t.column("difficulty").to_pylist())
+        want = np.where(length <= 250.0, "easy", "hard")
+        n = int((diff != want).sum())
+        if n:
+            rep.add(
+                rel, f"difficulty disagrees with ref_path_length_m (<= 250 m easy) in {n} episodes"
+            )
+    if "reference_path" in t.column_names:
+        col = t.column("reference_path").combine_chunks()
+        lens = np.diff(col.offsets.to_numpy())
+        if (lens == 0).any():
+            rep.add(rel, f"reference_path is empty in {int((lens == 0).sum())} episodes")
+        if len(col) and pa.types.is_fixed_size_list(col.type.value_type):
+            pts = fixed_list_to_numpy(col.values, 3)
+            if not np.isfinite(pts).all():
+                rep.add(rel, "column 'reference_path' has NaN/inf points")
+    # Counts per split vs info.json
+    if "split" in t.column_names:
+        splits = info.get("splits") or {}
+        counts = {}
+        for s in t.column("split").to_pylist():
+            counts[s] = counts.get(s, 0) + 1
+        for s, n in counts.items():
+            if s not in splits:
+                rep.add("meta/info.json", f"split {s!r} has {n} episodes but is not in splits")
+            elif splits[s].get("episodes") != n:
+                rep.add(
+                    "meta/info.json",
+                    f"split {s!r} records {splits[s].get('episodes')} "
+                    f"episodes, episodes.parquet has {n}",
+                )
+        for s in splits:
+            if s not in counts:
+                rep.add("meta/info.json", f"split {s!r} is listed but has no episodes")
+    return t
+
+
+def _check_steps(
+    root: Path,
+    info: dict[str, Any],
+    sizes: dict[str, int],
+    episodes: pa.Table | None,
+    rep: ValidationReport,
+) -> None:
+    splits = info.get("splits") or {}
+    listed = {f for s in splits.values() for f in s.get("files", [])}
+    on_disk = (
+        {p.relative_to(root).as_posix() for p in (root / "steps").rglob("*.parquet")}
+        if (root / "steps").is_dir()
+        else set()
+    )
+    for extra in sorted(on_disk - listed):
+        rep.add(extra, "steps file is not listed in info.json")
+    ep_rows: dict[str, list[dict[str, Any]]] = {}
+    if episodes is not None and {"steps_file", "row_group", "n_steps", "episode_index"} <= set(
+        episodes.column_names
+    ):
+        cols = ["episode_index", "steps_file", "row_group", "n_steps", "split"]
+        for r in episodes.select([c for c in cols if c in episodes.column_names]).to_pylist():
+            ep_rows.setdefault(r["steps_file"], []).append(r)
+    present = info.get("columns", {}).get("steps", [])
+    total_steps = {s: 0 for s in splits}
+    for split, sinfo in sorted(splits.items()):
+        for rel in sinfo.get("files", []):
+            if not rel.startswith(f"steps/split={split}/"):
+                rep.add(rel, f"listed under split {split!r} but not in steps/split={split}/")
+            p = root / rel
+            if not p.is_file():
+                rep.add(rel, "file is missing")
+                continue
+            try:
+                pf = pq.ParquetFile(p)
+            except (OSError, pa.ArrowException) as e:
+                rep.add(rel, f"unreadable parquet ({str(e).splitlines()[0]})")
+                continue
+            _check_schema(rel, pf.schema_arrow, "steps", sizes, present, rep)
+            try:
+                t = pf.read()
+            except (OSError, pa.ArrowException) as e:
+                rep.add(rel, f"unreadable parquet ({str(e).splitlines()[0]})")
+                continue
+            total_steps[split] = total_steps.get(split, 0) + len(t)
+            _check_values(rel, t, "steps", rep)
+            _finite_problems(
+                rel,
+                t,
+                [
+                    "timestamp",
+                    "position",
+                    "orientation",
+                    "velocity",
+                    "waypoint",
+                    "lookahead",
+                    "features",
+                ],
+                rep,
+            )
+            if "orientation" in t.column_names and pa.types.is_fixed_size_list(
+                t.column("orientation").type
+            ):
+                q = fixed_list_to_numpy(t.column("orientation"), 4)
+                bad = np.abs(np.linalg.norm(q, axis=1) - 1.0) > 1e-3
+                bad &= np.isfinite(q).all(axis=1)
+                if bad.any():
+                    rep.add(rel, f"orientation is not a unit quaternion in {int(bad.sum())} rows")
+            _check_row_groups(rel, pf, t, ep_rows.get(rel, []), split, rep)
+    for split, sinfo in splits.items():
+        if sinfo.get("steps") != total_steps.get(split, 0) and all(
+            (root / f).is_file() for f in sinfo.get("files", [])
+        ):
+            rep.add(
+                "meta/info.json",
+                f"split {split!r} records {sinfo.get('steps')} steps, "
+                f"the steps files hold {total_steps.get(split, 0)}",
+            )
+    rep.stats["steps"] = total_steps
+
+
+def _check_row_groups(
+    rel: str,
+    pf: pq.ParquetFile,
+    t: pa.Table,
+    eps: list[dict[str, Any]],
+    split: str,
+    rep: ValidationReport,
+) -> None:
+    if not {"episode_index", "step", "timestamp"} <= set(t.column_names):
+        return
+    md = pf.metadata
+    starts = np.concatenate(
+        [[0], np.cumsum([md.row_group(i).num_rows for i in range(md.num_row_groups)])]
+    )
+    ep_idx = t.column("episode_index").to_numpy()
+    step = t.column("step").to_numpy()
+    ts = t.column("timestamp").to_numpy(zero_copy_only=False)
+    seen_groups = set()
+    n_bad_ts = 0
+    first_bad = None
+    for e in eps:
+        g = int(e["row_group"])
+        label = f"episode {e['episode_index']}"
+        if e.get("split") is not None and e["split"] != split:
+            rep.add(rel, f"{label} belongs to split {e['split']!r} but is stored under {split!r}")
+        if g < 0 or g >= md.num_row_groups:
+            rep.add(rel, f"{label}: row group {g} does not exist ({md.num_row_groups} in file)")
+            continue
+        seen_groups.add(g)
+        a, b = int(starts[g]), int(starts[g + 1])
+        if b - a != int(e["n_steps"]):
+            rep.add(
+                rel,
+                f"{label}: episodes.parquet says {e['n_steps']} steps, "
+                f"row group {g} has {b - a} rows",
+            )
+        if not (ep_idx[a:b] == e["episode_index"]).all():
+            rep.add(rel, f"{label}: row group {g} holds rows of other episodes")
+        if not np.array_equal(step[a:b], np.arange(b - a)):
+            rep.add(rel, f"{label}: step is not 0..n-1 in order")
+        d = np.diff(ts[a:b])
+        if (d <= 0).any() or not np.isfinite(d).all():
+            n_bad_ts += 1
+            first_bad = first_bad if first_bad is not None else e["episode_index"]
+    if n_bad_ts:
+        rep.add(
+            rel,
+            f"timestamps are not strictly increasing in {n_bad_ts} episodes "
+            f"(first: episode {first_bad})",
+        )
+    for g in range(md.num_row_groups):
+        if g not in seen_groups and eps:
+            rep.add(rel, f"row group {g} belongs to no episode in episodes.parquet")
+            break
+
+
+def _check_scenes(root: Path, info: dict[str, Any], rep: ValidationReport) -> None:
+    scenes = info.get("scenes")
+    if not scenes:
+        return
+    for sid in scenes.get("ids", []):
+        d = root / "scenes" / sid
+        if not d.is_dir():
+            rep.add(f"scenes/{sid}", "scene directory is missing")
+            continue
+        for name in ("scene.json", "height.npy", "objects.parquet"):
+            if not (d / name).is_file():
+                rep.add(f"scenes/{sid}/{name}", "file is missing")
+        try:
+            h = np.load(d / "height.npy", mmap_mode="r")
+            if h.ndim != 2 or not np.isfinite(h).all():
+                rep.add(f"scenes/{sid}/height.npy", "not a finite 2-D height grid")
+        except (OSError, ValueError) as e:
+            rep.add(f"scenes/{sid}/height.npy", f"unreadable ({e})")
