@@ -1,0 +1,26 @@
+"""The world model shared by the generator and the closed-loop sim: scenes, the batched
+view renderer and the assistant-hint rules."""
+
+from nkbench.world.render import (
+    FEATURE_DIM,
+    VIEW_NAMES,
+    RenderConfig,
+    RenderOutput,
+    render_views,
+    view_layout,
+)
+from nkbench.world.scene import Scene, SceneSet, SceneStack, load_scene, save_scene
+
+__all__ = [
+    "FEATURE_DIM",
+    "VIEW_NAMES",
+    "RenderConfig",
+    "RenderOutput",
+    "Scene",
+    "SceneSet",
+    "SceneStack",
+    "load_scene",
+    "render_views",
+    "save_scene",
+    "view_layout",
+]

@@ -1,0 +1,525 @@
+"""Batched rendering of view feature vectors from scenes at arbitrary poses.
+
+One call renders B poses spread over any number of scenes. Each of the five views (front,
+rear, left, right, down; 90 degree cones) yields a D = 34 vector:
+
+==============  ====  ===========================================================
+channel group   size  content
+==============  ====  ===========================================================
+depth           8     ray-marched depth along 8 rays of the view, clip(m, 0, 100)/100
+semantic        8     sum over visible objects of salience x category code
+colour          3     salience-weighted mean RGB of visible objects
+object          3     tanh(total salience), bearing in view (-1..1), range/100 of the
+                      most salient object
+landmark        8     sum over landmarks in the cone of weight x landmark code
+landmark_geom   2     bearing in view (-1..1) and range/600 of the nearest landmark
+place           2     scene ground-texture field at the point the view looks at
+==============  ====  ===========================================================
+
+Objects are visible when inside the view cone, within ``semantic_range_m`` and with a clear
+line of sight to their top over the height grid. Noise and glitch (outlier) frames come from
+a counter-based hash of (noise_key, view, channel), so a pose rendered again with the same
+key is bit-identical. See data_specs/synth.md.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from nkbench.world.embedding import EMBED_DIM
+from nkbench.world.noise import counter_hash, gaussian_pair, splitmix64, uniform01
+from nkbench.world.scene import SceneSet, SceneStack
+
+VIEW_NAMES: tuple[str, ...] = ("front", "rear", "left", "right", "down")
+# ENU heading offset of each horizontal view's axis (left is +90 deg, counter-clockwise).
+VIEW_AZIMUTH = np.array([0.0, np.pi, np.pi / 2, -np.pi / 2])
+N_RAYS = 8
+CHANNELS: tuple[tuple[str, int, str], ...] = (
+    ("depth", N_RAYS, "ray-marched depth along 8 rays of the view cone, clip(m, 0, max)/max"),
+    ("semantic", EMBED_DIM, "sum of salience x hashed category code of visible objects"),
+    ("colour", 3, "salience-weighted mean RGB of visible objects"),
+    ("object", 3, "tanh(total salience), bearing in view and range of the most salient object"),
+    ("landmark", EMBED_DIM, "sum of weight x hashed name code of landmarks in the cone"),
+    ("landmark_geom", 2, "bearing in view and range of the nearest landmark in the cone"),
+    ("place", 2, "scene ground-texture field at the point the view looks at"),
+)
+FEATURE_DIM = sum(c[1] for c in CHANNELS)
+_OFF = {}
+_o = 0
+for _name, _size, _ in CHANNELS:
+    _OFF[_name] = slice(_o, _o + _size)
+    _o += _size
+HALF_FOV = np.pi / 4
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Renderer knobs. The defaults define the synth benchmark's observations.
+
+    Attributes:
+        noise_std: Additive Gaussian noise on every channel.
+        depth_noise_rel: Extra noise on depth channels, relative to the depth value.
+        glitch_rate: Probability per (pose, view) of an outlier frame (uniform [-1, 1]).
+        max_depth_m: Depth clip (TravelUAV depth images clip at 100 m).
+        depth_samples: Geometric march samples per level ray, from 0.5 m to ``max_depth_m``
+            (rays pointing down use half as many, ending where they meet the ground).
+        semantic_range_m: Objects farther than this are not rendered.
+        landmark_range_m: Horizontal range within which landmarks appear.
+        target_range_m: Range within which ``target_visible`` can be true.
+        los_samples: Line-of-sight samples between the camera and an object.
+        place_lookahead_m: Horizontal views sample the ground texture this far ahead.
+    """
+
+    noise_std: float = 0.02
+    depth_noise_rel: float = 0.03
+    glitch_rate: float = 0.01
+    max_depth_m: float = 100.0
+    depth_samples: int = 20
+    semantic_range_m: float = 100.0
+    landmark_range_m: float = 600.0
+    target_range_m: float = 60.0
+    los_samples: int = 12
+    place_lookahead_m: float = 20.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class RenderOutput:
+    """What :func:`render_views` returns for B poses.
+
+    Attributes:
+        features: (B, V, D) float32 noisy view features.
+        min_depth: (B, V) noise-free minimum ray depth per view, metres.
+        target_visible: (B, V) target inside the view cone, in range, line of sight clear.
+        target_distance: (B,) 3-D distance to the target (NaN without targets).
+        glitched: (B, V) outlier frames.
+    """
+
+    features: NDArray[np.float32]
+    min_depth: NDArray[np.float32]
+    target_visible: NDArray[np.bool_]
+    target_distance: NDArray[np.float64]
+    glitched: NDArray[np.bool_]
+
+
+def view_layout(config: RenderConfig | None = None) -> dict[str, Any]:
+    """The ``views`` object of info.json for this renderer."""
+    config = config or RenderConfig()
+    return {
+        "names": list(VIEW_NAMES),
+        "feature_dim": FEATURE_DIM,
+        "channels": [{"name": n, "size": s, "description": d} for n, s, d in CHANNELS],
+        "renderer": {"name": "nkbench-heightgrid", "version": "1", **config.to_dict()},
+    }
+
+
+def _ray_table() -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Heading-frame ray azimuth (rad), cos and sin of elevation for V*N_RAYS rays."""
+    az, el = [], []
+    offs = np.radians([-33.75, -11.25, 11.25, 33.75])
+    for a in VIEW_AZIMUTH:
+        for e in (0.0, np.radians(-30.0)):
+            for o in offs:
+                az.append(a + o)
+                el.append(e)
+    # Down view: nadir plus a ring of 7 rays 35 degrees off nadir.
+    az.append(0.0)
+    el.append(-np.pi / 2)
+    for k in range(7):
+        az.append(2 * np.pi * k / 7)
+        el.append(-np.pi / 2 + np.radians(35.0))
+    az_a, el_a = np.array(az), np.array(el)
+    return az_a, np.cos(el_a), np.sin(el_a)
+
+
+RAY_AZ, RAY_COS_EL, RAY_SIN_EL = _ray_table()
+_LEVEL_RAYS = np.nonzero(RAY_SIN_EL > -1e-9)[0]
+_NADIR = int(np.argmin(RAY_SIN_EL))
+_DOWN_RAYS = np.nonzero((RAY_SIN_EL <= -1e-9) & (np.arange(len(RAY_SIN_EL)) != _NADIR))[0]
+# One hash gives two normals (Box-Muller), so (V, ceil(D/2)) counters per frame.
+_HALF_D = (FEATURE_DIM + 1) // 2
+_CTR = splitmix64(np.arange(len(VIEW_NAMES) * _HALF_D, dtype=np.uint64) + np.uint64(1))
+_CTR = _CTR.reshape(len(VIEW_NAMES), _HALF_D)
+
+
+def _wrap(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+class _Rows:
+    """Per-row scene constants gathered once per call."""
+
+    def __init__(self, st: SceneStack, si: NDArray[np.int64]) -> None:
+        self.si = si
+        self.ox = st.origin[si, 0].astype(np.float32)
+        self.oy = st.origin[si, 1].astype(np.float32)
+        self.inv = (1.0 / st.res[si]).astype(np.float32)
+        self.nx = st.nx[si]
+        self.ny = st.ny[si]
+        self.off = st.offset[si]
+        self.nx32 = self.nx.astype(np.int32)
+        self.off32 = self.off.astype(np.int32)
+        self.pad = np.float32(st.pad)
+        self.flat = st.flat_height
+
+    def inside(self, fi: NDArray, fj: NDArray) -> NDArray[np.bool_]:
+        """Rows whose padded-grid index (fi, fj) lies inside their map (no clipping needed)."""
+        return (
+            (fi >= self.pad)
+            & (fj >= self.pad)
+            & (fi < self.nx - self.pad)
+            & (fj < self.ny - self.pad)
+        )
+
+    def heights(self, rows: NDArray[np.int64], x: NDArray, y: NDArray) -> NDArray[np.float32]:
+        """Heights at world x, y (P, n) of rows ``rows`` (P,) (clipped into the padded grid)."""
+        inv = self.inv[rows][:, None]
+        fi = (x - self.ox[rows][:, None]) * inv + self.pad
+        fj = (y - self.oy[rows][:, None]) * inv + self.pad
+        # astype truncates toward zero; anything left of the grid lands in the zero border.
+        i = np.clip(fi, 0.0, (self.nx[rows] - 1).astype(np.float32)[:, None]).astype(np.int32)
+        j = np.clip(fj, 0.0, (self.ny[rows] - 1).astype(np.float32)[:, None]).astype(np.int32)
+        j *= self.nx32[rows][:, None]
+        i += j
+        i += self.off32[rows][:, None]
+        return np.take(self.flat, i)
+
+
+def _march(
+    rows: _Rows,
+    pos: NDArray,
+    yaw: NDArray,
+    rays: NDArray[np.int64],
+    s: NDArray[np.float32],
+    max_depth: float,
+) -> NDArray[np.float32]:
+    """Depth (B, len(rays)) of the first sample at or below the height grid along rays.
+
+    Samples are ``s`` (a geometric sequence ending at ``max_depth``) scaled per ray so a ray
+    pointing down ends where it meets the ground plane. Works in float32 grid-index units;
+    grids carry a zero border wider than ``max_depth``, so only rows outside their map need
+    index clipping.
+    """
+    sin_el = RAY_SIN_EL[rays].astype(np.float32)[None, :]
+    cos_el = RAY_COS_EL[rays].astype(np.float32)[None, :]
+    pz = pos[:, 2].astype(np.float32)[:, None]
+    level = bool((sin_el > -1e-6).all())
+    if level:
+        scale = np.ones((len(pos), len(rays)), np.float32)
+    else:
+        reach_r = np.maximum(pz, 0.0) / -np.minimum(sin_el, -1e-6)
+        scale = np.minimum(np.float32(1.0), (reach_r + 1.0) / np.float32(max_depth))
+        scale = scale.astype(np.float32)
+    fi0 = (pos[:, 0].astype(np.float32) - rows.ox) * rows.inv + rows.pad
+    fj0 = (pos[:, 1].astype(np.float32) - rows.oy) * rows.inv + rows.pad
+    ray_yaw = (yaw[:, None] + RAY_AZ[rays][None, :]).astype(np.float32)
+    step = cos_el * rows.inv[:, None] * scale
+    shape = (len(pos), len(rays), len(s))
+    buf = np.empty(shape, np.float32)
+    np.multiply((np.cos(ray_yaw) * step)[:, :, None], s, out=buf)
+    buf += fi0[:, None, None]
+    ii = buf.astype(np.int32)
+    np.multiply((np.sin(ray_yaw) * step)[:, :, None], s, out=buf)
+    buf += fj0[:, None, None]
+    jj = buf.astype(np.int32)
+    out = ~rows.inside(fi0, fj0)
+    if out.any():
+        # astype truncates toward zero; anything left of the grid lands in the zero border.
+        o = np.nonzero(out)[0]
+        ii[o] = np.clip(ii[o], 0, (rows.nx[o] - 1).astype(np.int32)[:, None, None])
+        jj[o] = np.clip(jj[o], 0, (rows.ny[o] - 1).astype(np.int32)[:, None, None])
+    jj *= rows.nx32[:, None, None]
+    ii += jj
+    ii += rows.off32[:, None, None]
+    h = np.take(rows.flat, ii)
+    # Heights are >= 0 everywhere (the border is 0), so this also catches the ground plane.
+    if level:
+        hit = h >= pz[:, :, None]
+        first = np.argmax(hit, axis=2)
+        d = s[first]
+    else:
+        np.multiply(scale[:, :, None], s, out=buf)  # sample distances
+        rz = pz[:, :, None] + sin_el[:, :, None] * buf
+        hit = rz <= h
+        first = np.argmax(hit, axis=2)
+        d = np.take_along_axis(buf, first[..., None], axis=2)[..., 0]
+    return np.where(hit.any(axis=2), d, np.float32(max_depth))
+
+
+def _line_of_sight(
+    rows: _Rows, b: NDArray[np.int64], p: NDArray, q: NDArray, keep_out: NDArray, n: int
+) -> NDArray[np.bool_]:
+    """Clear line of sight from p to q (P, 3), ignoring the last ``keep_out`` metres."""
+    if len(b) == 0:
+        return np.zeros(0, bool)
+    p = p.astype(np.float32)
+    dq = q.astype(np.float32) - p
+    d = np.sqrt((dq * dq).sum(axis=1))
+    fmax = np.clip(1.0 - keep_out / np.maximum(d, 1e-6), 0.0, 1.0).astype(np.float32)
+    f = ((np.arange(n, dtype=np.float32) + 0.5) / n)[None, :] * fmax[:, None]  # (P, n)
+    h = rows.heights(b, p[:, 0:1] + dq[:, 0:1] * f, p[:, 1:2] + dq[:, 1:2] * f)
+    return ~(p[:, 2:3] + dq[:, 2:3] * f <= h).any(axis=1)
+
+
+def _assign_view(rel: NDArray, yaw: NDArray) -> tuple[NDArray[np.int64], NDArray]:
+    """View index (-1 none) and in-view bearing (rad) of relative vectors (..., 3).
+
+    The four horizontal cones split the azimuth into quadrants (|elevation| <= 45 deg); the
+    down cone holds everything more than 45 deg below the horizon; above 45 deg is unseen.
+    In the down view the bearing is the lateral angle from nadir (positive to the left).
+    """
+    dxy = np.hypot(rel[..., 0], rel[..., 1])
+    elev = np.arctan2(rel[..., 2], dxy)
+    bearing = _wrap(np.arctan2(rel[..., 1], rel[..., 0]) - yaw)
+    ab = np.abs(bearing)
+    hv = np.where(ab <= HALF_FOV, 0, np.where(ab > 3 * HALF_FOV, 1, np.where(bearing > 0, 2, 3)))
+    inview = _wrap(bearing - VIEW_AZIMUTH[hv])
+    lateral = -np.sin(yaw) * rel[..., 0] + np.cos(yaw) * rel[..., 1]
+    down_b = np.arctan2(lateral, np.maximum(-rel[..., 2], 1e-6))
+    view = np.where(elev <= -HALF_FOV, 4, np.where(elev <= HALF_FOV, hv, -1))
+    return view.astype(np.int64), np.where(view == 4, down_b, inview)
+
+
+_POOL: list[ThreadPoolExecutor] = []
+PARALLEL_MIN_ROWS = 256
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    if not _POOL or _POOL[0]._max_workers < workers:  # noqa: SLF001
+        _POOL[:] = [ThreadPoolExecutor(max_workers=workers, thread_name_prefix="nkbench-render")]
+    return _POOL[0]
+
+
+def default_workers() -> int:
+    """Render threads used by default: up to 2 (numpy releases the GIL in its loops)."""
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def render_views(
+    scenes: SceneSet,
+    scene_ids: ArrayLike,
+    positions: ArrayLike,
+    yaws: ArrayLike,
+    noise_keys: ArrayLike,
+    targets: ArrayLike | None = None,
+    config: RenderConfig | None = None,
+    workers: int | None = None,
+) -> RenderOutput:
+    """Render the five view feature vectors of B poses.
+
+    Rows are independent and all randomness is keyed per row, so the result does not depend
+    on batch composition, order or ``workers`` (threads splitting the rows).
+
+    Args:
+        scenes: The scenes the rows refer to.
+        scene_ids: (B,) scene ids (str) or stack row indices (int).
+        positions: (B, 3) world ENU positions.
+        yaws: (B,) ENU headings (views are level; roll and pitch are ignored).
+        noise_keys: (B,) int64 counter keys (see :func:`nkbench.world.noise.frame_noise_keys`).
+        targets: Optional (B, 3) target positions for ``target_visible``/``target_distance``.
+        config: Renderer knobs.
+        workers: Threads to split large batches over (default :func:`default_workers`).
+
+    Returns:
+        A :class:`RenderOutput`.
+    """
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    b = len(pos)
+    n_workers = default_workers() if workers is None else max(1, int(workers))
+    if n_workers > 1 and b >= PARALLEL_MIN_ROWS:
+        ids = np.asarray(scene_ids).reshape(b)
+        yw = np.asarray(yaws, dtype=np.float64).reshape(b)
+        ky = np.asarray(noise_keys, dtype=np.int64).reshape(b)
+        tg = None if targets is None else np.asarray(targets, dtype=np.float64).reshape(b, 3)
+        cuts = np.linspace(0, b, n_workers + 1).astype(int)
+        parts = [
+            _pool(n_workers).submit(
+                _render,
+                scenes,
+                ids[lo:hi],
+                pos[lo:hi],
+                yw[lo:hi],
+                ky[lo:hi],
+                None if tg is None else tg[lo:hi],
+                config,
+            )
+            for lo, hi in zip(cuts[:-1], cuts[1:], strict=True)
+        ]
+        outs = [p.result() for p in parts]
+        return RenderOutput(
+            *(
+                np.concatenate([getattr(o, f) for o in outs])
+                for f in ("features", "min_depth", "target_visible", "target_distance", "glitched")
+            )
+        )
+    return _render(scenes, scene_ids, pos, yaws, noise_keys, targets, config)
+
+
+def _render(
+    scenes: SceneSet,
+    scene_ids: ArrayLike,
+    positions: ArrayLike,
+    yaws: ArrayLike,
+    noise_keys: ArrayLike,
+    targets: ArrayLike | None,
+    config: RenderConfig | None,
+) -> RenderOutput:
+    cfg = config or RenderConfig()
+    st = scenes.stack
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    b = len(pos)
+    yaw = np.asarray(yaws, dtype=np.float64).reshape(b)
+    si = st.index_of(np.asarray(scene_ids).reshape(b))
+    keys = np.asarray(noise_keys, dtype=np.int64).reshape(b)
+    nv, dd = len(VIEW_NAMES), FEATURE_DIM
+    rows = _Rows(st, si)
+    feats = np.zeros((b, nv, dd), dtype=np.float32)
+
+    # -- depth: geometric ray march over the height grid (level rays need more samples)
+    depth = np.empty((b, len(RAY_AZ)), np.float32)
+    for rays, n in ((_LEVEL_RAYS, cfg.depth_samples), (_DOWN_RAYS, max(4, cfg.depth_samples // 2))):
+        s = (0.5 * (cfg.max_depth_m / 0.5) ** (np.arange(n) / (n - 1))).astype(np.float32)
+        depth[:, rays] = _march(rows, pos, yaw, rays, s, cfg.max_depth_m)
+    # Nadir: in a 2.5-D world the first hit straight down is the cell under the camera.
+    under = rows.heights(
+        np.arange(b), pos[:, 0:1].astype(np.float32), pos[:, 1:2].astype(np.float32)
+    )[:, 0]
+    depth[:, _NADIR] = np.maximum(pos[:, 2] - under, 0.0)
+    # Exact depth to the ground plane for rays that point down.
+    with np.errstate(divide="ignore"):
+        ground = np.where(RAY_SIN_EL < 0, pos[:, 2:3] / -np.minimum(RAY_SIN_EL, -1e-9), np.inf)
+    depth = np.minimum(depth, ground).astype(np.float32)
+    depth = np.clip(depth, 0.0, cfg.max_depth_m).reshape(b, nv, N_RAYS)
+    min_depth = depth.min(axis=2)
+    feats[:, :, _OFF["depth"]] = depth / cfg.max_depth_m
+
+    # -- objects near each row (bucketed candidates)
+    bi = np.floor((pos[:, 0] - st.origin[si, 0]) / st.bucket_m).astype(np.int64)
+    bj = np.floor((pos[:, 1] - st.origin[si, 1]) / st.bucket_m).astype(np.int64)
+    di, dj = np.meshgrid([-1, 0, 1], [-1, 0, 1])
+    ci = bi[:, None] + di.reshape(-1)[None, :]
+    cj = bj[:, None] + dj.reshape(-1)[None, :]
+    gx, gy = st.gx[si][:, None], st.gy[si][:, None]
+    okb = (ci >= 0) & (ci < gx) & (cj >= 0) & (cj < gy)
+    bucket = st.bucket_offset[si][:, None] + np.clip(cj, 0, gy - 1) * gx + np.clip(ci, 0, gx - 1)
+    cand = np.where(okb[..., None], st.buckets[bucket], -1).reshape(b, -1)  # (B, C)
+    cb, cc = np.nonzero(cand >= 0)
+    oi = cand[cb, cc]
+    osi = si[cb]
+    centre = st.obj_pos[osi, oi]
+    near = ((centre[:, :2] - pos[cb, :2]) ** 2).sum(1) <= cfg.semantic_range_m**2
+    cb, oi, osi, centre = cb[near], oi[near], osi[near], centre[near]
+    top = centre.copy()
+    top[:, 2] += st.obj_height[osi, oi] / 2.0
+    rel = top - pos[cb]
+    d3 = np.linalg.norm(rel, axis=1)
+    view, inview = _assign_view(rel, yaw[cb])
+    keep = (view >= 0) & (d3 <= cfg.semantic_range_m) & (d3 > 0.5)
+    cb, oi, osi, top, d3, view, inview = (a[keep] for a in (cb, oi, osi, top, d3, view, inview))
+    radius = st.obj_radius[osi, oi]
+    vis = _line_of_sight(rows, cb, pos[cb], top, radius + 2.0 * st.res[osi], cfg.los_samples)
+    cb, oi, osi, d3, view, inview, radius = (
+        a[vis] for a in (cb, oi, osi, d3, view, inview, radius)
+    )
+    w = np.clip(2.0 * radius / np.maximum(d3, 1.0), 0.0, 1.0)
+    grp = cb * nv + view
+    ng = b * nv
+    wsum = np.bincount(grp, weights=w, minlength=ng)
+    emb = st.obj_emb[osi, oi]
+    sem = np.stack(
+        [np.bincount(grp, weights=w * emb[:, e], minlength=ng) for e in range(EMBED_DIM)], axis=1
+    )
+    rgb = st.obj_rgb[osi, oi]
+    col = np.stack([np.bincount(grp, weights=w * rgb[:, e], minlength=ng) for e in range(3)], 1)
+    col = col / np.maximum(wsum, 1e-9)[:, None]
+    objc = np.zeros((ng, 3))
+    objc[:, 2] = 1.0
+    if len(grp):
+        order = np.lexsort((-w, grp))
+        first = order[np.r_[True, grp[order][1:] != grp[order][:-1]]]
+        objc[grp[first], 1] = inview[first] / HALF_FOV
+        objc[grp[first], 2] = d3[first] / cfg.semantic_range_m
+    objc[:, 0] = np.tanh(wsum)
+    feats[:, :, _OFF["semantic"]] = sem.reshape(b, nv, -1)
+    feats[:, :, _OFF["colour"]] = col.reshape(b, nv, 3)
+    feats[:, :, _OFF["object"]] = objc.reshape(b, nv, 3)
+
+    # -- landmarks: tall structures, no occlusion test, horizontal range only
+    lrel = st.lm_pos[si] - pos[:, None, :]  # (B, L, 3) landmark base centre
+    lrel[..., 2] = 0.0  # tall structures: seen at the horizon whatever the altitude
+    ldxy = np.hypot(lrel[..., 0], lrel[..., 1])
+    lv, lin = _assign_view(lrel, yaw[:, None])
+    # Directly above a landmark it fills the down view instead.
+    lv = np.where(ldxy <= st.lm_radius[si], 4, lv)
+    lin = np.where(lv == 4, 0.0, lin)
+    lok = st.lm_valid[si] & (ldxy <= cfg.landmark_range_m) & (lv >= 0)
+    lw = np.where(lok, (st.lm_height[si] / 60.0) * np.exp(-ldxy / 250.0), 0.0)
+    onehot = (lv[..., None] == np.arange(nv)) & lok[..., None]  # (B, L, V)
+    feats[:, :, _OFF["landmark"]] = np.einsum("blv,bl,ble->bve", onehot, lw, st.lm_emb[si])
+    ld = np.where(onehot, ldxy[..., None], np.inf)  # (B, L, V)
+    near = np.argmin(ld, axis=1)  # (B, V)
+    has = np.isfinite(np.take_along_axis(ld, near[:, None, :], axis=1)[:, 0, :])
+    nb = np.take_along_axis(lin[..., None].repeat(nv, -1), near[:, None, :], 1)[:, 0, :]
+    nr = np.take_along_axis(ldxy[..., None].repeat(nv, -1), near[:, None, :], 1)[:, 0, :]
+    lg = np.stack(
+        [np.where(has, nb / HALF_FOV, 0.0), np.where(has, nr / cfg.landmark_range_m, 1.0)], axis=-1
+    )
+    feats[:, :, _OFF["landmark_geom"]] = np.clip(lg, -1.0, 1.0)
+
+    # -- place: the scene's ground-texture field where each view looks
+    look = np.concatenate([yaw[:, None] + VIEW_AZIMUTH[None, :], yaw[:, None]], axis=1)
+    dist = np.r_[[cfg.place_lookahead_m] * 4, 0.0]
+    gx_ = pos[:, 0:1] + np.cos(look) * dist
+    gy_ = pos[:, 1:2] + np.sin(look) * dist
+    fr, ph = st.tex_freq[si], st.tex_phase[si]  # (B, F, 2), (B, F)
+    arg = 2 * np.pi * (gx_[:, :, None] * fr[:, None, :, 0] + gy_[:, :, None] * fr[:, None, :, 1])
+    wave = np.sin(arg + ph[:, None, :])  # (B, V, F)
+    half = max(1, wave.shape[2] // 2)
+    second = wave[..., half:].mean(-1) if wave.shape[2] > 1 else np.zeros_like(wave[..., 0])
+    feats[:, :, _OFF["place"]] = np.stack([wave[..., :half].mean(-1), second], axis=-1)
+
+    # -- targets
+    tvis = np.zeros((b, nv), bool)
+    tdist = np.full(b, np.nan)
+    if targets is not None:
+        tg = np.asarray(targets, dtype=np.float64).reshape(b, 3)
+        trel = tg - pos
+        tdist = np.linalg.norm(trel, axis=1)
+        tv, _ = _assign_view(trel, yaw)
+        cand_t = np.nonzero((tv >= 0) & (tdist <= cfg.target_range_m))[0]
+        clear = _line_of_sight(
+            rows, cand_t, pos[cand_t], tg[cand_t], np.full(len(cand_t), 6.0), cfg.los_samples
+        )
+        tvis[cand_t[clear], tv[cand_t[clear]]] = True
+
+    # -- noise and glitches (counter-based: identical for the same key)
+    kh = splitmix64(keys.view(np.uint64))
+    hsh = splitmix64(kh[:, None, None] ^ _CTR[None])
+    g = gaussian_pair(hsh).reshape(b, nv, 2 * _HALF_D)[:, :, :dd]
+    scale = np.full(dd, cfg.noise_std, np.float32)
+    noisy = feats + g * scale
+    dsl = _OFF["depth"]
+    noisy[:, :, dsl] += g[:, :, dsl] * (cfg.depth_noise_rel * feats[:, :, dsl])
+    glitched = np.zeros((b, nv), bool)
+    if cfg.glitch_rate > 0:
+        ug = uniform01(counter_hash(keys[:, None], np.arange(nv)[None, :], dd))
+        glitched = ug < cfg.glitch_rate
+        gb, gv = np.nonzero(glitched)
+        if len(gb):
+            vals = uniform01(counter_hash(keys[gb][:, None], gv[:, None], dd + 1 + np.arange(dd)))
+            noisy[gb, gv] = (vals * 2.0 - 1.0).astype(np.float32)
+    return RenderOutput(
+        features=noisy.astype(np.float32, copy=False),
+        min_depth=min_depth.astype(np.float32),
+        target_visible=tvis,
+        target_distance=tdist,
+        glitched=glitched,
+    )
