@@ -1,0 +1,63 @@
+"""NeuroKalman and the baselines behind one interface (see ``nkbench.models.base``).
+
+    model = build_model("neurokalman", {"memory_size": 5}, dataset=Dataset(path))
+    model = load_checkpoint("ckpt/")          # model.checkpoint_info holds config.json
+    problems = check_model(model)             # [] when the contract holds
+
+Registry (``nkbench list models``): random, fixed, cma, traveluav, postkf, neurokalman, expert.
+"""
+
+from nkbench.models import (  # noqa: F401  (importing registers the models)
+    cma,
+    expert,
+    fixed_action,
+    neurokalman,
+    postkf,
+    random_action,
+    traveluav,
+)
+from nkbench.models.base import (
+    MODELS,
+    Action,
+    EpisodeContext,
+    NavModel,
+    Observation,
+    SequenceBatch,
+    SequenceOutput,
+    State,
+)
+from nkbench.models.checkpoint import (
+    CHECKPOINT_FORMAT,
+    checkpoint_hash,
+    load_checkpoint,
+    load_weights,
+    read_checkpoint_config,
+    save_checkpoint,
+)
+from nkbench.models.contract import check_model, rollout_steps, synthetic_sequence_batch
+from nkbench.models.core import NavModule
+from nkbench.models.factory import build_model, model_class, resolve_config
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "MODELS",
+    "Action",
+    "EpisodeContext",
+    "NavModel",
+    "NavModule",
+    "Observation",
+    "SequenceBatch",
+    "SequenceOutput",
+    "State",
+    "build_model",
+    "check_model",
+    "checkpoint_hash",
+    "load_checkpoint",
+    "load_weights",
+    "model_class",
+    "read_checkpoint_config",
+    "resolve_config",
+    "rollout_steps",
+    "save_checkpoint",
+    "synthetic_sequence_batch",
+]

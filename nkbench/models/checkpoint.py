@@ -1,0 +1,161 @@
+"""Checkpoints: safetensors weights (no code runs on load), config.json, loss history.
+
+Layout of a checkpoint directory::
+
+    config.json        format, model name, resolved config (with the instruction vocabulary),
+                       training-data fingerprint and subset, training settings, weights hash
+    model.safetensors  the state dict (parameters and buffers such as view statistics)
+    history.csv        the loss history (one row per logged optimiser step)
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from nkbench import __version__
+from nkbench.errors import CheckpointError, NkbenchError
+from nkbench.models.core import NavModule
+from nkbench.models.factory import model_class
+
+CHECKPOINT_FORMAT = "nkbench-checkpoint-v1"
+WEIGHTS = "model.safetensors"
+CONFIG = "config.json"
+HISTORY = "history.csv"
+
+
+def _state(model: NavModule) -> dict[str, torch.Tensor]:
+    return {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
+
+
+def save_checkpoint(
+    model: NavModule,
+    out: str | Path,
+    meta: dict[str, Any] | None = None,
+    history: list[dict[str, Any]] | None = None,
+) -> Path:
+    """Write ``model`` to the directory ``out`` atomically (temp sibling, then rename)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        save_file(_state(model), str(tmp / WEIGHTS), metadata={"format": CHECKPOINT_FORMAT})
+        cfg = {
+            "format": CHECKPOINT_FORMAT,
+            "model": model.name,
+            "config": model.config_dict(),
+            "nkbench_version": __version__,
+            "weights_sha256": hashlib.sha256((tmp / WEIGHTS).read_bytes()).hexdigest(),
+            **(meta or {}),
+        }
+        (tmp / CONFIG).write_text(json.dumps(cfg, indent=2, default=str) + "\n")
+        rows = history or []
+        with open(tmp / HISTORY, "w", newline="") as fh:
+            cols = list(rows[0]) if rows else ["step"]
+            w = csv.DictWriter(fh, fieldnames=cols)
+            w.writeheader()
+            w.writerows(rows)
+        if out.exists():
+            trash = out.parent / f".{out.name}.old-{os.getpid()}"
+            os.replace(out, trash)
+            os.replace(tmp, out)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def read_checkpoint_config(path: str | Path) -> dict[str, Any]:
+    """The parsed config.json of a checkpoint directory (format-checked)."""
+    root = Path(path)
+    cfg_path = root / CONFIG
+    if not root.is_dir():
+        raise CheckpointError(f"{root}: no such checkpoint directory")
+    if not cfg_path.is_file():
+        raise CheckpointError(f"{root}: not an nkbench checkpoint (config.json is missing)")
+    try:
+        cfg = json.loads(cfg_path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"{cfg_path}: unreadable JSON ({e})") from None
+    if not isinstance(cfg, dict) or cfg.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{cfg_path}: not a {CHECKPOINT_FORMAT} config")
+    return cfg
+
+
+def checkpoint_hash(path: str | Path) -> str:
+    """sha256 of a checkpoint's weights file (what runs record)."""
+    return hashlib.sha256((Path(path) / WEIGHTS).read_bytes()).hexdigest()
+
+
+def load_weights(model: NavModule, path: str | Path) -> None:
+    """Load a checkpoint's weights into ``model``; any mismatch is one CheckpointError line."""
+    wpath = Path(path) / WEIGHTS
+    if not wpath.is_file():
+        raise CheckpointError(f"{path}: {WEIGHTS} is missing")
+    try:
+        state = load_file(str(wpath))
+    except (SafetensorError, OSError) as e:
+        raise CheckpointError(f"{wpath}: unreadable weights ({e})") from None
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    shapes = sorted(k for k in set(own) & set(state) if own[k].shape != state[k].shape)
+    if missing or unexpected or shapes:
+        parts = []
+        if missing:
+            parts.append(f"missing {', '.join(missing[:4])}{' ...' if len(missing) > 4 else ''}")
+        if unexpected:
+            parts.append(
+                f"unexpected {', '.join(unexpected[:4])}{' ...' if len(unexpected) > 4 else ''}"
+            )
+        if shapes:
+            k = shapes[0]
+            parts.append(
+                f"shape of {k} is {tuple(state[k].shape)}, the model has {tuple(own[k].shape)}"
+            )
+        raise CheckpointError(
+            f"{path}: weights do not match model {model.name!r} with this config ({'; '.join(parts)})"
+        )
+    model.load_state_dict(state, strict=True)
+
+
+def load_checkpoint(
+    path: str | Path, model: str | None = None, device: str | torch.device = "cpu"
+) -> NavModule:
+    """Rebuild the model saved in ``path`` (in eval mode on ``device``).
+
+    Args:
+        path: Checkpoint directory.
+        model: When given, the checkpoint must be for this model name.
+        device: Where to put the model.
+
+    Returns:
+        The model; ``model.checkpoint_info`` holds config.json plus ``path`` and ``sha256``.
+    """
+    cfg = read_checkpoint_config(path)
+    name = str(cfg.get("model", ""))
+    if model is not None and name != model:
+        raise CheckpointError(f"{path}: checkpoint is for model {name!r}, not {model!r}")
+    try:
+        cls = model_class(name)
+        net = cls.from_config(dict(cfg.get("config") or {}))
+    except NkbenchError as e:
+        raise CheckpointError(f"{path}/{CONFIG}: {e}") from None
+    load_weights(net, path)
+    net.to(device)
+    net.eval()
+    net.checkpoint_info = {**cfg, "path": str(path), "sha256": checkpoint_hash(path)}
+    return net

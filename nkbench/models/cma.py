@@ -1,0 +1,161 @@
+"""[cma] Cross-Modal Attention (VLN-CE, Krantz et al. 2020) at small width, waypoint head.
+
+Instruction tokens -> embeddings -> bidirectional LSTM. Per-view features -> linear. GRU 1 over
+[mean visual, previous action] -> h1; text attended with a query from h1; views attended with a
+query from the attended text (scaled dot product, masked); GRU 2 over [h1, attended text,
+attended views, previous action, hint, position] -> waypoint and stop heads.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from nkbench.models.base import (
+    MODELS,
+    Action,
+    EpisodeContext,
+    Observation,
+    SequenceBatch,
+    SequenceOutput,
+    State,
+)
+from nkbench.models.core import NavModule
+from nkbench.models.encoders import (
+    POSE_FEATURES,
+    HintEmbedding,
+    InputConfig,
+    ViewEncoder,
+    masked_update,
+    mlp,
+    pose_features,
+)
+
+
+@dataclass
+class CMAConfig(InputConfig):
+    """Widths of the small CMA."""
+
+    embed: int = 32
+    text_hidden: int = 32  # per direction of the BiLSTM
+    view_dim: int = 32
+    hidden: int = 64
+    prev_dim: int = 16
+    hint_dim: int = 16
+
+
+@MODELS.register("cma", "Cross-Modal Attention: BiLSTM instruction, two GRUs, attention")
+class CMA(NavModule):
+    """The CMA baseline with a waypoint regression head."""
+
+    name = "cma"
+    config_class = CMAConfig
+    default_train_steps = 900
+
+    def __init__(self, config: CMAConfig) -> None:
+        super().__init__(config)
+        c = config
+        t2 = 2 * c.text_hidden
+        self.embed = nn.Embedding(len(c.vocab), c.embed, padding_idx=0)
+        self.bilstm = nn.LSTM(c.embed, c.text_hidden, batch_first=True, bidirectional=True)
+        self.angle_proj = nn.Linear(3, t2)
+        self.views_enc = ViewEncoder(c.n_views, c.feature_dim, c.view_dim, c.hidden)
+        self.vis_proj = nn.Linear(c.view_dim, c.hidden)
+        self.prev_enc = nn.Sequential(nn.Linear(3, c.prev_dim), nn.ReLU())
+        self.hint_enc = HintEmbedding(c.hint_dim)
+        self.gru1 = nn.GRU(c.hidden + c.prev_dim, c.hidden, batch_first=True)
+        self.q_text = nn.Linear(c.hidden, t2)
+        self.q_vis = nn.Linear(t2, c.hidden)
+        n2 = c.hidden + t2 + c.hidden + c.prev_dim + c.hint_dim + POSE_FEATURES
+        self.gru2 = nn.GRU(n2, c.hidden, batch_first=True)
+        self.wp_head = mlp([c.hidden, c.hidden, c.k * 3])
+        self.stop_head = nn.Linear(c.hidden, 1)
+
+    def init_state(self, context: EpisodeContext) -> State:
+        c = self.config
+        ep = self.episode_inputs(context)
+        b, dev = len(context), self.device
+        ids, mask = ep["tokens"], ep["token_mask"]
+        lengths = mask.sum(1).clamp(min=1).cpu()
+        packed = nn.utils.rnn.pack_padded_sequence(
+            self.embed(ids), lengths, batch_first=True, enforce_sorted=False
+        )
+        out, _ = self.bilstm(packed)
+        tok, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=ids.shape[1])
+        # The stated bearing joins the tokens as one extra attendable entry.
+        ep["text_tokens"] = torch.cat([tok, self.angle_proj(ep["angle"])[:, None]], dim=1)
+        ep["text_mask"] = torch.cat([mask, torch.ones(b, 1, dtype=torch.bool, device=dev)], 1)
+        ep["h1"] = torch.zeros(1, b, c.hidden, device=dev)
+        ep["h2"] = torch.zeros(1, b, c.hidden, device=dev)
+        return ep
+
+    @staticmethod
+    def _attend(q: torch.Tensor, keys: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        # q (B, T, E), keys (B, N, E) or (B, T, N, E)
+        if keys.dim() == 3:
+            scores = torch.einsum("bte,bne->btn", q, keys)
+        else:
+            scores = torch.einsum("bte,btne->btn", q, keys)
+        scores = scores / math.sqrt(q.shape[-1])
+        if mask is not None:
+            scores = scores.masked_fill(~mask[:, None, :], float("-inf"))
+        alpha = torch.softmax(scores, dim=-1)
+        if keys.dim() == 3:
+            return torch.einsum("btn,bne->bte", alpha, keys)
+        return torch.einsum("btn,btne->bte", alpha, keys)
+
+    def _run(self, views, position, yaw, hint, prev_wp, state: State, lead):
+        """Both GRUs over (B, T) inputs starting from the state's hidden vectors."""
+        c = self.config
+        pv = self.views_enc.per_view_features(views, lead)  # (B, T, V, view_dim)
+        vis_tokens = self.vis_proj(pv)  # (B, T, V, H)
+        prev = self.prev_enc(prev_wp.float() / c.wp_scale)
+        h1_seq, h1 = self.gru1(torch.cat([vis_tokens.mean(2), prev], -1), state["h1"])
+        txt = self._attend(self.q_text(h1_seq), state["text_tokens"], state["text_mask"])
+        vis = self._attend(self.q_vis(txt), vis_tokens, None)
+        pose = pose_features(
+            position,
+            yaw,
+            prev_wp,
+            state["start_position"],
+            state["start_yaw"],
+            state["angle"],
+            c.pos_scale,
+            c.wp_scale,
+        )
+        x2 = torch.cat([h1_seq, txt, vis, prev, self.hint_enc(hint), pose], dim=-1)
+        h2_seq, h2 = self.gru2(x2, state["h2"])
+        wp = self.wp_head(h2_seq).view(*lead, c.k, 3) * c.wp_scale
+        return wp, self.stop_head(h2_seq).squeeze(-1), h1, h2
+
+    def step(self, obs: Observation, state: State) -> tuple[Action, State, dict[str, torch.Tensor]]:
+        dev = self.device
+        b = obs.position.shape[0]
+        views = None if obs.views is None else obs.views.to(dev)[:, None]
+        wp, stop, h1, h2 = self._run(
+            views,
+            obs.position.to(dev)[:, None],
+            obs.yaw.to(dev)[:, None],
+            obs.hint.to(dev)[:, None],
+            obs.prev_waypoint.to(dev)[:, None],
+            state,
+            (b, 1),
+        )
+        active = None if obs.active is None else obs.active.to(dev)
+        new = dict(state)
+        new["h1"] = masked_update(active, h1[0], state["h1"][0])[None]
+        new["h2"] = masked_update(active, h2[0], state["h2"][0])[None]
+        return Action(wp[:, 0], stop[:, 0]), new, {}
+
+    def forward_sequence(self, batch: SequenceBatch) -> SequenceOutput:
+        self._check_batch(batch)
+        state = self.init_state(batch.context)
+        lead = tuple(batch.position.shape[:2])
+        # Padding sits after each episode's last step, so it cannot affect real steps.
+        wp, stop, _, _ = self._run(
+            batch.views, batch.position, batch.yaw, batch.hint, batch.prev_waypoint, state, lead
+        )
+        return SequenceOutput(wp, stop)

@@ -1,0 +1,105 @@
+"""Common machinery of nkbench's models: config handling, episode inputs, device."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from nkbench.errors import CheckpointError
+from nkbench.models.base import EpisodeContext, SequenceBatch, SequenceOutput
+from nkbench.models.encoders import encode_instructions
+
+
+def config_from_dict(cls: type, values: dict[str, Any] | None, where: str = "config") -> Any:
+    """Build the dataclass ``cls`` from ``values``; unknown keys give one clear line."""
+    values = dict(values or {})
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise CheckpointError(
+            f"{where}: unknown key(s) {', '.join(unknown)} for {cls.__name__}; "
+            f"known: {', '.join(sorted(names))}"
+        )
+    return cls(**values)
+
+
+class NavModule(nn.Module):
+    """Base of every nkbench model (an ``nn.Module`` implementing ``NavModel``).
+
+    Subclasses set ``name``, ``config_class`` and implement ``init_state``, ``step`` and
+    ``forward_sequence``. ``trainable`` says whether teacher-forced training applies.
+    """
+
+    name: ClassVar[str] = ""
+    privileged: ClassVar[bool] = False
+    trainable: ClassVar[bool] = True
+    config_class: ClassVar[type] = object
+    # Default optimiser steps when `nkbench train` is given neither --steps nor --epochs.
+    default_train_steps: ClassVar[int] = 600
+
+    def __init__(self, config: Any) -> None:
+        super().__init__()
+        self.config = config
+        self.k = int(getattr(config, "k", 7))
+        self.register_buffer("_device_probe", torch.zeros(()), persistent=False)
+
+    @classmethod
+    def from_config(cls, cfg: Any = None, **kw: Any) -> NavModule:
+        """Build from a config dataclass or dict (``kw`` override fields)."""
+        if cfg is None or isinstance(cfg, dict):
+            cfg = config_from_dict(cls.config_class, {**(cfg or {}), **kw}, f"model {cls.name!r}")
+        elif kw:
+            cfg = dataclasses.replace(cfg, **kw)
+        return cls(cfg)
+
+    def config_dict(self) -> dict[str, Any]:
+        """The resolved config as plain JSON-able values."""
+        return dataclasses.asdict(self.config)
+
+    def fit_to_data(self, features: np.ndarray | None) -> None:
+        """Fit data-dependent buffers (view standardisation) on training features (N, V, D)."""
+        enc = getattr(self, "views_enc", None)
+        if enc is not None and features is not None and len(features):
+            enc.fit(features)
+
+    @property
+    def device(self) -> torch.device:
+        return self._device_probe.device
+
+    def episode_inputs(self, context: EpisodeContext) -> dict[str, torch.Tensor]:
+        """Per-episode tensors every model needs: instruction tokens, bearing, start pose."""
+        dev = self.device
+        ids, mask, angle = encode_instructions(context.instructions, self.config.vocab, dev)
+        return {
+            "tokens": ids,
+            "token_mask": mask,
+            "angle": angle,
+            "start_position": context.start_position.to(dev, torch.float64),
+            "start_yaw": context.start_yaw.to(dev, torch.float32),
+        }
+
+    def forward_by_steps(self, batch: SequenceBatch) -> SequenceOutput:
+        """``forward_sequence`` as ``step`` over every t (for models without a parallel form)."""
+        state = self.init_state(batch.context)
+        wps, stops, diags = [], [], []
+        for t in range(batch.position.shape[1]):
+            action, state, diag = self.step(batch.observation(t), state)
+            wps.append(action.waypoints)
+            stops.append(action.stop_logit)
+            diags.append(diag)
+        diag = {k: torch.stack([d[k] for d in diags], 1) for k in (diags[0] if diags else {})}
+        return SequenceOutput(torch.stack(wps, 1), torch.stack(stops, 1), diag=diag)
+
+    def _check_batch(self, batch: SequenceBatch) -> None:
+        if batch.views is not None and tuple(batch.views.shape[-2:]) != (
+            self.config.n_views,
+            self.config.feature_dim,
+        ):
+            raise CheckpointError(
+                f"model {self.name!r} expects views (V={self.config.n_views}, "
+                f"D={self.config.feature_dim}), the data has {tuple(batch.views.shape[-2:])}"
+            )

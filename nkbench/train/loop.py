@@ -1,0 +1,314 @@
+"""Teacher-forced sequence training of any registered model, to a checkpoint directory.
+
+Each optimiser step draws ``batch_size`` whole episodes (or ``window``-step windows of them),
+feeds the recorded observations (optionally with localisation noise, see ``noise.py``) through
+``forward_sequence`` (backpropagation through time over the window) and minimises
+
+    L1(waypoints, lookahead labels) + stop_weight * BCE(stop logit, stop flag)
+      + aux_weight * [L1(prior waypoints) + L1(measurement waypoints)]   (NeuroKalman: 0.2)
+
+with Adam. Deterministic for a given seed on CPU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from nkbench.dataset import Dataset
+from nkbench.errors import CheckpointError, DatasetError
+from nkbench.models import (
+    NavModule,
+    SequenceBatch,
+    SequenceOutput,
+    build_model,
+    load_weights,
+    model_class,
+    read_checkpoint_config,
+    save_checkpoint,
+)
+from nkbench.models.checkpoint import checkpoint_hash
+from nkbench.models.core import config_from_dict
+from nkbench.train.batching import sequence_batch, take_rows, to_device, with_observed_pose
+from nkbench.train.noise import NOISE_MODES, PositionNoise, perturb_positions
+from nkbench.train.subsets import TrainError, select_subset, subset_digest
+
+AUX_WAYPOINT_KEYS = ("prior_waypoints", "measurement_waypoints")
+Progress = Callable[[int, int, dict[str, float]], None]
+
+
+@dataclass
+class TrainConfig:
+    """Everything one training run depends on (recorded in the checkpoint).
+
+    Attributes:
+        model: Registered model name.
+        data: Dataset directory.
+        out: Checkpoint directory to write.
+        split: Split to train on.
+        fraction: Share of the split's episodes (uniform per difficulty, ``subset_seed``).
+        init: Checkpoint to start from (pretrain on 100%, then fine-tune on a subset).
+        steps / epochs: Optimiser steps, or passes over the subset (default: the model's own).
+        lr: Adam learning rate (the paper's 5e-5 is for LoRA on a 7B model; these small
+            networks train from scratch and need about 1e-3).
+        window: Steps per training window (0 = whole episodes).
+        stop_pos_weight: Weight of the rare positive stop labels in the BCE.
+        aux_weight: Coefficient of the auxiliary prior/measurement L1 (paper 0.2).
+        noise: Localisation noise applied to the positions the model sees while training.
+        model_config: Overrides of the model's config.
+    """
+
+    model: str
+    data: str | Path
+    out: str | Path
+    split: str = "train"
+    fraction: float = 1.0
+    subset_seed: int = 0
+    init: str | Path | None = None
+    steps: int | None = None
+    epochs: float | None = None
+    seed: int = 0
+    device: str = "cpu"
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    grad_clip: float = 1.0
+    window: int = 0
+    stop_weight: float = 0.5
+    stop_pos_weight: float = 5.0
+    aux_weight: float = 0.2
+    noise: PositionNoise = field(default_factory=PositionNoise)
+    log_every: int = 10
+    model_config: dict[str, Any] = field(default_factory=dict)
+
+
+def sequence_loss(
+    out: SequenceOutput, batch: SequenceBatch, cfg: TrainConfig
+) -> dict[str, torch.Tensor]:
+    """The training loss and its parts (means over real steps)."""
+    m = batch.mask
+    wp = out.aux.get("inner_waypoints", out.waypoints)  # wrappers train their inner model
+    target = batch.lookahead
+    wp_l1 = (wp - target).abs()[m].mean()
+    pos_w = torch.tensor(cfg.stop_pos_weight, device=wp.device)
+    stop = F.binary_cross_entropy_with_logits(
+        out.stop_logit[m], batch.stop[m].float(), pos_weight=pos_w
+    )
+    aux = torch.zeros((), device=wp.device)
+    for key in AUX_WAYPOINT_KEYS:
+        if key in out.aux:
+            aux = aux + (out.aux[key] - target).abs()[m].mean()
+    loss = wp_l1 + cfg.stop_weight * stop + cfg.aux_weight * aux
+    ade = (wp - target).norm(dim=-1)[m].mean()
+    return {"loss": loss, "wp_l1": wp_l1, "stop_bce": stop, "aux_l1": aux, "ade": ade}
+
+
+def _window(batch: SequenceBatch, window: int, rng: np.random.Generator) -> SequenceBatch:
+    """Random ``window``-step crop of each episode (episodes shorter than it stay whole)."""
+    t = batch.position.shape[1]
+    if window <= 0 or t <= window:
+        return batch
+    lengths = batch.mask.sum(1).cpu().numpy()
+    start = np.array([rng.integers(0, max(int(n) - window, 0) + 1) for n in lengths])
+    idx = torch.as_tensor(start[:, None] + np.arange(window)[None, :], device=batch.mask.device)
+    idx = idx.clamp(max=t - 1)
+
+    def g(x):
+        if x is None:
+            return None
+        ix = idx.view(*idx.shape, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:])
+        return torch.gather(x, 1, ix)
+
+    in_range = torch.as_tensor(start[:, None] + np.arange(window)[None, :] < t, device=idx.device)
+    return SequenceBatch(
+        views=g(batch.views),
+        position=g(batch.position),
+        yaw=g(batch.yaw),
+        hint=g(batch.hint),
+        prev_waypoint=g(batch.prev_waypoint),
+        mask=g(batch.mask) & in_range,
+        context=batch.context,
+        lookahead=g(batch.lookahead),
+        stop=g(batch.stop),
+    )
+
+
+def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule, dict[str, Any]]:
+    if cfg.init is None:
+        return build_model(cfg.model, cfg.model_config, ds, episodes=subset), {}
+    init_cfg = read_checkpoint_config(cfg.init)
+    if init_cfg.get("model") != cfg.model:
+        raise CheckpointError(
+            f"{cfg.init}: --init checkpoint is for model {init_cfg.get('model')!r}, "
+            f"not {cfg.model!r}"
+        )
+    values = {**(init_cfg.get("config") or {}), **cfg.model_config}
+    model = model_class(cfg.model).from_config(values)
+    load_weights(model, cfg.init)
+    return model, {"path": str(cfg.init), "sha256": checkpoint_hash(cfg.init)}
+
+
+def total_steps(cfg: TrainConfig, model: NavModule, n_episodes: int) -> int:
+    """Optimiser steps of a run: --steps, else --epochs over the subset, else the default."""
+    if cfg.steps is not None and cfg.epochs is not None:
+        raise TrainError("give --steps or --epochs, not both")
+    if cfg.steps is not None:
+        if cfg.steps < 0:
+            raise TrainError("--steps must be >= 0")
+        return int(cfg.steps)
+    if cfg.epochs is not None:
+        if cfg.epochs <= 0:
+            raise TrainError("--epochs must be > 0")
+        return max(1, math.ceil(cfg.epochs * n_episodes / max(cfg.batch_size, 1)))
+    return int(model.default_train_steps)
+
+
+def train(config: TrainConfig, progress: Progress | None = None) -> Path:
+    """Train ``config.model`` on ``config.data`` and write the checkpoint ``config.out``.
+
+    Args:
+        config: The run's settings.
+        progress: Called as ``progress(step, total, metrics)`` after each optimiser step.
+
+    Returns:
+        The checkpoint directory.
+    """
+    cfg = config
+    if cfg.noise.mode not in NOISE_MODES:
+        raise TrainError(
+            f"noise mode must be one of {', '.join(NOISE_MODES)}, not {cfg.noise.mode!r}"
+        )
+    if cfg.batch_size < 1:
+        raise TrainError("batch size must be >= 1")
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        raise TrainError("--device cuda: no CUDA device is available")
+    ds = Dataset(cfg.data)
+    if cfg.split not in ds.splits:
+        raise DatasetError(f"{ds.root}: no split {cfg.split!r}; available: {', '.join(ds.splits)}")
+    eps = ds.episodes(cfg.split)
+    if len(eps) == 0:
+        raise DatasetError(f"{ds.root}: split {cfg.split!r} has no episodes")
+    subset = select_subset(eps, cfg.fraction, cfg.subset_seed)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    model, init_meta = _build(cfg, ds, subset)
+    model.to(cfg.device)
+    model.train()
+    n_total = total_steps(cfg, model, len(subset))
+    params = [p for p in model.parameters() if p.requires_grad]
+    history: list[dict[str, Any]] = []
+    t_start = time.perf_counter()
+    if model.trainable and params and n_total > 0:
+        full = sequence_batch(ds.load_batch(subset), "cpu", seed=cfg.seed)
+        opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        order = rng.permutation(len(subset))
+        cursor, epoch = 0, 0
+        running: dict[str, float] = {}
+        for step in range(1, n_total + 1):
+            if cursor + cfg.batch_size > len(order) and cursor > 0:
+                order, cursor, epoch = rng.permutation(len(subset)), 0, epoch + 1
+            rows = order[cursor : cursor + cfg.batch_size].tolist()
+            cursor += cfg.batch_size
+            batch = _window(take_rows(full, rows), cfg.window, rng)
+            if cfg.noise.mode != "none":
+                pos, yaw = perturb_positions(
+                    batch.position.numpy(), batch.yaw.numpy(), batch.mask.numpy(), cfg.noise, rng
+                )
+                batch = with_observed_pose(batch, pos, yaw)
+            batch = to_device(batch, cfg.device)
+            out = model.forward_sequence(batch)
+            parts = sequence_loss(out, batch, cfg)
+            opt.zero_grad(set_to_none=True)
+            parts["loss"].backward()
+            if cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+            opt.step()
+            vals = {k: float(v.detach()) for k, v in parts.items()}
+            for k, v in vals.items():
+                running[k] = running.get(k, 0.0) + v
+            elapsed = time.perf_counter() - t_start
+            metrics = {**vals, "steps_per_s": step / max(elapsed, 1e-9), "epoch": float(epoch)}
+            if step % cfg.log_every == 0 or step == n_total:
+                n = cfg.log_every if step % cfg.log_every == 0 else step % cfg.log_every
+                history.append(
+                    {
+                        "step": step,
+                        "epoch": epoch,
+                        **{k: round(v / n, 6) for k, v in running.items()},
+                        "elapsed_s": round(elapsed, 3),
+                    }
+                )
+                running = {}
+            if progress is not None:
+                progress(step, n_total, metrics)
+    model.eval()
+    model.to("cpu")
+    sub_eps = eps.set_index("episode_index").loc[subset]
+    meta = {
+        "data": {
+            "path": str(ds.root),
+            "fingerprint": ds.fingerprint,
+            "split": cfg.split,
+            "fraction": cfg.fraction,
+            "subset_seed": cfg.subset_seed,
+            "n_episodes": len(subset),
+            "n_by_difficulty": {
+                str(k): int(v) for k, v in sub_eps["difficulty"].value_counts().sort_index().items()
+            },
+            "episode_ids_sha256": subset_digest(sub_eps["episode_id"].astype(str).tolist()),
+        },
+        "init": init_meta or None,
+        "train": {**_jsonable(dataclasses.asdict(cfg)), "total_steps": n_total},
+        "train_seconds": round(time.perf_counter() - t_start, 3),
+        "final": history[-1] if history else None,
+    }
+    return save_checkpoint(model, cfg.out, meta, history)
+
+
+def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()}
+
+
+def train_config_from_sets(base: TrainConfig, sets: dict[str, Any]) -> TrainConfig:
+    """Apply ``--set key=value`` pairs: model config keys first, then training keys.
+
+    ``noise.<field>`` sets a localisation-noise field.
+    """
+    cls = model_class(base.model)
+    model_keys = {f.name for f in dataclasses.fields(cls.config_class)}
+    train_keys = {f.name for f in dataclasses.fields(TrainConfig)} - {
+        "model",
+        "data",
+        "out",
+        "noise",
+        "model_config",
+    }
+    noise_keys = {f.name for f in dataclasses.fields(PositionNoise)}
+    model_cfg = dict(base.model_config)
+    train_vals: dict[str, Any] = {}
+    noise_vals: dict[str, Any] = {}
+    for key, value in sets.items():
+        if key in model_keys:
+            model_cfg[key] = value
+        elif key.startswith("noise.") and key[6:] in noise_keys:
+            noise_vals[key[6:]] = value
+        elif key in train_keys:
+            train_vals[key] = value
+        else:
+            raise TrainError(
+                f"--set {key}: not a {base.model!r} config key ({', '.join(sorted(model_keys))}), "
+                f"a training key ({', '.join(sorted(train_keys))}) or noise.<field>"
+            )
+    noise = config_from_dict(
+        PositionNoise, {**dataclasses.asdict(base.noise), **noise_vals}, "noise"
+    )
+    return dataclasses.replace(base, model_config=model_cfg, noise=noise, **train_vals)
