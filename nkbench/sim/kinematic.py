@@ -1,0 +1,375 @@
+"""``kinematic-v1``: a batched kinematic UAV sim over B episodes (numpy, active mask).
+
+Each decision the model sends K heading-frame waypoints and a stop flag; the sim flies the
+first ``fly`` of them at a fixed internal ``dt`` with speed, acceleration and yaw-rate limits
+(a braking velocity profile along the remaining waypoint polyline), adds seeded actuation
+noise and wind, and checks every flown sub-step segment against the scene geometry and the
+ground. A collision ends the episode at the last free position. Finished episodes stop
+changing. Randomness comes from one ``numpy.random.Generator`` per episode (handed in), so an
+episode's noise does not depend on which other episodes share its batch, shard or chunk.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from nkbench.errors import EvalError
+
+SIM_NAME = "kinematic-v1"
+
+# Why an episode ended (run_episodes.stop_reason).
+RUNNING, STOPPED, COLLISION, MAX_STEPS, END_OF_DATA = 0, 1, 2, 3, 4
+STOP_REASONS = ("running", "stop", "collision", "max_steps", "end_of_data")
+
+# segment_fn(p0 (N, 3), p1 (N, 3), row (N,) episode rows) -> (hit (N,), frac (N,))
+SegmentFn = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Settings of ``kinematic-v1`` (recorded in run.json).
+
+    Attributes:
+        dt: Internal integration step (s).
+        max_speed: Speed limit (m/s) of the commanded velocity.
+        max_vertical_speed: Limit (m/s) of its vertical component.
+        max_accel: Acceleration limit (m/s^2).
+        max_yaw_rate: Yaw-rate limit (rad/s); the heading turns toward the horizontal velocity.
+        fly: Waypoints flown per decision (of the K the model predicts).
+        max_steps: Decision steps per episode.
+        max_substeps: Sub-steps per decision at most (a far waypoint is abandoned there).
+        pass_radius: Distance (m) at which an intermediate waypoint counts as reached.
+        arrive_radius: Distance (m) at which the last waypoint counts as reached.
+        success_radius: Success radius (m) around the target.
+        early_stop: "continue" (TravelUAV: a stop farther than the radius is recorded as the
+            first stop but flight goes on until oracle success or the step limit) or "end".
+        actuation_noise: Std of the per-decision multiplicative speed error.
+        wind_sigma: Std (m/s) of the per-episode horizontal wind.
+        gust_sigma: Std (m/s) of the per-decision gust added to the wind.
+    """
+
+    dt: float = 0.1
+    max_speed: float = 5.0
+    max_vertical_speed: float = 3.0
+    max_accel: float = 4.0
+    max_yaw_rate: float = float(np.deg2rad(90.0))
+    fly: int = 5
+    max_steps: int = 200
+    max_substeps: int = 120
+    pass_radius: float = 1.0
+    arrive_radius: float = 0.1
+    success_radius: float = 20.0
+    early_stop: str = "continue"
+    actuation_noise: float = 0.03
+    wind_sigma: float = 0.2
+    gust_sigma: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.early_stop not in ("continue", "end"):
+            raise EvalError(f"early_stop must be 'continue' or 'end', not {self.early_stop!r}")
+        if self.fly < 1 or self.max_steps < 1 or self.dt <= 0:
+            raise EvalError("sim needs fly >= 1, max_steps >= 1 and dt > 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def without_noise(self) -> SimConfig:
+        """The same sim with actuation noise and wind switched off."""
+        d = self.to_dict()
+        d.update(actuation_noise=0.0, wind_sigma=0.0, gust_sigma=0.0)
+        return SimConfig(**d)
+
+
+def episode_rngs(
+    seed: int, episode_indices: Sequence[int], stream: int = 0
+) -> list[np.random.Generator]:
+    """One Generator per episode from (seed, episode_index, stream): batch-independent draws."""
+    return [np.random.default_rng([int(seed), int(i), int(stream)]) for i in episode_indices]
+
+
+@dataclass
+class DecisionResult:
+    """What one decision step did, batched (B rows; rows inactive at its start are unchanged).
+
+    Attributes:
+        flown: (S, B, 3) positions after each sub-step (valid for s < n_flown[b]).
+        flown_yaw: (S, B) yaw after each sub-step.
+        n_flown: (B,) sub-steps flown by each row.
+        commanded: (B, fly, 3) world-frame waypoints sent this decision (NaN where not flown).
+        ended: (B,) rows whose episode ended at this decision.
+    """
+
+    flown: np.ndarray
+    flown_yaw: np.ndarray
+    n_flown: np.ndarray
+    commanded: np.ndarray
+    ended: np.ndarray
+
+
+@dataclass
+class SimState:
+    """The sim's explicit state (B episodes)."""
+
+    position: np.ndarray  # (B, 3) true
+    velocity: np.ndarray  # (B, 3)
+    yaw: np.ndarray  # (B,)
+    active: np.ndarray  # (B,) bool
+    steps: np.ndarray  # (B,) int decisions taken
+    reason: np.ndarray  # (B,) int STOP_REASONS index
+    first_stop: np.ndarray  # (B, 3) NaN until the first stop
+    first_stop_step: np.ndarray  # (B,) -1 until the first stop
+    target: np.ndarray  # (B, 3) (NaN: no target; the reference end is used)
+    noise: dict[str, np.ndarray] = field(default_factory=dict)  # per-episode tapes
+
+
+class KinematicSim:
+    """Batched kinematic sim (``kinematic-v1``).
+
+    Args:
+        config: Sim settings.
+        segment_fn: Collision test over flown segments (see :data:`SegmentFn`); None
+            disables collisions (log replay, or open sky).
+    """
+
+    name = SIM_NAME
+
+    def __init__(
+        self, config: SimConfig | None = None, segment_fn: SegmentFn | None = None
+    ) -> None:
+        self.config = config or SimConfig()
+        self.segment_fn = segment_fn
+        self.state: SimState | None = None
+
+    # -- episodes
+    def reset(
+        self,
+        start_position: np.ndarray,
+        start_yaw: np.ndarray,
+        target: np.ndarray,
+        rngs: Sequence[np.random.Generator],
+    ) -> SimState:
+        """Start B episodes. ``target`` (B, 3) may hold NaN rows (no target known)."""
+        cfg = self.config
+        pos = np.array(start_position, dtype=np.float64).reshape(-1, 3)
+        b = len(pos)
+        if len(rngs) != b:
+            raise EvalError(f"sim reset: {len(rngs)} generators for {b} episodes")
+        t = cfg.max_steps
+        wind = np.zeros((b, 3))
+        gust = np.zeros((b, t, 3))
+        gain = np.zeros((b, t))
+        for i, g in enumerate(rngs):
+            # One fixed draw order per episode so tapes are reproducible from the seed alone.
+            wind[i, :2] = g.normal(0.0, 1.0, 2)
+            gust[i, :, :2] = g.normal(0.0, 1.0, (t, 2))
+            gain[i] = g.normal(0.0, 1.0, t)
+        self.state = SimState(
+            position=pos.copy(),
+            velocity=np.zeros((b, 3)),
+            yaw=np.array(start_yaw, dtype=np.float64).reshape(b).copy(),
+            active=np.ones(b, dtype=bool),
+            steps=np.zeros(b, dtype=np.int64),
+            reason=np.zeros(b, dtype=np.int64),
+            first_stop=np.full((b, 3), np.nan),
+            first_stop_step=np.full(b, -1, dtype=np.int64),
+            target=np.array(target, dtype=np.float64).reshape(b, 3).copy(),
+            noise={
+                "wind": wind * cfg.wind_sigma,
+                "gust": gust * cfg.gust_sigma,
+                "gain": gain * cfg.actuation_noise,
+            },
+        )
+        return self.state
+
+    def _near_target(self, pos: np.ndarray) -> np.ndarray:
+        s = self.state
+        d = np.linalg.norm(pos - s.target, axis=1)
+        return np.isfinite(d) & (d <= self.config.success_radius)
+
+    def step(self, waypoints: np.ndarray, stop: np.ndarray) -> DecisionResult:
+        """One decision for every active episode.
+
+        Args:
+            waypoints: (B, K, 3) heading-frame waypoints relative to the current pose.
+            stop: (B,) bool stop decisions.
+        """
+        s, cfg = self.state, self.config
+        if s is None:
+            raise EvalError("sim.step before reset")
+        b = len(s.position)
+        wp = np.asarray(waypoints, dtype=np.float64)
+        if wp.shape[0] != b or wp.ndim != 3 or wp.shape[2] != 3 or wp.shape[1] < cfg.fly:
+            raise EvalError(f"sim.step: waypoints must be (B={b}, K>={cfg.fly}, 3), got {wp.shape}")
+        if not np.all(np.isfinite(wp[:, : cfg.fly])):
+            wp = np.nan_to_num(wp, nan=0.0, posinf=0.0, neginf=0.0)
+        stop = np.asarray(stop, dtype=bool).reshape(b) & s.active
+        active0 = s.active.copy()
+
+        # Stops: the first one is recorded; within the radius it ends the episode.
+        first = stop & (s.first_stop_step < 0)
+        s.first_stop[first] = s.position[first]
+        s.first_stop_step[first] = s.steps[first]
+        end_now = stop & self._near_target(s.position)
+        if cfg.early_stop == "end":
+            end_now |= first
+        s.reason[end_now] = STOPPED
+        fly_mask = active0 & ~end_now
+
+        # Heading-frame waypoints -> world, around the decision pose.
+        w = wp[:, : cfg.fly]
+        c, sn = np.cos(s.yaw)[:, None], np.sin(s.yaw)[:, None]
+        world = np.empty_like(w)
+        world[..., 0] = c * w[..., 0] - sn * w[..., 1]
+        world[..., 1] = sn * w[..., 0] + c * w[..., 1]
+        world[..., 2] = w[..., 2]
+        world += s.position[:, None, :]
+        commanded = np.where(fly_mask[:, None, None], world, np.nan)
+
+        flown, flown_yaw, n_flown = self._fly(world, fly_mask)
+
+        s.steps[active0] += 1
+        # Oracle end after an early stop (TravelUAV keeps flying until oracle success).
+        if cfg.early_stop == "continue":
+            after = fly_mask & (s.first_stop_step >= 0) & s.active & self._near_target(s.position)
+            s.reason[after & (s.reason == RUNNING)] = STOPPED
+        out_of_steps = active0 & (s.reason == RUNNING) & (s.steps >= cfg.max_steps)
+        s.reason[out_of_steps] = MAX_STEPS
+        s.active = active0 & (s.reason == RUNNING)
+        return DecisionResult(flown, flown_yaw, n_flown, commanded, active0 & ~s.active)
+
+    def end_episodes(self, rows: np.ndarray, reason: int = END_OF_DATA) -> None:
+        """Mark rows as finished from outside (e.g. log replay ran out of data)."""
+        s = self.state
+        rows = np.asarray(rows, dtype=bool) & s.active
+        s.reason[rows] = reason
+        s.active &= ~rows
+
+    # -- flight
+    def _fly(
+        self, world: np.ndarray, fly_mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s, cfg = self.state, self.config
+        b, f = world.shape[:2]
+        dt = cfg.dt
+        pos, vel, yaw = s.position.copy(), s.velocity.copy(), s.yaw.copy()
+        # Remaining polyline length after each waypoint (for the braking profile).
+        seg = np.linalg.norm(np.diff(world, axis=1), axis=2)  # (B, f-1)
+        rem_after = np.concatenate(
+            [np.cumsum(seg[:, ::-1], axis=1)[:, ::-1], np.zeros((b, 1))], axis=1
+        )  # (B, f)
+        prev_pt = np.concatenate([pos[:, None], world[:, :-1]], axis=1)  # segment starts
+        wi = np.zeros(b, dtype=np.int64)
+        flying = fly_mask.copy()
+        step_idx = np.minimum(s.steps, cfg.max_steps - 1)
+        rows = np.arange(b)
+        gain = 1.0 + s.noise["gain"][rows, step_idx]
+        wind = s.noise["wind"] + s.noise["gust"][rows, step_idx]
+        cap = cfg.max_substeps
+        flown = np.empty((cap, b, 3))
+        flown_yaw = np.empty((cap, b))
+        n_flown = np.zeros(b, dtype=np.int64)
+        # Drop waypoints the row already sits on, so a zero action flies nothing.
+        self._advance(wi, pos, world, prev_pt, flying)
+        flying &= wi < f
+        n_sub = 0
+        for k in range(cap):
+            if not flying.any():
+                break
+            wic = np.minimum(wi, f - 1)
+            tgt = world[rows, wic]
+            to = tgt - pos
+            d = np.linalg.norm(to, axis=1)
+            remaining = d + rem_after[rows, wic]
+            speed = np.minimum.reduce(
+                [
+                    np.full(b, cfg.max_speed),
+                    np.sqrt(2.0 * cfg.max_accel * remaining),
+                    remaining / dt,
+                ]
+            )
+            v_des = to / np.maximum(d, 1e-9)[:, None] * speed[:, None]
+            vz = v_des[:, 2]
+            v_des[:, 2] = np.clip(vz, -cfg.max_vertical_speed, cfg.max_vertical_speed)
+            dv = v_des - vel
+            dvn = np.linalg.norm(dv, axis=1)
+            lim = cfg.max_accel * dt
+            dv *= np.minimum(1.0, lim / np.maximum(dvn, 1e-12))[:, None]
+            new_vel = vel + dv
+            # Braking cannot always meet the accel limit at the very end; speed wins there.
+            sp = np.linalg.norm(new_vel, axis=1)
+            new_vel *= np.minimum(1.0, cfg.max_speed / np.maximum(sp, 1e-12))[:, None]
+            disp = new_vel * (gain[:, None] * dt) + wind * dt
+            new_pos = pos + disp
+            hs = np.hypot(new_vel[:, 0], new_vel[:, 1])
+            want = np.where(hs > 0.2, np.arctan2(new_vel[:, 1], new_vel[:, 0]), yaw)
+            dyaw = (want - yaw + np.pi) % (2 * np.pi) - np.pi
+            lim_y = cfg.max_yaw_rate * dt
+            new_yaw = yaw + np.clip(dyaw, -lim_y, lim_y)
+            new_yaw = (new_yaw + np.pi) % (2 * np.pi) - np.pi
+            m = flying[:, None]
+            pos = np.where(m, new_pos, pos)
+            vel = np.where(m, new_vel, vel)
+            yaw = np.where(flying, new_yaw, yaw)
+            flown[k] = pos
+            flown_yaw[k] = yaw
+            n_flown += flying
+            self._advance(wi, pos, world, prev_pt, flying)
+            flying &= wi < f
+            n_sub = k + 1
+        flown, flown_yaw = flown[:n_sub], flown_yaw[:n_sub]
+        collided = self._collide(flown, n_flown, fly_mask)
+        if collided is not None:
+            # Truncate: the episode ends at the last free position before the hit.
+            hit_rows, hit_k = collided
+            prev_k = np.maximum(hit_k - 1, 0)
+            pos[hit_rows] = np.where(
+                (hit_k > 0)[:, None], flown[prev_k, hit_rows], s.position[hit_rows]
+            )
+            yaw[hit_rows] = np.where(hit_k > 0, flown_yaw[prev_k, hit_rows], s.yaw[hit_rows])
+            vel[hit_rows] = 0.0
+            n_flown[hit_rows] = hit_k
+            s.reason[hit_rows] = COLLISION
+        s.position, s.velocity, s.yaw = pos, vel, yaw
+        return flown, flown_yaw, n_flown
+
+    def _advance(self, wi, pos, world, prev_pt, flying) -> None:
+        """Move each flying row's waypoint pointer past reached (or passed) waypoints."""
+        cfg = self.config
+        b, f = world.shape[:2]
+        rows = np.arange(b)
+        for _ in range(f):
+            wic = np.minimum(wi, f - 1)
+            tgt = world[rows, wic]
+            d = np.linalg.norm(tgt - pos, axis=1)
+            last = wic == f - 1
+            seg_dir = tgt - prev_pt[rows, wic]
+            passed = (np.einsum("ij,ij->i", pos - tgt, seg_dir) >= 0.0) & ~last
+            reached = np.where(last, d <= cfg.arrive_radius, (d <= cfg.pass_radius) | passed)
+            move = flying & (wi < f) & reached
+            if not move.any():
+                return
+            wi += move
+
+    def _collide(self, flown: np.ndarray, n_flown: np.ndarray, fly_mask: np.ndarray):
+        """First colliding sub-step of each row, checking every flown segment."""
+        if self.segment_fn is None or len(flown) == 0:
+            return None
+        s = self.state
+        n_sub, b = flown.shape[:2]
+        ks, rs = np.nonzero(np.arange(n_sub)[:, None] < n_flown[None, :])
+        if len(ks) == 0:
+            return None
+        p1 = flown[ks, rs]
+        p0 = np.where((ks > 0)[:, None], flown[np.maximum(ks - 1, 0), rs], s.position[rs])
+        hit, _ = self.segment_fn(p0, p1, rs)
+        if not hit.any():
+            return None
+        hk, hr = ks[hit], rs[hit]
+        first = np.full(b, n_sub + 1, dtype=np.int64)
+        np.minimum.at(first, hr, hk)
+        rows = np.nonzero(first <= n_sub)[0]
+        return rows, first[rows]
