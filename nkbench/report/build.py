@@ -1,0 +1,183 @@
+"""``build_report``: runs in, leaderboard files, figures and report.json out."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from nkbench import __version__
+from nkbench.errors import ReportError
+from nkbench.report.aggregate import CI_LEVEL, N_BOOT
+from nkbench.report.runs import Run, load_run
+from nkbench.report.tables import (
+    PAPER_LABEL,
+    Table,
+    add_paper_rows,
+    build_tables,
+    check_compatible,
+    merge_runs,
+    render_csv,
+    render_latex,
+    render_markdown,
+    table_json,
+)
+from nkbench.spec import RESULTS_SPEC_VERSION
+
+FORMATS = ("md", "csv", "tex")
+
+
+@dataclass
+class ReportResult:
+    """What :func:`build_report` wrote and what went into it."""
+
+    out: Path
+    files: dict[str, Path]
+    figures: list[Path]
+    tables: list[Table]
+    runs: list[Run]
+    duplicates: list[dict[str, Any]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def _write_atomic(path: Path, text: str) -> Path:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def _run_record(r: Run) -> dict[str, Any]:
+    m = r.meta
+    return {
+        "path": str(r.path),
+        "method": r.method,
+        "model": m["model"].get("name"),
+        "checkpoint_hash": m["model"].get("checkpoint_hash"),
+        "split": m["split"],
+        "level": m["level"],
+        "mode": m["mode"],
+        "localization": m["localization"],
+        "stop_policy": m["stop_policy"],
+        "seed": m["seed"],
+        "shard": m.get("shard"),
+        "episodes": m["episodes"],
+        "dataset_fingerprint": m["dataset"]["fingerprint"],
+        "dataset_spec_version": m["dataset"].get("spec_version"),
+        "sim": m["sim"].get("name"),
+        "sim_approximate": m["sim"].get("approximate"),
+        "metrics_version": m["metrics_version"],
+        "results_spec_version": m["results_spec_version"],
+        "nkbench_version": m["nkbench_version"],
+        "settings": m.get("settings"),
+        "packages": m.get("packages"),
+    }
+
+
+def build_report(
+    runs: Sequence[Path | str],
+    out: Path | str,
+    formats: Sequence[str] = FORMATS,
+    paper_rows: bool = False,
+    allow_mixed: bool = False,
+    ci: bool = True,
+    seed: int = 0,
+    *,
+    figures: bool = True,
+    md_ci: bool = False,
+) -> ReportResult:
+    """Build the leaderboard of eval runs.
+
+    Args:
+        runs: Run directories (each with run.json, episodes.parquet, steps.parquet).
+        out: Output directory (created; files in it are replaced atomically).
+        formats: Any of ``md``, ``csv``, ``tex``.
+        paper_rows: Add the paper's published numbers as separate, unranked reference rows.
+        allow_mixed: Allow one table to mix dataset fingerprints, sim or metric versions.
+        ci: Compute seeded 95% bootstrap CIs (SR, SPL, NE; ADE/FDE) into the CSV.
+        seed: Bootstrap seed.
+        figures: Write figures/*.png and their CSVs.
+        md_ci: Show the CIs in the markdown too.
+
+    Raises:
+        ReportError: no runs, an unknown format, incompatible runs in one table.
+    """
+    if not runs:
+        raise ReportError("no runs given")
+    bad = [f for f in formats if f not in FORMATS]
+    if bad:
+        raise ReportError(f"unknown format(s) {bad}; choose from {', '.join(FORMATS)}")
+    loaded = [load_run(Path(p)) for p in runs]
+    entries, duplicates, warnings = merge_runs(loaded)
+    tables = build_tables(entries, ci, seed, duplicates)
+    if not tables:
+        raise ReportError("the runs produced no table")
+    seen = {t.id: check_compatible(t, allow_mixed) for t in tables}
+    mixed = any(len(v) > 1 for s in seen.values() for v in s.values())
+    if paper_rows:
+        add_paper_rows(tables)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    notes = [
+        f"{len(loaded)} runs, {len(entries)} experiments; metrics as the eval runs wrote "
+        "them (SR, OSR, SPL in %, NE in m). Missing cells: -."
+    ]
+    if paper_rows:
+        notes.append(
+            f"Rows marked '{PAPER_LABEL}' are the paper's numbers; they are not "
+            "comparable with this benchmark and take no part in bolding."
+        )
+    if mixed:
+        notes.append(
+            "Mixed setups allowed (--allow-mixed): some table combines runs with "
+            "different dataset fingerprints, sim or metric versions; see report.json."
+        )
+    for d in duplicates:
+        notes.append(f"Duplicate: {d['dropped']} left out ({d['reason']}); kept {d['kept']}.")
+    notes += [f"Warning: {w}" for w in warnings]
+    files: dict[str, Path] = {}
+    if "md" in formats:
+        files["md"] = _write_atomic(out / "leaderboard.md", render_markdown(tables, notes, md_ci))
+    if "csv" in formats:
+        files["csv"] = _write_atomic(out / "leaderboard.csv", render_csv(tables))
+    if "tex" in formats:
+        files["tex"] = _write_atomic(out / "leaderboard.tex", render_latex(tables))
+    figs = make_figures_safe(tables, out, warnings) if figures else []
+    report = {
+        "nkbench_version": __version__,
+        "results_spec_version": RESULTS_SPEC_VERSION,
+        "options": {
+            "formats": list(formats),
+            "paper_rows": paper_rows,
+            "allow_mixed": allow_mixed,
+            "ci": ci,
+            "ci_level": CI_LEVEL,
+            "bootstrap_resamples": N_BOOT,
+            "seed": seed,
+        },
+        "runs": [_run_record(r) for r in loaded],
+        "fingerprints": sorted({r.fingerprint for r in loaded}),
+        "sim_versions": sorted({r.sim_version for r in loaded}),
+        "metrics_versions": sorted({r.metrics_version for r in loaded}),
+        "mixed": mixed,
+        "per_table": seen,
+        "duplicates": duplicates,
+        "warnings": warnings,
+        "tables": [table_json(t) for t in tables],
+        "files": {k: v.name for k, v in files.items()},
+        "figures": [str(p.relative_to(out)) for p in figs],
+    }
+    files["json"] = _write_atomic(
+        out / "report.json", json.dumps(report, indent=2, default=str) + "\n"
+    )
+    return ReportResult(out, files, figs, tables, loaded, duplicates, warnings)
+
+
+def make_figures_safe(tables: list[Table], out: Path, warnings: list[str]) -> list[Path]:
+    """Figures, importing matplotlib only when they are asked for."""
+    from nkbench.report.figures import make_figures
+
+    return make_figures(tables, out, warnings)

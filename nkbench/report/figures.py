@@ -1,0 +1,300 @@
+"""Report figures (matplotlib, Agg backend): drift curves and top-down trajectory plots.
+
+Every figure is written with the CSV of the data it plots beside it. Figures read traces
+(``steps.parquet``); the tables never do.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from nkbench.report.runs import resolve_dataset
+from nkbench.report.tables import SPLIT_NAMES, Entry, Table
+
+Z_95 = 1.959963984540054
+
+
+@dataclass
+class SceneGrid:
+    """A scene's obstacle height grid (``scenes/<id>/height.npy`` + ``scene.json``)."""
+
+    height: np.ndarray  # (ny, nx) metres
+    origin: tuple[float, float]
+    resolution_m: float
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        ny, nx = self.height.shape
+        x0, y0 = self.origin
+        return (x0, x0 + nx * self.resolution_m, y0, y0 + ny * self.resolution_m)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def _write_csv(path: Path, columns: list[str], rows: list[list[Any]]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(columns)
+        for r in rows:
+            w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in r])
+    tmp.replace(path)
+
+
+def _save(fig: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    # A fixed metadata set keeps PNG bytes free of the matplotlib version / date.
+    fig.savefig(tmp, dpi=110, metadata={"Software": None})
+    tmp.replace(path)
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _slug(text: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in text).strip("_")
+
+
+def drift_curve(entry: Entry, min_count: int | None = None) -> pd.DataFrame:
+    """Mean per-step L2 error to the reference (``ref_error``) with a 95% normal band.
+
+    Steps where fewer than ``min_count`` episodes are still flying (default 5% of the episodes,
+    at least 1) are cut, so a curve ends where its episodes do, like the paper's Figure 4.
+    """
+    frames = [r.steps()[["episode_index", "step", "ref_error"]] for r in entry.runs]
+    df = pd.concat(frames, ignore_index=True)
+    df = df[df["episode_index"].isin(entry.episodes["episode_index"])]
+    g = df.groupby("step")["ref_error"]
+    out = pd.DataFrame({"mean": g.mean(), "std": g.std(ddof=1), "n": g.count()}).reset_index()
+    n_eps = len(entry.episodes)
+    cut = min_count if min_count is not None else max(1, math.ceil(0.05 * n_eps))
+    out = out[out["n"] >= cut].copy()
+    half = Z_95 * out["std"].fillna(0.0) / np.sqrt(out["n"])
+    out["ci_low"] = (out["mean"] - half).clip(lower=0.0)  # an L2 error is never negative
+    out["ci_high"] = out["mean"] + half
+    return out[["step", "mean", "ci_low", "ci_high", "n"]]
+
+
+def drift_figure(entries: list[Entry], title: str, png: Path, csv_path: Path) -> None:
+    """Drift figure of several methods (one line + band each) and its CSV."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    rows: list[list[Any]] = []
+    for e in entries:
+        c = drift_curve(e)
+        label = e.method + (f" ({e.setting_label()})" if e.setting_label() else "")
+        (line,) = ax.plot(c["step"], c["mean"], label=label, lw=1.6)
+        ax.fill_between(c["step"], c["ci_low"], c["ci_high"], color=line.get_color(), alpha=0.2)
+        rows += [
+            [label, int(s), float(m), float(lo), float(hi), int(n)]
+            for s, m, lo, hi, n in c.itertuples(index=False)
+        ]
+    ax.set_xlabel("decision step")
+    ax.set_ylabel("L2 position error to the reference (m)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, png)
+    plt.close(fig)
+    _write_csv(csv_path, ["method", "step", "mean", "ci_low", "ci_high", "n"], rows)
+
+
+def load_scene_grid(dataset_root: Path, scene_id: str) -> SceneGrid | None:
+    """The scene's height grid, or None when the dataset has no such scene."""
+    try:  # the world package's loader when present; the spec's plain files otherwise
+        from nkbench.world.scene import load_scene  # type: ignore[import-not-found]
+
+        scene = load_scene(dataset_root / "scenes" / scene_id)
+        height = getattr(scene, "height", None)
+        origin = getattr(scene, "origin", None)
+        res = getattr(scene, "resolution_m", None)
+        if height is not None and origin is not None and res is not None:
+            return SceneGrid(np.asarray(height), (float(origin[0]), float(origin[1])), float(res))
+    except Exception:  # noqa: BLE001 - any failure of the optional loader falls back
+        pass
+    d = dataset_root / "scenes" / scene_id
+    if not (d / "height.npy").is_file() or not (d / "scene.json").is_file():
+        return None
+    meta = json.loads((d / "scene.json").read_text())
+    return SceneGrid(
+        np.load(d / "height.npy"), tuple(meta["origin"][:2]), float(meta["resolution_m"])
+    )
+
+
+def executed_path(entry: Entry, episode_index: int) -> np.ndarray:
+    """(N, 3) ENU path of one episode: decision positions, or the sim-rate path when the
+    trace has ``flown``."""
+    for r in entry.runs:
+        st = r.steps()
+        rows = st[st["episode_index"] == episode_index].sort_values("step")
+        if len(rows):
+            pts = [np.asarray(rows["position"].iloc[0], dtype=np.float64)]
+            if "flown" in rows.columns and rows["flown"].notna().all():
+                for f in rows["flown"]:
+                    pts.extend(np.asarray(list(f), dtype=np.float64).reshape(-1, 3))
+            else:
+                pts = [np.asarray(p, dtype=np.float64) for p in rows["position"]]
+            return np.vstack(pts)
+    return np.zeros((0, 3))
+
+
+def trajectory_figure(
+    entries: list[Entry],
+    episode_index: int,
+    reference: np.ndarray | None,
+    scene: SceneGrid | None,
+    title: str,
+    png: Path,
+    csv_path: Path,
+) -> None:
+    """Top-down plot of one episode: obstacles, reference path and every method's path."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.6, 5.6))
+    rows: list[list[Any]] = []
+    if scene is not None:
+        im = ax.imshow(
+            scene.height,
+            origin="lower",
+            extent=scene.extent,
+            cmap="Greys",
+            interpolation="nearest",
+            alpha=0.8,
+        )
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="obstacle height (m)")
+    pts_all = []
+    if reference is not None and len(reference):
+        ax.plot(reference[:, 0], reference[:, 1], "k--", lw=1.4, label="reference")
+        ax.plot(reference[-1, 0], reference[-1, 1], "k*", ms=10)
+        rows += [["reference", i, *map(float, p)] for i, p in enumerate(reference)]
+        pts_all.append(reference)
+    for e in entries:
+        p = executed_path(e, episode_index)
+        if not len(p):
+            continue
+        ax.plot(p[:, 0], p[:, 1], lw=1.3, label=e.method)
+        rows += [[e.method, i, *map(float, q)] for i, q in enumerate(p)]
+        pts_all.append(p)
+    if pts_all:
+        allp = np.vstack(pts_all)
+        lo, hi = allp[:, :2].min(0), allp[:, :2].max(0)
+        pad = max(20.0, 0.1 * float((hi - lo).max()))
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    _save(fig, png)
+    plt.close(fig)
+    _write_csv(csv_path, ["series", "index", "x", "y", "z"], rows)
+
+
+def pick_episodes(entries: list[Entry]) -> list[int]:
+    """Up to one easy and one hard episode flown by every entry: the one whose NE varies
+    most across methods (ties: lowest index)."""
+    common = None
+    for e in entries:
+        idx = set(int(i) for i in e.episodes["episode_index"])
+        common = idx if common is None else common & idx
+    if not common:
+        return []
+    out = []
+    base = entries[0].episodes.set_index("episode_index")
+    for diff in ("easy", "hard"):
+        cand = sorted(i for i in common if base.at[i, "difficulty"] == diff)
+        if not cand:
+            continue
+        ne = np.array(
+            [
+                [
+                    float(e.episodes.set_index("episode_index").at[i, "ne"])
+                    if pd.notna(e.episodes.set_index("episode_index").at[i, "ne"])
+                    else 0.0
+                    for e in entries
+                ]
+                for i in cand
+            ]
+        )
+        spread = ne.max(1) - ne.min(1)
+        out.append(cand[int(np.argmax(spread))])
+    return out
+
+
+def _dataset_for(entry: Entry) -> Any:
+    """The run's dataset when its path resolves and the fingerprint matches, else None."""
+    return resolve_dataset(entry.first)
+
+
+def make_figures(tables: list[Table], out: Path, warnings: list[str]) -> list[Path]:
+    """Drift and trajectory figures (+ CSVs) for the main and unseen tables' groups."""
+    fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    datasets: dict[str, Any] = {}
+    for t in tables:
+        if not (t.id.startswith("main_") or t.id.startswith("unseen")):
+            continue
+        suffix = t.id[t.id.index("[") :] if "[" in t.id else ""
+        by_group: dict[tuple[str, str], list[Entry]] = {}
+        for r in t.rows:
+            if r.paper:
+                continue
+            for e in r.entries:
+                if all(run.has_steps() for run in e.runs):
+                    by_group.setdefault((e.split, e.level), []).append(e)
+                else:
+                    warnings.append(f"{e.first.path}: no steps.parquet; left out of the figures")
+        for (split, level), ents in by_group.items():
+            stem = _slug(f"{split}_{level}{suffix}")
+            name = SPLIT_NAMES.get(split, split)
+            png, csv_path = fig_dir / f"drift_{stem}.png", fig_dir / f"drift_{stem}.csv"
+            drift_figure(ents, f"Drift: {name}, {level}", png, csv_path)
+            written += [png, csv_path]
+            key = ents[0].first.fingerprint
+            if key not in datasets:
+                datasets[key] = _dataset_for(ents[0])
+                if datasets[key] is None:
+                    warnings.append(
+                        f"dataset {ents[0].first.meta['dataset'].get('path')!r} not found (or its "
+                        "fingerprint differs): trajectory plots show no reference or obstacles"
+                    )
+            ds = datasets[key]
+            for i in pick_episodes(ents):
+                ref, scene = None, None
+                row = ents[0].episodes.set_index("episode_index").loc[i]
+                if ds is not None:
+                    ref = ds.reference_path(i)
+                    meta = ds.episodes().set_index("episode_index")
+                    sid = meta.at[i, "scene_id"] if "scene_id" in meta.columns else None
+                    if sid and ds.has_scenes:
+                        scene = load_scene_grid(ds.root, str(sid))
+                ep_id = str(row["episode_id"])
+                title = (
+                    f"{name} {level}: {ep_id} ({row['difficulty']}, {row['ref_path_length']:.0f} m)"
+                )
+                tstem = _slug(f"traj_{split}_{level}{suffix}_{ep_id}")
+                png, csv_path = fig_dir / f"{tstem}.png", fig_dir / f"{tstem}.csv"
+                trajectory_figure(ents, i, ref, scene, title, png, csv_path)
+                written += [png, csv_path]
+    return written

@@ -1,0 +1,333 @@
+"""Load eval runs and check them against the results spec (``data_specs/run*.json``).
+
+A run directory holds ``run.json``, ``episodes.parquet`` and ``steps.parquet``. The report
+reads the per-episode metrics as the eval engine wrote them and never recomputes them; traces
+(``steps.parquet``) are read lazily, only for figures and exports.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from nkbench.errors import ReportError, SpecError
+from nkbench.spec import RESULTS_SPEC_VERSION, load_table_spec
+
+# Ablation settings the report reads from run.json ``settings`` (then ``model.config``), with
+# the defaults of the paper's NeuroKalman; a run whose values all equal these is a main-table run.
+ABLATION_DEFAULTS: dict[str, Any] = {"gain": "learnable", "memory": 10, "threshold": 0.5}
+_ALIASES: dict[str, tuple[str, ...]] = {
+    "gain": ("gain", "fixed_gain"),
+    "memory": ("memory", "memory_size", "memory_length", "M"),
+    "threshold": ("threshold", "insert_threshold", "memory_threshold"),
+    "fraction": ("fraction", "data_fraction"),
+    "subset_seed": ("subset_seed",),
+    "init": ("init", "init_checkpoint", "pretrained_from"),
+}
+
+
+def _is_int_type(t: pa.DataType) -> bool:
+    return pa.types.is_integer(t)
+
+
+def _type_ok(spec_type: str, actual: pa.DataType) -> bool:
+    """Lenient type check: numeric families match, strings match strings, lists match lists."""
+    if spec_type.startswith("float"):
+        return (
+            pa.types.is_floating(actual) or pa.types.is_integer(actual) or pa.types.is_null(actual)
+        )
+    if spec_type.startswith("int"):
+        return _is_int_type(actual)
+    if spec_type == "bool":
+        return pa.types.is_boolean(actual) or pa.types.is_null(actual)
+    if spec_type == "string":
+        return (
+            pa.types.is_string(actual)
+            or pa.types.is_large_string(actual)
+            or pa.types.is_null(actual)
+        )
+    if spec_type.startswith(("fixed_size_list", "list")):
+        return (
+            pa.types.is_list(actual)
+            or pa.types.is_fixed_size_list(actual)
+            or pa.types.is_large_list(actual)
+        )
+    return True
+
+
+def _check_spec_version(version: Any, where: str) -> None:
+    if not isinstance(version, str) or not re.fullmatch(r"\d+\.\d+", version):
+        raise SpecError(f"{where}: invalid results_spec_version {version!r}")
+    if version.split(".")[0] != RESULTS_SPEC_VERSION.split(".")[0]:
+        raise SpecError(
+            f"{where}: results spec version {version} cannot be read by this nkbench "
+            f"(reads {RESULTS_SPEC_VERSION})"
+        )
+
+
+def validate_run_json(meta: Any, where: str) -> None:
+    """Raise SpecError unless ``meta`` follows ``data_specs/run.json``."""
+    if not isinstance(meta, dict):
+        raise SpecError(f"{where}: not a JSON object")
+    raw = _run_spec()
+    missing = [f["name"] for f in raw["fields"] if f.get("required") and f["name"] not in meta]
+    if missing:
+        raise SpecError(f"{where}: missing required fields {missing}")
+    _check_spec_version(meta["results_spec_version"], where)
+    for f in raw["fields"]:
+        allowed = f.get("allowed")
+        if allowed and meta.get(f["name"]) not in allowed:
+            raise SpecError(
+                f"{where}: {f['name']} = {meta.get(f['name'])!r}, expected one of {allowed}"
+            )
+    for obj, keys in (("model", ("name",)), ("dataset", ("fingerprint",)), ("sim", ("name",))):
+        if not isinstance(meta[obj], dict) or any(k not in meta[obj] for k in keys):
+            raise SpecError(f"{where}: {obj} must be an object with {list(keys)}")
+    if not isinstance(meta["settings"], dict):
+        raise SpecError(f"{where}: settings must be an object")
+
+
+def _run_spec() -> dict[str, Any]:
+    from nkbench.spec.schema import spec_dir
+
+    return json.loads((spec_dir() / "run.json").read_text())
+
+
+def validate_episodes_table(table: pa.Table, where: str) -> None:
+    """Raise SpecError unless an episodes.parquet table follows ``run_episodes``."""
+    spec = load_table_spec("run_episodes")
+    names = set(table.column_names)
+    missing = [c.name for c in spec.columns if c.required and c.name not in names]
+    if missing:
+        raise SpecError(f"{where}: missing required columns {missing}")
+    for c in spec.columns:
+        if c.name not in names:
+            continue
+        col = table.column(c.name)
+        if not _type_ok(c.type, col.type):
+            raise SpecError(f"{where}: column {c.name} has type {col.type}, spec says {c.type}")
+        if not c.nullable and col.null_count:
+            raise SpecError(f"{where}: column {c.name} has {col.null_count} nulls (not nullable)")
+        if c.allowed:
+            bad = set(v for v in col.to_pylist() if v is not None) - set(c.allowed)
+            if bad:
+                raise SpecError(
+                    f"{where}: column {c.name} has values {sorted(bad)} not in {list(c.allowed)}"
+                )
+
+
+@dataclass
+class Run:
+    """One run directory: its run.json and its episodes table (pandas)."""
+
+    path: Path
+    meta: dict[str, Any]
+    episodes: pd.DataFrame
+    _steps: pd.DataFrame | None = field(default=None, repr=False)
+
+    # -- identity
+    @property
+    def model_name(self) -> str:
+        return str(self.meta["model"]["name"])
+
+    @property
+    def method(self) -> str:
+        """Row label: the model's label, else its registry name."""
+        return str(self.meta["model"].get("label") or self.meta["model"]["name"])
+
+    @property
+    def split(self) -> str:
+        return str(self.meta["split"])
+
+    @property
+    def level(self) -> str:
+        return str(self.meta["level"])
+
+    @property
+    def mode(self) -> str:
+        return str(self.meta["mode"])
+
+    @property
+    def protocol(self) -> str:
+        """mode/localization/stop policy: runs of different protocols never share a table."""
+        m = self.meta
+        return f"{m['mode']}, {m['localization']}, stop={m['stop_policy']}"
+
+    @property
+    def fingerprint(self) -> str:
+        return str(self.meta["dataset"]["fingerprint"])
+
+    @property
+    def sim_version(self) -> str:
+        return str(self.meta["sim"]["name"])
+
+    @property
+    def metrics_version(self) -> str:
+        return str(self.meta["metrics_version"])
+
+    def setting(self, key: str) -> Any:
+        """An ablation setting from ``settings`` (then ``model.config``); None when absent."""
+        for src in (self.meta.get("settings") or {}, self.meta["model"].get("config") or {}):
+            for alias in _ALIASES.get(key, (key,)):
+                if alias in src and src[alias] is not None:
+                    return src[alias]
+        return None
+
+    def identity(self) -> str:
+        """Everything that makes two runs the same experiment (shard and episode limit aside)."""
+        m = self.meta
+        settings = {
+            k: v for k, v in (m.get("settings") or {}).items() if k not in ("shard", "episodes")
+        }
+        key = {
+            "model": {k: m["model"].get(k) for k in ("name", "label", "config", "checkpoint_hash")},
+            "dataset": m["dataset"]["fingerprint"],
+            "split": m["split"],
+            "level": m["level"],
+            "mode": m["mode"],
+            "localization": m["localization"],
+            "stop_policy": m["stop_policy"],
+            "seed": m["seed"],
+            "sim": m["sim"].get("name"),
+            "metrics": m["metrics_version"],
+            "settings": settings,
+        }
+        return json.dumps(key, sort_keys=True, default=str)
+
+    # -- traces
+    def steps(self) -> pd.DataFrame:
+        """steps.parquet as pandas (read once, on first use)."""
+        if self._steps is None:
+            p = self.path / "steps.parquet"
+            if not p.is_file():
+                raise ReportError(f"{self.path}: steps.parquet is missing")
+            try:
+                t = pq.read_table(p)
+            except (OSError, pa.ArrowInvalid) as e:
+                raise ReportError(f"{p}: unreadable ({e})") from None
+            spec = load_table_spec("run_steps")
+            missing = [c.name for c in spec.columns if c.required and c.name not in t.column_names]
+            if missing:
+                raise SpecError(f"{p}: missing required columns {missing}")
+            self._steps = t.to_pandas()
+        return self._steps
+
+    def has_steps(self) -> bool:
+        return (self.path / "steps.parquet").is_file()
+
+
+def load_run(path: str | Path) -> Run:
+    """Load and validate one run directory.
+
+    Raises:
+        ReportError: the directory is missing, not a run, or the run is incomplete.
+        SpecError: run.json or episodes.parquet does not follow the results spec.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        raise ReportError(f"{root}: no such run directory")
+    meta_path = root / "run.json"
+    if not meta_path.is_file():
+        raise ReportError(
+            f"{root}: not a run directory (run.json is missing; is the run still going?)"
+        )
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise SpecError(f"{meta_path}: unreadable JSON ({e})") from None
+    validate_run_json(meta, str(meta_path))
+    if not meta["complete"]:
+        raise ReportError(
+            f"{root}: incomplete run (complete=false in run.json); finish it with "
+            "`nkbench eval ... --resume` before reporting"
+        )
+    ep_path = root / "episodes.parquet"
+    if not ep_path.is_file():
+        raise ReportError(f"{root}: episodes.parquet is missing")
+    try:
+        table = pq.read_table(ep_path)
+    except (OSError, pa.ArrowInvalid) as e:
+        raise ReportError(f"{ep_path}: unreadable ({e})") from None
+    validate_episodes_table(table, str(ep_path))
+    if table.num_rows != int(meta["episodes"]):
+        raise ReportError(
+            f"{root}: incomplete run: episodes.parquet has {table.num_rows} rows, "
+            f"run.json says {meta['episodes']}"
+        )
+    df = table.to_pandas()
+    for col in ("split", "level", "mode"):
+        vals = set(df[col].unique())
+        if vals and vals != {meta[col]}:
+            raise SpecError(
+                f"{ep_path}: column {col} holds {sorted(vals)}, run.json says {meta[col]!r}"
+            )
+    if df["episode_index"].duplicated().any():
+        raise SpecError(f"{ep_path}: episode_index is not unique")
+    return Run(
+        path=root, meta=meta, episodes=df.sort_values("episode_index").reset_index(drop=True)
+    )
+
+
+def episode_counts(df: pd.DataFrame) -> dict[str, int]:
+    """Episodes per subset (Full, Easy, Hard)."""
+    return {
+        "Full": int(len(df)),
+        "Easy": int((df["difficulty"] == "easy").sum()),
+        "Hard": int((df["difficulty"] == "hard").sum()),
+    }
+
+
+def subset_frame(df: pd.DataFrame, subset: str) -> pd.DataFrame:
+    """Rows of one subset: Full = all, Easy / Hard by the dataset's difficulty."""
+    if subset == "Full":
+        return df
+    return df[df["difficulty"] == subset.lower()]
+
+
+def as_float_array(series: pd.Series) -> np.ndarray:
+    """Float numpy array (None -> NaN)."""
+    return pd.to_numeric(series, errors="coerce").to_numpy(dtype=np.float64)
+
+
+def resolve_dataset(run: Run, override: str | Path | None = None, strict: bool = False) -> Any:
+    """The run's dataset (``override`` or run.json's dataset.path, as given or relative to
+    the run directory) when it exists and its fingerprint matches the run's.
+
+    Returns None when it cannot be found (or raises ReportError when ``strict``).
+    """
+    from nkbench.dataset import Dataset
+    from nkbench.errors import NkbenchError
+
+    raw = override if override is not None else run.meta["dataset"].get("path")
+    cands = (
+        [] if not raw else [Path(raw)] + ([run.path / raw] if not Path(raw).is_absolute() else [])
+    )
+    for cand in cands:
+        if (cand / "meta" / "info.json").is_file():
+            try:
+                ds = Dataset(cand)
+            except NkbenchError as e:
+                if strict:
+                    raise ReportError(f"{cand}: dataset unreadable ({e})") from None
+                return None
+            if ds.fingerprint != run.fingerprint:
+                if strict:
+                    raise ReportError(
+                        f"{cand}: dataset fingerprint {ds.fingerprint[:19]} differs from the "
+                        f"run's {run.fingerprint[:19]} ({run.path})"
+                    )
+                return None
+            return ds
+    if strict:
+        raise ReportError(
+            f"{run.path}: dataset {str(raw)!r} not found; pass the dataset path explicitly"
+        )
+    return None

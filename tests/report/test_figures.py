@@ -1,0 +1,37 @@
+"""Figures: PNG files that decode and are not blank, with their CSVs."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+from matplotlib import image
+
+
+def test_pngs_decode_and_are_not_blank(golden_report):
+    pngs = [p for p in golden_report.figures if p.suffix == ".png"]
+    assert any(p.name.startswith("drift_") for p in pngs)
+    assert any(p.name.startswith("traj_") for p in pngs)
+    for p in pngs:
+        img = image.imread(p)
+        assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+        assert float(np.ptp(img[..., :3])) > 0.2, f"{p.name} looks blank"
+        assert p.with_suffix(".csv").is_file()
+
+
+def test_drift_csv_is_the_mean_ref_error_per_step(golden_report):
+    main = golden_report.tables[0]
+    row = next(r for r in main.rows if r.group == "L1" and r.method == "TravelUAV" and not r.paper)
+    st = row.entries[0].first.steps()
+    want = st[st["step"] == 3]["ref_error"].mean()
+    path = golden_report.out / "figures" / "drift_test_seen_L1.csv"
+    rows = [r for r in csv.DictReader(path.read_text().splitlines()) if r["method"] == "TravelUAV"]
+    got = next(r for r in rows if r["step"] == "3")
+    assert float(got["mean"]) == np.float64(want).round(4) or abs(float(got["mean"]) - want) < 1e-3
+    assert float(got["ci_low"]) <= float(got["mean"]) <= float(got["ci_high"])
+
+
+def test_trajectory_csv_has_reference_and_methods(golden_report):
+    trajs = [p for p in golden_report.figures if p.name.startswith("traj_") and p.suffix == ".csv"]
+    series = {r["series"] for r in csv.DictReader(trajs[0].read_text().splitlines())}
+    assert "reference" in series and len(series) >= 3
