@@ -1,0 +1,441 @@
+"""``convert_logs``: many flight logs in, one episode dataset out.
+
+Each source file (or TravelUAV folder) is detected, read into a pose track, cleaned, split
+into episodes and resampled. All episodes are collected before writing because the
+lookahead spacing is one value for the whole dataset (``distance:M`` gives M / fly, other
+rules the median step distance / fly). Writing goes through :class:`DatasetWriter`, which is
+atomic: an error leaves no partial dataset behind.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nkbench.convert.episodes import (
+    build_episodes,
+    clean_track,
+    median_step_m,
+    parse_resample,
+)
+from nkbench.convert.sources import SOURCES, load_all
+from nkbench.convert.sources.traveluav import is_episode_dir
+from nkbench.convert.track import LogTrack, SourceOptions
+from nkbench.dataset import DatasetWriter, file_sha256
+from nkbench.errors import ConvertError, NkbenchError
+
+FORMATS = ("mcap", "ulog", "tum", "euroc", "kitti", "traveluav")
+DETECT_ORDER = ("mcap", "ulog", "traveluav", "euroc", "tum", "kitti")
+LOOKAHEAD_K = 7
+FLY = 5
+TOPIC_MAP_KEYS = {
+    "pose",
+    "child_frame",
+    "frame",
+    "features",
+    "instruction",
+    "images",
+    "marker",
+    "split_gap_s",
+}
+_HEAD = 4096
+
+ProgressFn = Callable[[int, int, str], None]
+
+
+@dataclass
+class FileOutcome:
+    """What happened to one source."""
+
+    source: str
+    format: str = ""
+    status: str = "ok"  # ok | failed | skipped
+    episodes: int = 0
+    poses: int = 0
+    steps: int = 0
+    warnings: list[str] = field(default_factory=list)
+    error: str = ""
+    details: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class ConvertResult:
+    """Summary of a conversion run (the CLI renders it as a table)."""
+
+    out: Path | None
+    files: list[FileOutcome]
+    episodes: int = 0
+    steps: int = 0
+    spacing_m: float = 0.0
+    step_rule: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def failed(self) -> list[FileOutcome]:
+        return [f for f in self.files if f.status == "failed"]
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and self.episodes > 0
+
+
+@dataclass
+class _Unit:
+    path: Path
+    name: str
+    from_folder: bool
+
+
+def detect_format(path: Path) -> str | None:
+    """The source format of a file or folder from its content (None when unknown)."""
+    load_all()
+    head = b""
+    if path.is_file():
+        with open(path, "rb") as f:
+            head = f.read(_HEAD)
+    for name in DETECT_ORDER:
+        if SOURCES.get(name).detect(path, head):
+            return name
+    return None
+
+
+def expand_sources(sources: Sequence[str | Path]) -> tuple[list[_Unit], list[FileOutcome]]:
+    """Files and TravelUAV folders named by SRC arguments (files, folders or globs)."""
+    units: list[_Unit] = []
+    missing: list[FileOutcome] = []
+    seen: set[Path] = set()
+
+    def add(p: Path, name: str, from_folder: bool) -> None:
+        key = p.resolve()
+        if key not in seen:
+            seen.add(key)
+            units.append(_Unit(p, name, from_folder))
+
+    for src in sources:
+        s = str(src)
+        if any(c in s for c in "*?["):
+            hits = sorted(glob.glob(s, recursive=True))
+            if not hits:
+                missing.append(FileOutcome(s, status="failed", error=f"{s}: no match"))
+            for h in hits:
+                p = Path(h)
+                if p.is_dir():
+                    _walk(p, p.name, add)
+                else:
+                    add(p, p.name, False)
+            continue
+        p = Path(s)
+        if not p.exists():
+            missing.append(FileOutcome(s, status="failed", error=f"{s}: no such file or folder"))
+        elif p.is_dir():
+            _walk(p, p.resolve().name, add)
+        else:
+            add(p, p.name, False)
+    return units, missing
+
+
+def _walk(root: Path, label: str, add) -> None:
+    if is_episode_dir(root):
+        add(root, label, False)
+        return
+    for child in sorted(root.iterdir()):
+        if child.name.startswith("."):
+            continue
+        name = f"{label}/{child.name}"
+        if child.is_dir():
+            if is_episode_dir(child):
+                add(child, name, True)
+            else:
+                _walk(child, name, add)
+        elif child.is_file():
+            add(child, name, True)
+
+
+def content_hash(path: Path) -> str:
+    """'sha256:<hex>' of a file, or of a folder's files (relative path, then bytes)."""
+    if path.is_file():
+        return file_sha256(path)
+    h = hashlib.sha256()
+    for p in sorted(x for x in path.rglob("*") if x.is_file()):
+        h.update(p.relative_to(path).as_posix().encode() + b"\0")
+        h.update(p.read_bytes())
+    return "sha256:" + h.hexdigest()
+
+
+def load_topic_map(path: str | Path | dict | None) -> dict[str, Any]:
+    """Read a topic-map JSON file (see examples/topic_map.json); unknown keys are errors."""
+    if path is None:
+        return {}
+    if isinstance(path, dict):
+        data = path
+        where = "topic map"
+    else:
+        where = str(path)
+        try:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConvertError(f"{where}: topic map not found") from None
+        except (OSError, json.JSONDecodeError) as e:
+            raise ConvertError(f"{where}: unreadable topic map ({e})") from None
+    if not isinstance(data, dict):
+        raise ConvertError(f"{where}: a topic map is a JSON object")
+    bad = sorted(set(data) - TOPIC_MAP_KEYS)
+    if bad:
+        raise ConvertError(
+            f"{where}: unknown topic-map keys {bad}; known: {sorted(TOPIC_MAP_KEYS)}"
+        )
+    if "frame" in data and data["frame"] not in ("enu", "ned"):
+        raise ConvertError(f"{where}: frame must be 'enu' or 'ned'")
+    if "images" in data and not isinstance(data["images"], dict):
+        raise ConvertError(f"{where}: images maps view names to topics")
+    return data
+
+
+def _options(topic, tmap: dict[str, Any], salvage: bool, marker_topic, times_file, fast):
+    return SourceOptions(
+        topic=topic or tmap.get("pose"),
+        child_frame=tmap.get("child_frame"),
+        frame=tmap.get("frame"),
+        features_topic=tmap.get("features"),
+        instruction_topic=tmap.get("instruction"),
+        image_topics=dict(tmap.get("images") or {}),
+        marker_topic=marker_topic or tmap.get("marker"),
+        times_file=times_file,
+        salvage=salvage,
+        fast=fast,
+    )
+
+
+def read_track(path: Path, fmt: str, opts: SourceOptions) -> tuple[str, LogTrack]:
+    """Detect (if ``fmt`` is auto) and read one source into a raw pose track."""
+    load_all()
+    if fmt == "auto":
+        found = detect_format(path)
+        if found is None:
+            raise ConvertError(
+                f"{path}: unrecognised log format (not MCAP, ULog, TravelUAV, EuRoC, TUM or "
+                "KITTI); pass --format"
+            )
+        fmt = found
+    elif fmt not in FORMATS:
+        raise ConvertError(f"unknown --format {fmt!r}; choose auto or one of {', '.join(FORMATS)}")
+    source = SOURCES.get(fmt)
+    if fmt == "traveluav" and not path.is_dir():
+        raise ConvertError(f"{path}: a TravelUAV episode is a folder")
+    if fmt != "traveluav" and path.is_dir():
+        raise ConvertError(f"{path}: is a folder, not a {fmt} file")
+    try:
+        track = source.read(path, opts)
+    except NkbenchError:
+        raise
+    except Exception as e:  # malformed input surfacing from a third-party parser
+        raise ConvertError(f"{path}: cannot read as {fmt} ({type(e).__name__}: {e})") from e
+    return fmt, track
+
+
+def convert_logs(
+    sources: Sequence[str | Path],
+    out: str | Path,
+    *,
+    format: str = "auto",
+    topic: str | None = None,
+    topic_map: str | Path | dict | None = None,
+    split: str = "train",
+    resample: str = "none",
+    keep_going: bool = False,
+    salvage: bool = False,
+    overwrite: bool = False,
+    progress: ProgressFn | None = None,
+    split_gap_s: float | None = None,
+    marker_topic: str | None = None,
+    times_file: str | None = None,
+    fast: bool = True,
+) -> ConvertResult:
+    """Convert flight logs into one nkbench dataset at ``out``.
+
+    Args:
+        sources: Files, folders or glob patterns.
+        out: Dataset directory to create.
+        format: ``auto`` (detect from content) or a source name.
+        topic: Pose topic (MCAP); ``/tf:CHILD`` for a TFMessage child frame.
+        topic_map: JSON file (or dict) naming pose/feature/instruction/image/marker topics.
+        split: Split name for every episode.
+        resample: ``none``, ``time:SECONDS`` or ``distance:METRES``.
+        keep_going: Convert the good files when some fail (failures are listed).
+        salvage: Recover readable prefixes of damaged MCAPs and drop non-finite poses.
+        overwrite: Replace an existing dataset at ``out``.
+        progress: ``progress(done, total, label)`` called per source.
+        split_gap_s: Start a new episode after a time gap longer than this.
+        marker_topic: Start a new episode at each message of this topic.
+        times_file: KITTI times file.
+        fast: Use the vectorised CDR fast path (off: generic decoder only).
+
+    Returns:
+        A :class:`ConvertResult` with per-file outcomes.
+
+    Raises:
+        ConvertError: on the first bad file (without ``keep_going``) or when nothing converts.
+    """
+    out = Path(out)
+    rule = parse_resample(resample)
+    if not split or not all(c.islower() or c.isdigit() or c == "_" for c in split):
+        raise ConvertError(f"bad --split {split!r}: use lowercase letters, digits and _")
+    if out.exists() and not overwrite:
+        raise ConvertError(f"{out}: already exists (pass --overwrite to replace it)")
+    tmap = load_topic_map(topic_map)
+    gap = split_gap_s if split_gap_s is not None else tmap.get("split_gap_s")
+    opts = _options(topic, tmap, salvage, marker_topic, times_file, fast)
+    units, outcomes = expand_sources(sources)
+    if outcomes and not keep_going:
+        raise ConvertError(outcomes[0].error)
+    if not units and not outcomes:
+        raise ConvertError("no sources given")
+    records = []
+    ids: set[str] = set()
+    tracks_views: dict[str, Any] | None = None
+    image_views: list[str] = []
+    formats: set[str] = set()
+    pending = []
+    total = len(units)
+    for i, unit in enumerate(units):
+        if progress:
+            progress(i, total, unit.name)
+        fo = FileOutcome(unit.name)
+        try:
+            if format == "auto" and unit.from_folder and detect_format(unit.path) is None:
+                fo.status = "skipped"
+                fo.error = "not a recognised log format"
+                outcomes.append(fo)
+                continue
+            fmt, track = read_track(unit.path, format, opts)
+            fo.format = fmt
+            fo.poses = track.n
+            track = clean_track(track, salvage)
+            if track.views is not None:
+                if tracks_views is None:
+                    tracks_views = track.views
+                elif _layout(track.views) != _layout(tracks_views):
+                    raise ConvertError(
+                        f"{unit.path}: view feature layout {_layout(track.views)} differs from "
+                        f"the first file's {_layout(tracks_views)}"
+                    )
+            pending.append((unit, fo, track))
+            fo.details = dict(track.meta)
+            formats.add(fmt)
+            for v in track.images:
+                if v not in image_views:
+                    image_views.append(v)
+        except ConvertError as e:
+            if not keep_going:
+                raise
+            fo.status = "failed"
+            fo.error = str(e)
+        outcomes.append(fo)
+    if progress:
+        progress(total, total, "writing")
+    for unit, fo, track in pending:
+        try:
+            recs = build_episodes(
+                track,
+                split=split,
+                rule=rule,
+                gap_s=gap,
+                source=unit.name,
+                source_hash=content_hash(unit.path),
+                view_names=image_views,
+            )
+        except ConvertError as e:
+            if not keep_going:
+                raise
+            fo.status, fo.error = "failed", str(e)
+            continue
+        kept = []
+        for r in recs:
+            if r.episode_id in ids:
+                track.warnings.append(f"episode {r.episode_id} duplicates an earlier one; skipped")
+                continue
+            ids.add(r.episode_id)
+            kept.append(r)
+        fo.episodes = len(kept)
+        fo.steps = sum(r.n_steps for r in kept)
+        fo.warnings = list(track.warnings)
+        records.extend(kept)
+    result = ConvertResult(out=None, files=outcomes)
+    if not records:
+        errs = [f.error for f in outcomes if f.status == "failed"]
+        detail = f": {errs[0]}" if errs else ""
+        raise ConvertError(f"no episodes converted from {len(units)} source(s){detail}")
+    if rule.kind == "distance":
+        spacing = rule.value / FLY
+        basis = f"distance {rule.value:g} m / fly {FLY}"
+    else:
+        med = median_step_m(records)
+        spacing = med / FLY if med > 0 else 1.0 / FLY
+        basis = f"median step distance {med:.6g} m / fly {FLY}"
+    step_rule = {
+        "kind": rule.kind,
+        "value": rule.value,
+        "description": f"{rule.describe()}; lookahead spacing_m = {basis}",
+    }
+    step_columns = []
+    if any(r.velocities is not None for r in records):
+        step_columns.append("velocity")
+    if image_views:
+        step_columns.append("image_refs")
+    source_info = {
+        "kind": "convert",
+        "description": f"converted from {len(pending)} log(s)",
+        "formats": sorted(formats),
+        "files": len(pending),
+        "resample": resample,
+    }
+    views = None
+    if tracks_views is not None:
+        views = dict(tracks_views)
+    if image_views:
+        source_info["image_views"] = image_views
+    with DatasetWriter(
+        out,
+        lookahead_k=LOOKAHEAD_K,
+        fly=FLY,
+        spacing_m=spacing,
+        step_rule=step_rule,
+        views=views,
+        source=source_info,
+        step_columns=tuple(step_columns),
+        overwrite=overwrite,
+    ) as w:
+        for r in records:
+            w.add_episode(r)
+    result.out = out
+    result.episodes = len(records)
+    result.steps = int(sum(r.n_steps for r in records))
+    result.spacing_m = spacing
+    result.step_rule = step_rule
+    return result
+
+
+def _layout(views: dict[str, Any]) -> tuple[int, int]:
+    return (len(views["names"]), int(views["feature_dim"]))
+
+
+def track_summary(track: LogTrack) -> dict[str, Any]:
+    """Counts and time range of a raw track (for inspect on non-MCAP sources)."""
+    t = track.t_ns
+    return {
+        "poses": track.n,
+        "start_ns": int(t.min()) if len(t) else None,
+        "end_ns": int(t.max()) if len(t) else None,
+        "duration_s": float((t.max() - t.min()) / 1e9) if len(t) else 0.0,
+        "has_orientation": track.orientations is not None,
+        "has_velocity": track.velocities is not None,
+        "finite": bool(np.all(np.isfinite(track.positions))),
+        "warnings": track.warnings,
+        **{k: v for k, v in track.meta.items()},
+    }

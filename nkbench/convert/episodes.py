@@ -1,0 +1,238 @@
+"""From a pose track to episodes: clean, split, resample, label.
+
+- Clean: non-finite poses are an error (with salvage: dropped, counted); timestamps are
+  sorted and exact duplicates dropped, each with a warning and a count.
+- Split: one log is one episode, unless a time gap (``split_gap_s``) or a marker topic cuts it.
+- Resample: ``none`` keeps every pose; ``time:S`` interpolates poses every S seconds;
+  ``distance:M`` every M metres of arc length. The full-rate poses always feed the
+  reference path (so ``ref_path_length_m`` is over them).
+- Ids: ``<stem>-<12 hex>`` from the source content hash and the episode's time range.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from nkbench.convert.frames import slerp_many, yaw_from_motion
+from nkbench.convert.track import LogTrack
+from nkbench.dataset import EpisodeRecord
+from nkbench.errors import ConvertError
+from nkbench.geometry import cumulative_arclength, interpolate_along
+
+MIN_POSES = 2
+
+
+@dataclass(frozen=True)
+class ResampleRule:
+    """How steps are sampled from full-rate poses."""
+
+    kind: str  # none | time | distance
+    value: float | None = None
+
+    def describe(self) -> str:
+        if self.kind == "none":
+            return "every logged pose"
+        if self.kind == "time":
+            return f"poses interpolated every {self.value:g} s"
+        return f"poses interpolated every {self.value:g} m of arc length"
+
+
+def parse_resample(text: str) -> ResampleRule:
+    """Parse ``none``, ``time:SECONDS`` or ``distance:METRES``."""
+    s = (text or "none").strip().lower()
+    if s == "none":
+        return ResampleRule("none")
+    m = re.fullmatch(r"(time|distance):([0-9]*\.?[0-9]+(?:e[-+]?\d+)?)", s)
+    if not m or float(m.group(2)) <= 0:
+        raise ConvertError(
+            f"bad --resample {text!r}: use none, time:SECONDS or distance:METRES (positive)"
+        )
+    return ResampleRule(m.group(1), float(m.group(2)))
+
+
+def clean_track(track: LogTrack, salvage: bool) -> LogTrack:
+    """Sort by time, drop duplicate timestamps and (with salvage) non-finite poses."""
+    name = track.path
+    n = track.n
+    if n == 0:
+        raise ConvertError(f"{name}: no poses (empty episode)")
+    bad = ~np.all(np.isfinite(track.positions), axis=1)
+    if track.orientations is not None:
+        bad |= ~np.all(np.isfinite(track.orientations), axis=1)
+    if np.any(bad):
+        first = int(np.flatnonzero(bad)[0])
+        if not salvage:
+            raise ConvertError(
+                f"{name}: {int(bad.sum())} of {n} poses have NaN/inf values (first at pose "
+                f"#{first}); pass --salvage to drop them"
+            )
+        track.warnings.append(f"dropped {int(bad.sum())} poses with NaN/inf values")
+        _take(track, ~bad)
+    order = np.argsort(track.t_ns, kind="stable")
+    if np.any(np.diff(track.t_ns) < 0):
+        moved = int(np.sum(order != np.arange(len(order))))
+        track.warnings.append(f"timestamps not monotonic: sorted ({moved} poses moved)")
+        _take(track, order)
+    dup = np.zeros(track.n, dtype=bool)
+    if track.n > 1:
+        dup[1:] = track.t_ns[1:] == track.t_ns[:-1]
+    if np.any(dup):
+        track.warnings.append(f"dropped {int(dup.sum())} poses with duplicate timestamps")
+        _take(track, ~dup)
+    if track.n < MIN_POSES:
+        raise ConvertError(f"{name}: {track.n} usable pose(s); an episode needs at least 2")
+    if track.orientations is None:
+        track.orientations = yaw_from_motion(track.positions)
+        track.warnings.append("no orientation in the source: heading from the direction of travel")
+    return track
+
+
+def _take(track: LogTrack, sel: np.ndarray) -> None:
+    track.t_ns = track.t_ns[sel]
+    track.positions = track.positions[sel]
+    if track.orientations is not None:
+        track.orientations = track.orientations[sel]
+    if track.velocities is not None:
+        track.velocities = track.velocities[sel]
+
+
+def split_track(track: LogTrack, gap_s: float | None) -> list[np.ndarray]:
+    """Index arrays of the episodes in a track (one unless a gap or markers cut it)."""
+    n = track.n
+    cuts: set[int] = set()
+    if gap_s is not None and n > 1:
+        gaps = np.flatnonzero(np.diff(track.t_ns) > gap_s * 1e9) + 1
+        cuts.update(int(g) for g in gaps)
+    if track.markers_ns is not None and len(track.markers_ns):
+        at = np.searchsorted(track.t_ns, np.sort(track.markers_ns), side="left")
+        cuts.update(int(a) for a in at if 0 < a < n)
+    bounds = [0, *sorted(cuts), n]
+    return [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+
+
+def resample_segment(
+    t: np.ndarray, pos: np.ndarray, quat: np.ndarray, rule: ResampleRule
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """Step times (s), positions, orientations, and source indices (none rule only)."""
+    if rule.kind == "none":
+        return t, pos, quat, np.arange(len(t))
+    if rule.kind == "time":
+        ts = np.arange(t[0], t[-1], rule.value)
+        if len(ts) == 0 or t[-1] - ts[-1] > 1e-9:
+            ts = np.append(ts, t[-1])
+        p = np.stack([np.interp(ts, t, pos[:, i]) for i in range(3)], axis=1)
+        return ts, p, slerp_many(t, quat, ts), None
+    s_all = cumulative_arclength(pos)
+    total = s_all[-1]
+    s = np.arange(0.0, total, rule.value)
+    if len(s) == 0 or total - s[-1] > 1e-9:
+        s = np.append(s, total)
+    # Stationary stretches share an arc length; interpolate time over the strictly rising part.
+    rising = np.concatenate([[True], np.diff(s_all) > 0])
+    ts = np.interp(s, s_all[rising], t[rising])
+    p = interpolate_along(pos, s, s_all)
+    return ts, p, slerp_many(t, quat, ts), None
+
+
+def _nearest(src_t: np.ndarray, dst_t: np.ndarray) -> np.ndarray:
+    i = np.clip(np.searchsorted(src_t, dst_t), 1, max(len(src_t) - 1, 1))
+    if len(src_t) == 1:
+        return np.zeros(len(dst_t), dtype=np.int64)
+    left = src_t[i - 1]
+    right = src_t[i]
+    return np.where(np.abs(dst_t - left) <= np.abs(right - dst_t), i - 1, i)
+
+
+def episode_id(stem: str, source_hash: str, t0_ns: int, t1_ns: int) -> str:
+    """Stable id from content: the source hash and the episode's time range."""
+    h = hashlib.sha256(f"{source_hash}|{t0_ns}|{t1_ns}".encode()).hexdigest()[:12]
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", stem)[:40] or "log"
+    return f"{safe}-{h}"
+
+
+def build_episodes(
+    track: LogTrack,
+    *,
+    split: str,
+    rule: ResampleRule,
+    gap_s: float | None,
+    source: str,
+    source_hash: str,
+    view_names: list[str] | None,
+) -> list[EpisodeRecord]:
+    """Episode records (not yet finalized) for one cleaned track."""
+    out = []
+    segments = split_track(track, gap_s)
+    dropped = 0
+    for seg in segments:
+        if len(seg) < MIN_POSES:
+            dropped += 1
+            continue
+        t_ns = track.t_ns[seg]
+        t = t_ns.astype(np.float64) / 1e9
+        pos = track.positions[seg]
+        quat = track.orientations[seg]
+        ts, p, q, idx = resample_segment(t, pos, quat, rule)
+        if len(ts) < 1:
+            dropped += 1
+            continue
+        rec = EpisodeRecord(
+            split=split,
+            episode_id=episode_id(
+                track.path.stem or track.path.name, source_hash, int(t_ns[0]), int(t_ns[-1])
+            ),
+            timestamps=ts,
+            positions=p,
+            orientations=q,
+            instruction=track.instruction,
+            scene_id=track.scene_id,
+            target_category=track.target_category,
+            target_description=track.target_description,
+            target_position=track.target_position,
+            source=source,
+            source_hash=source_hash,
+            full_rate_positions=pos,
+        )
+        if track.velocities is not None:
+            v = track.velocities[seg]
+            if idx is not None:
+                rec.velocities = v[idx].astype(np.float32)
+            else:
+                rec.velocities = np.stack(
+                    [np.interp(ts, t, v[:, i]) for i in range(3)], axis=1
+                ).astype(np.float32)
+        step_ns = np.round(ts * 1e9).astype(np.int64) if idx is None else t_ns[idx]
+        if track.features is not None and track.feature_t_ns is not None:
+            order = np.argsort(track.feature_t_ns, kind="stable")
+            ft = track.feature_t_ns[order]
+            rec.features = track.features[order][_nearest(ft, step_ns)]
+        if view_names and track.images:
+            refs = []
+            pick = {}
+            for v in view_names:
+                if v in track.images:
+                    it, ir = track.images[v]
+                    o = np.argsort(it, kind="stable")
+                    pick[v] = (np.asarray(ir, dtype=object)[o], _nearest(it[o], step_ns))
+            for k in range(len(step_ns)):
+                refs.append(
+                    [str(pick[v][0][pick[v][1][k]]) if v in pick else "" for v in view_names]
+                )
+            rec.image_refs = refs
+        out.append(rec)
+    if dropped:
+        track.warnings.append(f"dropped {dropped} episode segment(s) with fewer than 2 poses")
+    if not out:
+        raise ConvertError(f"{track.path}: no episode with at least 2 poses (empty episode)")
+    return out
+
+
+def median_step_m(records: list[EpisodeRecord]) -> float:
+    """Median distance between consecutive steps over all episodes (0 if none)."""
+    d = [np.linalg.norm(np.diff(r.positions, axis=0), axis=1) for r in records if r.n_steps > 1]
+    d = [x for x in d if len(x)]
+    return float(np.median(np.concatenate(d))) if d else 0.0

@@ -1,0 +1,263 @@
+"""A linear MCAP record reader that survives damaged files.
+
+``mcap.reader.make_reader`` fails outright on a cut-off file, and ``StreamReader`` silently
+returns short chunks. This reader walks the file record by record (one record in memory at a
+time), checks chunk CRCs and the data-section CRC, and reports exactly where a file stops
+being readable, so the converter can refuse it or, with salvage, keep the readable prefix.
+Messages inside chunks are not turned into objects: :func:`walk_chunk` returns their byte
+offsets for the vectorised decoders.
+"""
+
+from __future__ import annotations
+
+import io
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+from mcap.data_stream import ReadDataStream
+from mcap.records import Channel, Footer, Header, Metadata, Schema, Statistics
+
+MAGIC = b"\x89MCAP0\r\n"
+
+OP_HEADER = 0x01
+OP_FOOTER = 0x02
+OP_SCHEMA = 0x03
+OP_CHANNEL = 0x04
+OP_MESSAGE = 0x05
+OP_CHUNK = 0x06
+OP_METADATA = 0x0C
+OP_STATISTICS = 0x0B
+OP_DATA_END = 0x0F
+
+_HDR = struct.Struct("<BQ")
+_MSG = struct.Struct("<HIQ")  # channel id, sequence, log time (publish time follows)
+_CHUNK_HEAD = struct.Struct("<QQQI")
+MESSAGE_HEADER_BYTES = 22  # channel(2) sequence(4) log_time(8) publish_time(8)
+
+
+class McapDamage(Exception):
+    """The file stops being readable (cut off, corrupt chunk, bad CRC) at ``offset``."""
+
+    def __init__(self, kind: str, offset: int, detail: str) -> None:
+        super().__init__(detail)
+        self.kind = kind  # "truncated" | "crc" | "corrupt"
+        self.offset = offset
+        self.detail = detail
+
+
+def _stream(body: bytes) -> ReadDataStream:
+    return ReadDataStream(io.BytesIO(body))
+
+
+def parse_schema(body: bytes) -> Schema:
+    return Schema.read(_stream(body))
+
+
+def parse_channel(body: bytes) -> Channel:
+    return Channel.read(_stream(body))
+
+
+def parse_metadata(body: bytes) -> Metadata:
+    return Metadata.read(_stream(body))
+
+
+def parse_statistics(body: bytes) -> Statistics:
+    return Statistics.read(_stream(body))
+
+
+def parse_header(body: bytes) -> Header:
+    return Header.read(_stream(body))
+
+
+@dataclass
+class ReadReport:
+    """How far a linear read got."""
+
+    size: int = 0
+    bytes_ok: int = 0
+    footer: bool = False
+    damage: list[McapDamage] = field(default_factory=list)
+
+
+def iter_records(
+    f: BinaryIO, size: int, report: ReadReport, *, check_crc: bool = True
+) -> Iterator[tuple[int, bytes, int]]:
+    """Yield ``(opcode, body, offset)`` for each top-level record, in file order.
+
+    Raises:
+        McapDamage: on a bad magic, a record that runs past the end of the file, or a
+            data-section CRC mismatch.
+    """
+    report.size = size
+    magic = f.read(8)
+    if magic != MAGIC:
+        raise McapDamage("corrupt", 0, "not an MCAP file (bad magic bytes)")
+    crc = zlib.crc32(magic)
+    offset = 8
+    report.bytes_ok = 8
+    while True:
+        head = f.read(9)
+        if len(head) == 0:
+            raise McapDamage("truncated", offset, "file ends without a footer record")
+        if len(head) < 9:
+            raise McapDamage("truncated", offset, "file ends inside a record header")
+        op, length = _HDR.unpack(head)
+        if offset + 9 + length > size:
+            raise McapDamage(
+                "truncated", offset, f"record at byte {offset} runs past the end of the file"
+            )
+        body = f.read(length)
+        if len(body) < length:
+            raise McapDamage("truncated", offset, "file ends inside a record")
+        if op == OP_DATA_END and check_crc and length >= 4:
+            (expected,) = struct.unpack_from("<I", body, 0)
+            if expected != 0 and expected != crc:
+                raise McapDamage(
+                    "crc",
+                    offset,
+                    f"data section CRC mismatch (stored {expected:#010x}, computed {crc:#010x})",
+                )
+        if check_crc and op != OP_DATA_END:
+            crc = zlib.crc32(body, zlib.crc32(head, crc))
+        yield op, body, offset
+        offset += 9 + length
+        report.bytes_ok = offset
+        if op == OP_FOOTER:
+            report.footer = True
+            return
+
+
+def chunk_payload(body: bytes, offset: int, *, check_crc: bool = True) -> tuple[bytes, int, int]:
+    """Decompress a Chunk record body; returns (records bytes, start time, end time)."""
+    start, end, usize, ucrc = _CHUNK_HEAD.unpack_from(body, 0)
+    (clen,) = struct.unpack_from("<I", body, 28)
+    compression = body[32 : 32 + clen].decode()
+    (dlen,) = struct.unpack_from("<Q", body, 32 + clen)
+    data_at = 40 + clen
+    raw = body[data_at : data_at + dlen]
+    if len(raw) != dlen:
+        raise McapDamage("corrupt", offset, f"chunk at byte {offset} is shorter than it claims")
+    try:
+        if compression == "zstd":
+            import zstandard
+
+            data = zstandard.ZstdDecompressor().decompress(raw, max_output_size=usize)
+        elif compression == "lz4":
+            import lz4.frame
+
+            data = lz4.frame.decompress(raw)
+        elif compression == "":
+            data = raw
+        else:
+            raise McapDamage(
+                "corrupt",
+                offset,
+                f"chunk at byte {offset} uses unknown compression {compression!r}",
+            )
+    except McapDamage:
+        raise
+    except Exception as e:  # zstd/lz4 raise their own error types on corrupt input
+        raise McapDamage(
+            "corrupt", offset, f"chunk at byte {offset} does not decompress ({e})"
+        ) from None
+    if len(data) != usize:
+        raise McapDamage("corrupt", offset, f"chunk at byte {offset} decompressed to a wrong size")
+    if check_crc and ucrc != 0:
+        got = zlib.crc32(data)
+        if got != ucrc:
+            raise McapDamage(
+                "crc",
+                offset,
+                f"CRC mismatch in chunk at byte {offset} (stored {ucrc:#010x}, computed {got:#010x})",
+            )
+    return data, start, end
+
+
+@dataclass
+class ChunkMessages:
+    """Message locations in one decompressed chunk, per wanted channel."""
+
+    offsets: dict[int, list[int]] = field(default_factory=dict)  # payload start
+    ends: dict[int, list[int]] = field(default_factory=dict)  # payload end
+    times: dict[int, list[int]] = field(default_factory=dict)  # log time ns
+
+
+def walk_chunk(
+    data: bytes,
+    wanted: dict[int, object],
+    counts: dict[int, int],
+    on_schema,
+    on_channel,
+    offset: int,
+) -> ChunkMessages:
+    """Find the messages of ``wanted`` channels in a chunk's records.
+
+    Schema and channel records inside the chunk are handed to the callbacks as they come
+    (``on_channel`` may add to ``wanted``). ``counts`` gets every channel's message count.
+    """
+    out = ChunkMessages()
+    n = len(data)
+    pos = 0
+    hdr = _HDR.unpack_from
+    msg = _MSG.unpack_from
+    offs, ends, times = out.offsets, out.ends, out.times
+    while pos + 9 <= n:
+        op, length = hdr(data, pos)
+        body = pos + 9
+        end = body + length
+        if end > n:
+            raise McapDamage("corrupt", offset, f"chunk at byte {offset} holds a cut-off record")
+        if op == OP_MESSAGE:
+            ch, _seq, lt = msg(data, body)
+            if ch in wanted:
+                lst = offs.get(ch)
+                if lst is None:
+                    lst = offs[ch] = []
+                    ends[ch] = []
+                    times[ch] = []
+                lst.append(body + MESSAGE_HEADER_BYTES)
+                ends[ch].append(end)
+                times[ch].append(lt)
+            else:
+                counts[ch] = counts.get(ch, 0) + 1
+        elif op == OP_SCHEMA:
+            on_schema(parse_schema(data[body:end]))
+        elif op == OP_CHANNEL:
+            on_channel(parse_channel(data[body:end]))
+        pos = end
+    for ch, lst in offs.items():
+        counts[ch] = counts.get(ch, 0) + len(lst)
+    return out
+
+
+def read_summary(path: Path):
+    """The summary section via the library's seeking reader, or None if absent/unreadable."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            header = reader.get_header()
+            return header, reader.get_summary()
+    except Exception:  # damaged or summary-less files fall back to a linear scan
+        return None
+
+
+__all__ = [
+    "MAGIC",
+    "ChunkMessages",
+    "Footer",
+    "McapDamage",
+    "ReadReport",
+    "chunk_payload",
+    "iter_records",
+    "parse_channel",
+    "parse_metadata",
+    "parse_schema",
+    "read_summary",
+    "walk_chunk",
+]
