@@ -11,7 +11,6 @@ which stores the L1 hint of every expert step). This module only decides WHEN an
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -38,14 +37,13 @@ def level_support(level: str, *, has_scenes: bool, has_hints: bool, mode: str) -
 
 
 class RunTimeAssistant:
-    """Hints for B episodes at run time.
+    """Hints for B episodes at run time, using the shared rules of ``nkbench.world.assistant``.
 
     Args:
         level: "L1", "L2" or "L3".
         reference_paths: B dense reference paths (N_b, 3).
-        view_names: The dataset's view names (for depth/visibility columns).
-        reference_hint, rule_hint, help_triggered: The hint rules (default: the shared ones in
-            ``nkbench.world.assistant``); injectable so tests can pin them.
+        view_names: The dataset's view names (mapped onto the renderer's view order).
+        targets: (B, 3) target positions; L3's "turn toward the target's side" rule uses them.
     """
 
     def __init__(
@@ -53,24 +51,29 @@ class RunTimeAssistant:
         level: str,
         reference_paths: list[np.ndarray],
         view_names: list[str],
-        reference_hint: Callable[..., np.ndarray] | None = None,
-        rule_hint: Callable[..., np.ndarray] | None = None,
-        help_triggered: Callable[..., np.ndarray] | None = None,
+        targets: np.ndarray | None = None,
     ) -> None:
+        from nkbench.world import assistant as rules
+        from nkbench.world.render import VIEW_NAMES
+
         if level not in LEVELS:
             raise EvalError(f"unsupported level {level!r}; use one of {', '.join(LEVELS)}")
         self.level = level
+        self.rules = rules
         self.view_names = list(view_names)
-        if reference_hint is None or rule_hint is None or help_triggered is None:
-            from nkbench.world import assistant as rules
+        b = len(reference_paths)
+        self._paths, self._lengths = rules.pad_paths(list(reference_paths))
+        self._targets = (
+            np.full((b, 3), np.nan) if targets is None else np.asarray(targets, dtype=np.float64)
+        )
+        # Column of each renderer view (front, rear, left, right, down) in the dataset's order.
+        missing = [v for v in VIEW_NAMES if v not in self.view_names]
+        self._cols = None if missing else [self.view_names.index(v) for v in VIEW_NAMES]
 
-            reference_hint = reference_hint or rules.reference_hint
-            rule_hint = rule_hint or rules.rule_hint
-            help_triggered = help_triggered or rules.help_triggered
-        self._reference_hint = reference_hint
-        self._rule_hint = rule_hint
-        self._help_triggered = help_triggered
-        self._paths = _pad_paths(reference_paths)
+    def _view_arrays(self, views: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+        if views is None or views.min_depth is None or self._cols is None:
+            return None, None
+        return views.min_depth[:, self._cols], views.target_visible[:, self._cols]
 
     def hints(
         self,
@@ -81,27 +84,24 @@ class RunTimeAssistant:
         active: np.ndarray,
     ) -> np.ndarray:
         """(B,) hint indices into HINT_WORDS for this decision, -1 where no hint is given."""
+        r = self.rules
         b = len(positions)
-        if self.level == "L1":
-            h = self._reference_hint(positions, yaws, self._paths, step, views, self.view_names)
-        else:
-            trig = np.asarray(
-                self._help_triggered(
-                    positions,
-                    yaws,
-                    self._paths,
-                    step,
-                    views,
-                    self.view_names,
-                    use_reference=self.level == "L2",
-                ),
-                dtype=bool,
-            )
+        depth, visible = self._view_arrays(views)
+        if self.level != "L1" and depth is None:
+            raise EvalError(f"level {self.level} needs rendered depth and target visibility")
+        if self.level in ("L1", "L2"):
+            down = None if depth is None else depth[:, r.DOWN]
+            h = r.reference_hint(positions, yaws, step, self._paths, self._lengths, down)
             if self.level == "L2":
-                h = self._reference_hint(positions, yaws, self._paths, step, views, self.view_names)
-            else:
-                h = self._rule_hint(positions, yaws, step, views, self.view_names)
-            h = np.where(trig, h, -1)
+                dev = r.reference_deviation(positions, self._paths, self._lengths)
+                h = np.where(r.help_triggered(depth, visible, deviation_m=dev), h, r.NO_HINT)
+        else:
+            rel = self._targets - positions
+            bearing = np.arctan2(rel[:, 1], rel[:, 0]) - yaws
+            side = np.sign(np.sin(bearing))
+            side = np.where(np.isfinite(side), side, 0.0)
+            h = r.rule_hint(depth, visible, side)
+            h = np.where(r.help_triggered(depth, visible), h, r.NO_HINT)
         h = np.asarray(h, dtype=np.int64).reshape(b)
         return np.where(active, h, -1)
 
@@ -129,16 +129,3 @@ class RunTimeAssistant:
                 steps, batch.positions[:, s], batch.yaw[:, s], views, batch.mask[:, s]
             )
         return out
-
-
-def _pad_paths(paths: list[np.ndarray]) -> dict[str, np.ndarray]:
-    """Reference paths padded with their last point, plus lengths: {'points', 'lengths'}."""
-    n = max(max((len(p) for p in paths), default=1), 1)
-    pts = np.zeros((len(paths), n, 3))
-    lengths = np.zeros(len(paths), dtype=np.int64)
-    for i, p in enumerate(paths):
-        p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
-        pts[i, : len(p)] = p
-        pts[i, len(p) :] = p[-1]
-        lengths[i] = len(p)
-    return {"points": pts, "lengths": lengths}

@@ -1,0 +1,108 @@
+"""The settings of one evaluation run (everything run.json records)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from nkbench.errors import EvalError
+from nkbench.sim.kinematic import SimConfig
+
+LEVELS = ("L1", "L2", "L3")
+MODES = ("closed-loop", "teacher-forced")
+LOCALIZATIONS = ("gps", "odometry")
+STOPS = ("model", "detector")
+OBSERVATIONS = ("render", "log-replay")
+DEFAULT_CHUNK = 1024
+
+
+@dataclass
+class EvalConfig:
+    """One evaluation: a model on one split of a dataset, at one assistant level and mode.
+
+    Attributes:
+        model: Registry name of the model.
+        data: Dataset directory.
+        split: Split to evaluate.
+        out: Run directory to write.
+        level: Assistant level L1 | L2 | L3.
+        mode: "closed-loop" or "teacher-forced".
+        checkpoint: Checkpoint directory (None: the model's untrained/rule-based build).
+        localization: "gps" or "odometry" (closed-loop).
+        stop: "model" or "detector" (closed-loop).
+        seed: Run seed.
+        episodes: Evaluate only the first N episodes of the split.
+        shard: "i/n": the episodes at positions p with p % n == i.
+        resume: Finish an interrupted run in ``out``.
+        overwrite: Replace an existing run in ``out``.
+        observations: "render" (scene renderer at sim poses) or "log-replay".
+        chunk_size: Episodes stepped as one batch (and committed together).
+        sim: Sim settings.
+        model_config: Overrides of the model config when building without a checkpoint.
+        use_step: Teacher-forced through ``model.step`` instead of ``forward_sequence``.
+        device: Torch device of the model.
+    """
+
+    model: str
+    data: Path
+    split: str
+    out: Path
+    level: str = "L1"
+    mode: str = "closed-loop"
+    checkpoint: Path | None = None
+    localization: str = "gps"
+    stop: str = "model"
+    seed: int = 0
+    episodes: int | None = None
+    shard: str | None = None
+    resume: bool = False
+    overwrite: bool = False
+    observations: str = "render"
+    chunk_size: int = DEFAULT_CHUNK
+    sim: SimConfig = field(default_factory=SimConfig)
+    model_config: dict[str, Any] | None = None
+    use_step: bool = False
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        self.data = Path(self.data)
+        self.out = Path(self.out)
+        if self.checkpoint is not None:
+            self.checkpoint = Path(self.checkpoint)
+        for name, value, allowed in (
+            ("level", self.level, LEVELS),
+            ("mode", self.mode, MODES),
+            ("localization", self.localization, LOCALIZATIONS),
+            ("stop", self.stop, STOPS),
+            ("observations", self.observations, OBSERVATIONS),
+        ):
+            if value not in allowed:
+                raise EvalError(f"unsupported {name} {value!r}; use one of {', '.join(allowed)}")
+        if self.episodes is not None and self.episodes < 1:
+            raise EvalError(f"--episodes must be >= 1, got {self.episodes}")
+        if self.chunk_size < 1:
+            raise EvalError("chunk_size must be >= 1")
+        self.shard_parts()  # validates the format
+
+    def shard_parts(self) -> tuple[int, int] | None:
+        """(i, n) of ``shard``, or None."""
+        if self.shard is None:
+            return None
+        try:
+            i_s, n_s = str(self.shard).split("/")
+            i, n = int(i_s), int(n_s)
+        except ValueError:
+            raise EvalError(f"--shard must look like I/N (e.g. 0/4), got {self.shard!r}") from None
+        if n < 1 or not 0 <= i < n:
+            raise EvalError(f"--shard {self.shard}: need 0 <= I < N")
+        return i, n
+
+    def identity(self) -> dict[str, Any]:
+        """Every setting that decides the run's content (resume refuses a different one)."""
+        d = asdict(self)
+        for k in ("out", "resume", "overwrite", "device"):
+            d.pop(k)
+        d["data"] = str(self.data)
+        d["checkpoint"] = None if self.checkpoint is None else str(self.checkpoint)
+        return d

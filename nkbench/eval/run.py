@@ -1,0 +1,438 @@
+"""``evaluate(config) -> run directory``: replay a model on a split and write the results.
+
+Layout while running: ``RUN/.partial/`` holds ``identity.json`` (the settings that decide the
+content) and one ``episodes-NNNNN.parquet`` / ``steps-NNNNN.parquet`` pair per committed
+chunk (each written to a temp sibling, then renamed). When every chunk is there the chunks
+are concatenated into ``RUN/episodes.parquet`` and ``RUN/steps.parquet``, ``run.json`` is
+written last, and ``.partial/`` is removed. ``resume`` skips the committed chunks; chunks
+are fixed by the run's settings and each episode's randomness comes from (seed,
+episode_index), so a resumed run's files equal an uninterrupted run's byte for byte.
+Bad input is rejected before anything is created.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from nkbench import __version__
+from nkbench.dataset import Dataset
+from nkbench.errors import CheckpointError, DatasetError, EvalError, NkbenchError
+from nkbench.eval.config import EvalConfig
+from nkbench.eval.tables import closed_loop_tables, teacher_forced_tables
+from nkbench.replay import closed_loop, context_of, teacher_forced
+from nkbench.sim.assistant import RunTimeAssistant, level_support
+from nkbench.sim.kinematic import SIM_NAME, KinematicSim
+from nkbench.sim.localization import LocalizationConfig
+from nkbench.sim.observations import LogReplayProvider, RenderProvider
+from nkbench.spec import METRICS_VERSION, RESULTS_SPEC_VERSION
+
+PARTIAL = ".partial"
+# progress(episodes_done, episodes_total, env_steps_done)
+Progress = Callable[[int, int, int], None]
+
+
+@dataclass
+class _Plan:
+    dataset: Dataset
+    episodes: list[int]
+    chunks: list[list[int]]
+    model: Any
+    model_info: dict[str, Any]
+    scenes: Any
+    render_config: Any
+
+
+def _packages() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in ("numpy", "torch", "pyarrow", "pandas", "nkbench"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "unknown"
+    return out
+
+
+def _select(ds: Dataset, cfg: EvalConfig) -> list[int]:
+    df = ds.episodes(cfg.split)  # DatasetError naming the available splits
+    idx = sorted(int(i) for i in df["episode_index"])
+    if not idx:
+        raise EvalError(f"{ds.root}: split {cfg.split!r} has no episodes")
+    if cfg.episodes is not None:
+        idx = idx[: cfg.episodes]
+    parts = cfg.shard_parts()
+    if parts is not None:
+        i, n = parts
+        idx = idx[i::n]
+        if not idx:
+            raise EvalError(f"shard {cfg.shard} of split {cfg.split!r} holds no episodes")
+    return idx
+
+
+def _build_model(cfg: EvalConfig, ds: Dataset) -> tuple[Any, dict[str, Any]]:
+    from nkbench import models as models_pkg
+
+    if cfg.checkpoint is not None:
+        model = models_pkg.load_checkpoint(cfg.checkpoint, model=cfg.model, device=cfg.device)
+        info = dict(getattr(model, "checkpoint_info", {}) or {})
+        ck_hash = info.get("sha256")
+        ck_hash = None if ck_hash is None else f"sha256:{ck_hash}"
+    else:
+        model = models_pkg.build_model(cfg.model, cfg.model_config, dataset=ds)
+        model.to(cfg.device)
+        model.eval()
+        info, ck_hash = {}, None
+    if getattr(model, "feature_dim", None) not in (None, ds.feature_dim):
+        raise CheckpointError(
+            f"{cfg.checkpoint}: model expects {model.feature_dim}-d view features, "
+            f"{ds.root} has {ds.feature_dim}"
+        )
+    conf = model.config_dict() if hasattr(model, "config_dict") else {}
+    train_fp = None
+    for key in ("train_fingerprint", "data_fingerprint", "dataset_fingerprint"):
+        if info.get(key):
+            train_fp = info[key]
+            break
+    # Ablation settings the report reads (null = the model's default / not applicable).
+    ablation = {
+        "gain": (conf.get("gain_value") if conf.get("gain") == "fixed" else conf.get("gain")),
+        "memory": conf.get("memory_size"),
+        "threshold": conf.get("memory_threshold"),
+        "fraction": info.get("fraction"),
+        "subset_seed": info.get("subset_seed"),
+        "init": info.get("init"),
+    }
+    model_info = {
+        "name": cfg.model,
+        "label": info.get("label") or cfg.model,
+        "config": _jsonable(conf),
+        "checkpoint": None if cfg.checkpoint is None else str(cfg.checkpoint),
+        "checkpoint_hash": ck_hash,
+        "train_fingerprint": train_fp,
+        "ablation": _jsonable(ablation),
+    }
+    return model, model_info
+
+
+def _jsonable(obj: Any) -> Any:
+    return json.loads(json.dumps(obj, default=str))
+
+
+def _render_config(ds: Dataset) -> Any:
+    from dataclasses import fields
+
+    from nkbench.world import RenderConfig
+
+    views = ds.info.get("views") or {}
+    rc = views.get("renderer") or {}
+    names = {f.name for f in fields(RenderConfig)}
+    return RenderConfig(**{k: v for k, v in rc.items() if k in names})
+
+
+def _plan(cfg: EvalConfig) -> _Plan:
+    ds = Dataset(cfg.data)
+    episodes = _select(ds, cfg)
+    closed = cfg.mode == "closed-loop"
+    needs_scenes = closed and cfg.observations == "render"
+    if needs_scenes and not ds.has_scenes:
+        raise EvalError(
+            f"{ds.root}: split {cfg.split!r} has no scenes for a closed-loop sim; "
+            "pass --observations log-replay to replay the recorded frames instead"
+        )
+    if not closed and cfg.observations != "render":
+        raise EvalError("--observations log-replay applies to closed-loop runs only")
+    problem = level_support(
+        cfg.level,
+        has_scenes=ds.has_scenes and cfg.observations == "render",
+        has_hints="hint" in ds.info.get("columns", {}).get("steps", []),
+        mode=cfg.mode,
+    )
+    if problem:
+        raise EvalError(f"{ds.root}: {problem}")
+    detector = closed and cfg.stop == "detector" and cfg.observations == "render"
+    if detector and not {"front", "down"} & set(ds.view_names):
+        raise EvalError(f"{ds.root}: the detector stop needs a 'front' or 'down' view")
+    if closed and cfg.sim.fly > ds.k:
+        raise EvalError(f"sim flies {cfg.sim.fly} waypoints but {ds.root} has K = {ds.k}")
+    scenes = render_config = None
+    if ds.has_scenes and (needs_scenes or cfg.level != "L1"):
+        from nkbench.world import SceneSet
+
+        meta = ds.episodes(cfg.split)
+        ids = sorted({str(s) for s in meta[meta["episode_index"].isin(episodes)]["scene_id"]})
+        scenes = SceneSet.from_dataset(ds, ids)
+        render_config = _render_config(ds)
+    try:
+        model, model_info = _build_model(cfg, ds)
+    except NkbenchError:
+        raise
+    except (KeyError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"model {cfg.model!r}: cannot be built for {ds.root} ({e})") from None
+    size = cfg.chunk_size
+    chunks = [episodes[i : i + size] for i in range(0, len(episodes), size)]
+    return _Plan(ds, episodes, chunks, model, model_info, scenes, render_config)
+
+
+def _run_json(cfg: EvalConfig, plan: _Plan, complete: bool) -> dict[str, Any]:
+    ds = plan.dataset
+    approximate = cfg.mode == "closed-loop" and cfg.observations == "log-replay"
+    sim = {
+        "name": SIM_NAME if cfg.mode == "closed-loop" else None,
+        "approximate": approximate,
+        "observations": cfg.observations if cfg.mode == "closed-loop" else "recorded",
+        "config": cfg.sim.to_dict(),
+        "localization": LocalizationConfig(mode=cfg.localization).to_dict(),
+        "renderer": None if plan.render_config is None else plan.render_config.to_dict(),
+    }
+    settings = {
+        "max_steps": cfg.sim.max_steps,
+        "k": ds.k,
+        "fly": cfg.sim.fly,
+        "success_radius_m": cfg.sim.success_radius,
+        "early_stop": cfg.sim.early_stop,
+        "detector_range_m": 18.0,
+        "episodes_limit": cfg.episodes,
+        "shard": cfg.shard,
+        "chunk_size": cfg.chunk_size,
+        "use_step": cfg.use_step,
+        "teacher_forced_positions": "recorded" if cfg.mode == "teacher-forced" else None,
+        **plan.model_info["ablation"],
+    }
+    model = {k: v for k, v in plan.model_info.items() if k != "ablation"}
+    return {
+        "results_spec_version": RESULTS_SPEC_VERSION,
+        "nkbench_version": __version__,
+        "model": model,
+        "dataset": {
+            "path": str(cfg.data),
+            "fingerprint": ds.fingerprint,
+            "spec_version": ds.info.get("spec_version"),
+        },
+        "split": cfg.split,
+        "level": cfg.level,
+        "mode": cfg.mode,
+        "localization": cfg.localization,
+        "stop_policy": cfg.stop,
+        "seed": cfg.seed,
+        "sim": sim,
+        "metrics_version": METRICS_VERSION,
+        "settings": settings,
+        "shard": cfg.shard,
+        "episodes": len(plan.episodes),
+        "complete": complete,
+        "packages": _packages(),
+    }
+
+
+def _atomic_parquet(table: pa.Table, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    pq.write_table(table, tmp, compression="zstd")
+    os.replace(tmp, path)
+
+
+def _atomic_text(text: str, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _prepare_out(cfg: EvalConfig, identity: dict[str, Any]) -> tuple[Path, bool]:
+    """Create or reuse RUN/.partial; returns (partial dir, already complete)."""
+    out = cfg.out
+    partial = out / PARTIAL
+    if out.exists() and not out.is_dir():
+        raise EvalError(f"{out}: exists and is not a directory")
+    if out.exists() and cfg.resume:
+        if (out / "run.json").is_file() and not partial.exists():
+            prev = json.loads((out / "run.json").read_text())
+            if prev.get("complete"):
+                return partial, True
+        if partial.is_dir():
+            prev_id = json.loads((partial / "identity.json").read_text())
+            if prev_id != identity:
+                diff = sorted(k for k in identity if identity.get(k) != prev_id.get(k))
+                raise EvalError(
+                    f"{out}: --resume with different settings ({', '.join(diff)}); "
+                    "use the original ones or --overwrite"
+                )
+            return partial, False
+    if out.exists() and any(out.iterdir()):
+        if not cfg.overwrite:
+            hint = "--resume to finish it" if partial.is_dir() else "--overwrite to replace it"
+            raise EvalError(f"{out}: already holds a run (pass {hint})")
+        shutil.rmtree(out)
+    partial.mkdir(parents=True, exist_ok=True)
+    _atomic_text(json.dumps(identity, indent=1, sort_keys=True) + "\n", partial / "identity.json")
+    return partial, False
+
+
+def _assistant(cfg: EvalConfig, plan: _Plan, batch: Any) -> RunTimeAssistant:
+    return RunTimeAssistant(
+        cfg.level, batch.reference_paths, plan.dataset.view_names, _targets(batch)
+    )
+
+
+def _targets(batch: Any) -> np.ndarray:
+    return context_of(batch).target_positions.numpy().astype(np.float64)
+
+
+def _run_chunk_closed(cfg: EvalConfig, plan: _Plan, idxs: list[int], on_step) -> tuple:
+    ds = plan.dataset
+    batch = ds.load_batch(idxs)
+    ctx = context_of(batch, cfg.seed)
+    targets = _targets(batch)
+    meta = batch.meta
+    if cfg.observations == "render":
+        rs = meta.get("render_seed")
+        if rs is None or rs.isna().any():
+            raise EvalError(f"{ds.root}: closed-loop rendering needs the episodes' render_seed")
+        provider = RenderProvider(
+            plan.scenes,
+            meta["scene_id"].astype(str).to_numpy(),
+            rs.to_numpy(np.int64),
+            targets,
+            plan.render_config,
+            view_names=ds.view_names,
+        )
+        stack = plan.scenes.stack
+        rows = stack.index_of(meta["scene_id"].astype(str).to_numpy())
+
+        def segment_fn(p0, p1, r, _rows=rows, _stack=stack):
+            return _stack.segment_hits(_rows[r], p0, p1)
+    else:
+        provider = LogReplayProvider(
+            batch.positions, batch.yaw, batch.mask, batch.features, targets, ds.view_names
+        )
+        segment_fn = None
+    sim = KinematicSim(cfg.sim, segment_fn)
+    assistant = _assistant(cfg, plan, batch)
+    res = closed_loop(
+        plan.model,
+        ctx,
+        sim,
+        provider,
+        targets,
+        assistant=assistant,
+        localization=LocalizationConfig(mode=cfg.localization),
+        stop_policy=cfg.stop,
+        seed=cfg.seed,
+        progress=on_step,
+    )
+    expert = [batch.positions[i, : batch.lengths[i]] for i in range(len(idxs))]
+    return closed_loop_tables(
+        res, meta, batch.reference_paths, expert, targets, cfg.level, ds.k, cfg.sim.success_radius
+    ), res
+
+
+def _run_chunk_teacher(cfg: EvalConfig, plan: _Plan, idxs: list[int]) -> tuple:
+    ds = plan.dataset
+    batch = ds.load_batch(idxs)
+    if cfg.level == "L1":
+        hints = batch.hints
+    else:
+        targets = _targets(batch)
+        hints = RunTimeAssistant(cfg.level, batch.reference_paths, ds.view_names, targets)
+        hints = hints.replay_hints(batch, plan.scenes, plan.render_config, _targets(batch))
+    res = teacher_forced(plan.model, batch, hints, use_step=cfg.use_step, seed=cfg.seed)
+    tables = teacher_forced_tables(
+        res, batch.meta, batch.positions, batch.yaw, hints, cfg.level, ds.k
+    )
+    return tables, res
+
+
+def evaluate(config: EvalConfig, progress: Progress | None = None) -> Path:
+    """Run one evaluation and return its run directory (see the module docstring)."""
+    cfg = config
+    plan = _plan(cfg)  # every input check happens here, before anything is written
+    identity = {
+        **cfg.identity(),
+        "dataset_fingerprint": plan.dataset.fingerprint,
+        "checkpoint_hash": plan.model_info["checkpoint_hash"],
+        "episode_list_hash": _hash_list(plan.episodes),
+    }
+    identity = _jsonable(identity)
+    partial, complete = _prepare_out(cfg, identity)
+    if complete:
+        return cfg.out
+    total = len(plan.episodes)
+    done_eps = 0
+    env_steps = 0
+    for ci, idxs in enumerate(plan.chunks):
+        ep_path = partial / f"episodes-{ci:05d}.parquet"
+        st_path = partial / f"steps-{ci:05d}.parquet"
+        if ep_path.is_file() and st_path.is_file():
+            done_eps += len(idxs)
+            env_steps += int(pq.read_metadata(st_path).num_rows)
+            if progress is not None:
+                progress(done_eps, total, env_steps)
+            continue
+        base_eps = done_eps
+
+        def on_step(active_before: int, active_after: int, _base=base_eps, _n=len(idxs)) -> None:
+            nonlocal env_steps
+            env_steps += active_before
+            if progress is not None:
+                progress(_base + (_n - active_after), total, env_steps)
+
+        if cfg.mode == "closed-loop":
+            (eps, steps), _ = _run_chunk_closed(cfg, plan, idxs, on_step)
+        else:
+            (eps, steps), _ = _run_chunk_teacher(cfg, plan, idxs)
+            env_steps += steps.num_rows
+        # Steps first: a chunk counts as committed only once its episodes file exists.
+        _atomic_parquet(steps, st_path)
+        _atomic_parquet(eps, ep_path)
+        done_eps += len(idxs)
+        if progress is not None:
+            progress(done_eps, total, env_steps)
+    _finalize(cfg, plan, partial)
+    return cfg.out
+
+
+def _hash_list(values: list[int]) -> str:
+    import hashlib
+
+    return "sha256:" + hashlib.sha256(np.asarray(values, dtype=np.int64).tobytes()).hexdigest()
+
+
+def _finalize(cfg: EvalConfig, plan: _Plan, partial: Path) -> None:
+    out = cfg.out
+    n = len(plan.chunks)
+    eps = [pq.read_table(partial / f"episodes-{i:05d}.parquet") for i in range(n)]
+    steps = [pq.read_table(partial / f"steps-{i:05d}.parquet") for i in range(n)]
+    try:
+        ep_t = pa.concat_tables(eps)
+        st_t = pa.concat_tables(steps, promote_options="permissive")
+    except (pa.ArrowInvalid, TypeError) as e:
+        raise EvalError(f"{partial}: committed chunks do not fit together ({e})") from None
+    ep_t = ep_t.combine_chunks()
+    st_t = st_t.combine_chunks()
+    # Row groups of a fixed size, independent of how the chunks were split.
+    tmp = out / f".episodes.parquet.tmp-{os.getpid()}"
+    pq.write_table(ep_t, tmp, compression="zstd")
+    os.replace(tmp, out / "episodes.parquet")
+    tmp = out / f".steps.parquet.tmp-{os.getpid()}"
+    pq.write_table(st_t, tmp, compression="zstd", row_group_size=65536)
+    os.replace(tmp, out / "steps.parquet")
+    run = _run_json(cfg, plan, complete=True)
+    _atomic_text(json.dumps(run, indent=2, sort_keys=False) + "\n", out / "run.json")
+    shutil.rmtree(partial, ignore_errors=True)
+
+
+def load_run(path: str | Path) -> dict[str, Any]:
+    """run.json of a run directory (DatasetError when missing)."""
+    p = Path(path) / "run.json"
+    if not p.is_file():
+        raise DatasetError(f"{path}: not a run directory (run.json is missing)")
+    return json.loads(p.read_text())

@@ -1,0 +1,215 @@
+"""Arrow tables of a run (episodes.parquet, steps.parquet) per the results spec."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from nkbench.metrics import EpisodeTrace, episode_metrics, step_errors
+from nkbench.replay import ClosedLoopResult, TeacherForcedResult
+from nkbench.spec import HINT_WORDS, RESULTS_SPEC_VERSION, schema_for
+
+DIAG_COLUMNS = ("gain_mean", "sigma", "memory_size", "innovation_norm")
+EPISODE_OPTIONAL = ("oracle_ne", "osr_commanded", "ade", "fde", "localization_error")
+_HINTS = np.array(list(HINT_WORDS) + [None], dtype=object)
+
+
+def episodes_schema(k: int) -> pa.Schema:
+    return schema_for("run_episodes", {"K": k}, list(EPISODE_OPTIONAL), RESULTS_SPEC_VERSION)
+
+
+def steps_schema(k: int, mode: str, diag: tuple[str, ...]) -> pa.Schema:
+    optional = list(diag)
+    optional += ["waypoint_error"] if mode == "teacher-forced" else ["flown", "flown_yaw"]
+    return schema_for("run_steps", {"K": k}, optional, RESULTS_SPEC_VERSION)
+
+
+def _fixed(values: np.ndarray, size: int, dtype: pa.DataType) -> pa.Array:
+    flat = pa.array(np.ascontiguousarray(values, dtype=dtype.to_pandas_dtype()).reshape(-1), dtype)
+    return pa.FixedSizeListArray.from_arrays(flat, size)
+
+
+def _hint_strings(h: np.ndarray) -> pa.Array:
+    return pa.array(_HINTS[np.where(h < 0, len(HINT_WORDS), h)].tolist(), pa.string())
+
+
+def _table(cols: dict[str, pa.Array | np.ndarray | list], schema: pa.Schema) -> pa.Table:
+    arrays = []
+    for f in schema:
+        v = cols[f.name]
+        arrays.append(v if isinstance(v, pa.Array | pa.ChunkedArray) else pa.array(v, f.type))
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def _meta_cols(meta: pd.DataFrame, level: str, mode: str) -> dict[str, list]:
+    n = len(meta)
+    return {
+        "episode_index": meta["episode_index"].astype("int64").tolist(),
+        "episode_id": meta["episode_id"].astype(str).tolist(),
+        "split": meta["split"].astype(str).tolist(),
+        "difficulty": meta["difficulty"].astype(str).tolist(),
+        "level": [level] * n,
+        "mode": [mode] * n,
+        "ref_path_length": meta["ref_path_length_m"].astype("float64").tolist(),
+    }
+
+
+def _nan_to_none(a: np.ndarray) -> list:
+    return [None if not np.isfinite(x) else float(x) for x in np.asarray(a, dtype=np.float64)]
+
+
+def closed_loop_tables(
+    res: ClosedLoopResult,
+    meta: pd.DataFrame,
+    reference_paths: list[np.ndarray],
+    expert_positions: list[np.ndarray],
+    targets: np.ndarray,
+    level: str,
+    k: int,
+    radius: float,
+) -> tuple[pa.Table, pa.Table]:
+    """(episodes, steps) tables of one closed-loop chunk."""
+    b = len(res.episode_index)
+    traces = []
+    for i in range(b):
+        n = int(res.steps[i])
+        fs = res.first_stop[i]
+        traces.append(
+            EpisodeTrace(
+                executed=res.executed_path(i),
+                decisions=res.position[:n, i],
+                commanded=res.commanded[i],
+                stop_position=fs if np.all(np.isfinite(fs)) else None,
+                collided=res.stop_reasons[i] == "collision",
+                estimates=res.est_position[:n, i],
+            )
+        )
+    m = episode_metrics(
+        traces,
+        reference_paths,
+        list(targets),
+        meta["ref_path_length_m"].tolist(),
+        expert_positions,
+        radius,
+    )
+    cols = _meta_cols(meta, level, "closed-loop")
+    for name in (
+        "ne",
+        "sr",
+        "osr",
+        "osr_commanded",
+        "spl",
+        "spl_habitat",
+        "ndtw",
+        "sdtw",
+        "path_length",
+        "ate",
+        "oracle_ne",
+        "localization_error",
+    ):
+        cols[name] = _nan_to_none(m[name])
+    cols["collided"] = m["collided"].tolist()
+    cols["steps"] = res.steps.astype(np.int32).tolist()
+    cols["stop_reason"] = res.stop_reasons
+    cols["ade"] = [None] * b
+    cols["fde"] = [None] * b
+    episodes = _table(cols, episodes_schema(k))
+
+    # Steps: row-major over (episode, step), only real decisions.
+    steps = res.steps
+    rows = np.repeat(np.arange(b), steps)
+    ts = np.concatenate([np.arange(n) for n in steps]) if b else np.zeros(0, np.int64)
+    ref_err = (
+        np.concatenate(
+            [step_errors(res.position[: steps[i], i], expert_positions[i]) for i in range(b)]
+        )
+        if len(rows)
+        else np.zeros(0)
+    )
+    diag = tuple(d for d in DIAG_COLUMNS if d in res.diag)
+    flown_lists = [res.flown[r][t] for r, t in zip(rows, ts, strict=True)]
+    yaw_lists = [res.flown_yaw[r][t] for r, t in zip(rows, ts, strict=True)]
+    offsets = np.concatenate([[0], np.cumsum([len(f) for f in flown_lists])]).astype(np.int32)
+    flat = np.concatenate(flown_lists) if flown_lists else np.zeros((0, 3))
+    flat_yaw = np.concatenate(yaw_lists) if yaw_lists else np.zeros(0)
+    scols: dict = {
+        "episode_index": res.episode_index[rows].astype(np.int64),
+        "step": ts.astype(np.int32),
+        "position": _fixed(res.position[ts, rows], 3, pa.float64()),
+        "est_position": _fixed(res.est_position[ts, rows], 3, pa.float64()),
+        "yaw": res.yaw[ts, rows],
+        "ref_error": ref_err,
+        "waypoints": _fixed(res.waypoints[ts, rows], 3 * k, pa.float32()),
+        "stop_prob": _nan_to_none(res.stop_prob[ts, rows]),
+        "hint": _hint_strings(res.hint[ts, rows]),
+        "flown": pa.ListArray.from_arrays(pa.array(offsets), _fixed(flat, 3, pa.float64())),
+        "flown_yaw": pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat_yaw, pa.float64())),
+    }
+    for d in diag:
+        v = res.diag[d][ts, rows]
+        scols[d] = (
+            [None if not np.isfinite(x) else int(round(x)) for x in v]
+            if d == "memory_size"
+            else _nan_to_none(v)
+        )
+    return episodes, _table(scols, steps_schema(k, "closed-loop", diag))
+
+
+def teacher_forced_tables(
+    res: TeacherForcedResult,
+    meta: pd.DataFrame,
+    positions: np.ndarray,
+    yaws: np.ndarray,
+    hints: np.ndarray,
+    level: str,
+    k: int,
+) -> tuple[pa.Table, pa.Table]:
+    """(episodes, steps) tables of one teacher-forced chunk."""
+    b = len(res.episode_index)
+    lengths = res.mask.sum(1)
+    cols = _meta_cols(meta, level, "teacher-forced")
+    for name in (
+        "ne",
+        "sr",
+        "osr",
+        "osr_commanded",
+        "spl",
+        "spl_habitat",
+        "ndtw",
+        "sdtw",
+        "path_length",
+        "ate",
+        "oracle_ne",
+        "localization_error",
+    ):
+        cols[name] = [None] * b
+    cols["collided"] = [None] * b
+    cols["steps"] = lengths.astype(np.int32).tolist()
+    cols["stop_reason"] = ["end_of_data"] * b
+    cols["ade"] = _nan_to_none(res.ade)
+    cols["fde"] = _nan_to_none(res.fde)
+    episodes = _table(cols, episodes_schema(k))
+    rows, ts = np.nonzero(res.mask)
+    diag = tuple(d for d in DIAG_COLUMNS if d in res.diag)
+    pos = _fixed(positions[rows, ts], 3, pa.float64())
+    scols: dict = {
+        "episode_index": res.episode_index[rows].astype(np.int64),
+        "step": ts.astype(np.int32),
+        "position": pos,
+        "est_position": pos,
+        "yaw": yaws[rows, ts].astype(np.float64),
+        "ref_error": np.zeros(len(rows)),
+        "waypoints": _fixed(res.waypoints[rows, ts], 3 * k, pa.float32()),
+        "waypoint_error": _nan_to_none(res.waypoint_error[rows, ts]),
+        "stop_prob": _nan_to_none(res.stop_prob[rows, ts]),
+        "hint": _hint_strings(hints[rows, ts]),
+    }
+    for d in diag:
+        v = res.diag[d][rows, ts]
+        scols[d] = (
+            [None if not np.isfinite(x) else int(round(x)) for x in v]
+            if d == "memory_size"
+            else _nan_to_none(v)
+        )
+    return episodes, _table(scols, steps_schema(k, "teacher-forced", diag))

@@ -1,0 +1,245 @@
+"""Closed-loop replay: the model drives the sim, all episodes of a chunk as ONE batch.
+
+Per decision: views at the true poses -> assistant hint -> the model's step on what it may
+see (gps/odometry position and yaw, hint, previous displacement) -> stop policy -> the sim
+flies the waypoints -> localisation update. Every array is (B, ...) with an active mask; no
+per-episode Python work happens inside the decision loop. Finished episodes stop changing.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from nkbench.models.base import EpisodeContext, Observation
+from nkbench.sim.kinematic import STOP_REASONS, KinematicSim, episode_rngs
+from nkbench.sim.localization import LocalizationConfig, Localizer
+from nkbench.sim.observations import DETECTOR_RANGE_M, ObservationProvider, detector_stop
+
+STOP_POLICIES = ("model", "detector")
+# Independent random streams per episode (same seed, different purposes).
+SIM_STREAM, LOC_STREAM = 1, 2
+
+
+@dataclass
+class ClosedLoopResult:
+    """Traces of B episodes (numpy; T = longest episode's decisions).
+
+    Per decision t < steps[b]: ``position``/``est_position``/``yaw`` at the decision,
+    ``waypoints`` (K, 3) predicted, ``stop_prob``, ``hint`` (-1 none), ``diag`` values.
+    ``flown_points`` holds every row's sim-rate flown positions, grouped by (row, step) via
+    ``flown_offsets`` (B, T+1 offsets into the row's slice ``flown_row_start``).
+    """
+
+    episode_index: np.ndarray
+    steps: np.ndarray
+    reason: np.ndarray  # (B,) STOP_REASONS index
+    first_stop: np.ndarray  # (B, 3) NaN when the model never stopped
+    position: np.ndarray  # (T, B, 3)
+    est_position: np.ndarray
+    yaw: np.ndarray  # (T, B)
+    waypoints: np.ndarray  # (T, B, K, 3) float32
+    stop_prob: np.ndarray  # (T, B)
+    hint: np.ndarray  # (T, B) int64
+    commanded: list[np.ndarray]  # per row (C, 3)
+    flown: list[list[np.ndarray]]  # per row, per step (n, 3)
+    flown_yaw: list[list[np.ndarray]]
+    final_position: np.ndarray  # (B, 3)
+    diag: dict[str, np.ndarray] = field(default_factory=dict)  # (T, B)
+    timing: dict[str, float] = field(default_factory=dict)  # seconds in sim/render/model/...
+
+    @property
+    def stop_reasons(self) -> list[str]:
+        return [STOP_REASONS[int(r)] for r in self.reason]
+
+    def executed_path(self, row: int) -> np.ndarray:
+        """Start position followed by every flown point of the row (N, 3)."""
+        parts = [self.position[:1, row]] + [f for f in self.flown[row] if len(f)]
+        return np.concatenate(parts, axis=0)
+
+
+def _hints_none(step, positions, yaws, views, active):
+    return np.full(len(positions), -1, dtype=np.int64)
+
+
+def closed_loop(
+    model: Any,
+    context: EpisodeContext,
+    sim: KinematicSim,
+    provider: ObservationProvider,
+    targets: np.ndarray,
+    *,
+    assistant: Any | None = None,
+    localization: LocalizationConfig | None = None,
+    stop_policy: str = "model",
+    detector_range_m: float = DETECTOR_RANGE_M,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> ClosedLoopResult:
+    """Run B episodes closed-loop until every one has ended.
+
+    Args:
+        model: A NavModel.
+        context: The episodes' context (start poses, instructions, privileged paths).
+        sim: A :class:`KinematicSim` (its config's max_steps bounds the loop).
+        provider: Views at sim poses.
+        targets: (B, 3) target positions (NaN rows: unknown).
+        assistant: Object with ``hints(step, positions, yaws, views, active) -> (B,)`` (int
+            indices into HINT_WORDS, -1 none), or None for no hints.
+        localization: What position the model sees (default gps).
+        stop_policy: "model" (sigmoid(stop logit) > 0.5) or "detector".
+        detector_range_m: Detector stop range.
+        seed: Run seed; each episode's noise comes from (seed, episode_index).
+        progress: Called as ``progress(decisions_done_this_call, active_rows)`` per decision.
+    """
+    if stop_policy not in STOP_POLICIES:
+        raise ValueError(f"unknown stop policy {stop_policy!r}")
+    cfg = sim.config
+    ep_idx = context.episode_index.cpu().numpy().astype(np.int64)
+    b = len(ep_idx)
+    start = context.start_position.cpu().numpy().astype(np.float64)
+    start_yaw = context.start_yaw.cpu().numpy().astype(np.float64)
+    targets = np.asarray(targets, dtype=np.float64).reshape(b, 3)
+    sim.reset(start, start_yaw, targets, episode_rngs(seed, ep_idx, SIM_STREAM))
+    loc = Localizer(
+        localization or LocalizationConfig(),
+        start,
+        start_yaw,
+        episode_rngs(seed, ep_idx, LOC_STREAM),
+        cfg.max_steps,
+    )
+    hints_fn = assistant.hints if assistant is not None else _hints_none
+    timing = {"render": 0.0, "assistant": 0.0, "model": 0.0, "sim": 0.0, "record": 0.0}
+
+    with torch.no_grad():
+        state = model.init_state(context)
+    t_max = cfg.max_steps
+    k = int(getattr(model, "k", 7))
+    rec_pos = np.zeros((t_max, b, 3))
+    rec_est = np.zeros((t_max, b, 3))
+    rec_yaw = np.zeros((t_max, b))
+    rec_wp = np.zeros((t_max, b, k, 3), dtype=np.float32)
+    rec_stop = np.full((t_max, b), np.nan)
+    rec_hint = np.full((t_max, b), -1, dtype=np.int64)
+    rec_diag: dict[str, np.ndarray] = {}
+    flown_chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    commanded_chunks: list[np.ndarray] = []
+    prev_wp = np.zeros((b, 3))
+    st = sim.state
+    t = 0
+    while st.active.any() and t < t_max:
+        active = st.active.copy()
+        steps_vec = st.steps.copy()
+        t0 = time.perf_counter()
+        views = provider.observe(st.position, st.yaw, steps_vec)
+        t1 = time.perf_counter()
+        hint = hints_fn(steps_vec, st.position, st.yaw, views, active)
+        t2 = time.perf_counter()
+        obs = Observation(
+            views=None
+            if views.features is None
+            else torch.from_numpy(np.ascontiguousarray(views.features, dtype=np.float32)),
+            position=torch.from_numpy(loc.est_position.astype(np.float32)),
+            yaw=torch.from_numpy(loc.est_yaw.astype(np.float32)),
+            hint=torch.from_numpy(hint),
+            prev_waypoint=torch.from_numpy(prev_wp.astype(np.float32)),
+            step=torch.from_numpy(steps_vec),
+            active=torch.from_numpy(active),
+        )
+        with torch.no_grad():
+            action, state, diag = model.step(obs, state)
+        wp = action.waypoints.detach().cpu().numpy()
+        stop_prob = torch.sigmoid(action.stop_logit.detach().float()).cpu().numpy()
+        t3 = time.perf_counter()
+        if stop_policy == "model":
+            stop = stop_prob > 0.5
+        else:
+            stop = detector_stop(views, provider.view_names, st.position, targets, detector_range_m)
+        # Record the decision (rows inactive now keep their last values untouched).
+        rec_pos[t] = st.position
+        rec_est[t] = loc.est_position
+        rec_yaw[t] = st.yaw
+        rec_wp[t] = wp[:, :k]
+        rec_stop[t] = stop_prob
+        rec_hint[t] = hint
+        for name, val in diag.items():
+            v = val.detach().float().cpu().numpy() if torch.is_tensor(val) else np.asarray(val)
+            if v.shape != (b,):
+                continue
+            if name not in rec_diag:
+                rec_diag[name] = np.full((t_max, b), np.nan)
+            rec_diag[name][t] = v
+        t4 = time.perf_counter()
+        est_prev, yaw_prev = loc.est_position.copy(), loc.est_yaw.copy()
+        res = sim.step(wp, stop)
+        loc.update(st.position, st.yaw, active)
+        d = loc.est_position - est_prev
+        c, s = np.cos(yaw_prev), np.sin(yaw_prev)
+        prev_wp = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], 1)
+        t5 = time.perf_counter()
+        # Flown points, grouped row-major: (row, substep) for substeps < n_flown.
+        if res.flown.shape[0]:
+            rr, kk = np.nonzero(np.arange(res.flown.shape[0])[None, :] < res.n_flown[:, None])
+            flown_chunks.append((rr, np.full(len(rr), t), res.flown[kk, rr], res.flown_yaw[kk, rr]))
+        commanded_chunks.append(res.commanded)
+        t6 = time.perf_counter()
+        timing["render"] += t1 - t0
+        timing["assistant"] += t2 - t1
+        timing["model"] += t3 - t2
+        timing["sim"] += t5 - t4
+        timing["record"] += (t4 - t3) + (t6 - t5)
+        t += 1
+        if progress is not None:
+            progress(int(active.sum()), int(st.active.sum()))
+
+    t_used = max(t, 1)
+    steps = st.steps.copy()
+    # Group flown points per (row, step): one stable sort, then split.
+    flown: list[list[np.ndarray]] = [[np.zeros((0, 3))] * int(steps[i]) for i in range(b)]
+    flown_yaw: list[list[np.ndarray]] = [[np.zeros(0)] * int(steps[i]) for i in range(b)]
+    if flown_chunks:
+        rr = np.concatenate([c[0] for c in flown_chunks])
+        tt = np.concatenate([c[1] for c in flown_chunks])
+        pts = np.concatenate([c[2] for c in flown_chunks])
+        yy = np.concatenate([c[3] for c in flown_chunks])
+        order = np.lexsort((tt, rr))
+        rr, tt, pts, yy = rr[order], tt[order], pts[order], yy[order]
+        key = rr * (t_max + 1) + tt
+        cuts = np.nonzero(np.diff(key))[0] + 1
+        for seg_p, seg_y, r0, s0 in zip(
+            np.split(pts, cuts),
+            np.split(yy, cuts),
+            rr[np.r_[0, cuts]],
+            tt[np.r_[0, cuts]],
+            strict=True,
+        ):
+            flown[int(r0)][int(s0)] = seg_p
+            flown_yaw[int(r0)][int(s0)] = seg_y
+    com = np.stack(commanded_chunks, axis=0) if commanded_chunks else np.zeros((0, b, 1, 3))
+    commanded = []
+    for i in range(b):
+        c_i = com[:, i].reshape(-1, 3)
+        commanded.append(c_i[np.isfinite(c_i).all(axis=1)])
+    return ClosedLoopResult(
+        episode_index=ep_idx,
+        steps=steps,
+        reason=st.reason.copy(),
+        first_stop=st.first_stop.copy(),
+        position=rec_pos[:t_used],
+        est_position=rec_est[:t_used],
+        yaw=rec_yaw[:t_used],
+        waypoints=rec_wp[:t_used],
+        stop_prob=rec_stop[:t_used],
+        hint=rec_hint[:t_used],
+        commanded=commanded,
+        flown=flown,
+        flown_yaw=flown_yaw,
+        final_position=st.position.copy(),
+        diag={n: v[:t_used] for n, v in rec_diag.items()},
+        timing=timing,
+    )
