@@ -169,6 +169,11 @@ class _Rows:
         self.off32 = self.off.astype(np.int32)
         self.pad = np.float32(st.pad)
         self.flat = st.flat_height
+        self.mip_flat = st.mip_flat
+        self.mip_levels = st.mip_levels
+        # (B * L,) per-row level offsets and widths, indexed by row * L + level.
+        self.mip_off = st.mip_off[si].astype(np.int32).reshape(-1)
+        self.mip_nx = st.mip_nx[si].astype(np.int32).reshape(-1)
 
     def inside(self, fi: NDArray, fj: NDArray) -> NDArray[np.bool_]:
         """Rows whose padded-grid index (fi, fj) lies inside their map (no clipping needed)."""
@@ -236,21 +241,41 @@ def _march(
         o = np.nonzero(out)[0]
         ii[o] = np.clip(ii[o], 0, (rows.nx[o] - 1).astype(np.int32)[:, None, None])
         jj[o] = np.clip(jj[o], 0, (rows.ny[o] - 1).astype(np.int32)[:, None, None])
-    jj *= rows.nx32[:, None, None]
+    # Each sample is looked up in the finest max-pooled level whose cells span the gap to
+    # the next sample (level 0 for the first metres), so no wall falls between samples.
+    gap = np.diff(s, append=s[-1] * 2 - s[-2]) * float(rows.inv.max(initial=1.0))
+    if level:
+        lvl = np.broadcast_to(np.ceil(np.log2(np.maximum(gap, 1.0))).astype(np.int32), shape)
+    else:
+        lg = np.log2(np.maximum(gap[None, None, :] * scale[:, :, None], 1.0))
+        lvl = np.ceil(lg).astype(np.int32)
+    lvl = np.minimum(lvl, rows.mip_levels - 1)
+    key = lvl + (np.arange(len(pos), dtype=np.int32) * rows.mip_levels)[:, None, None]
+    np.right_shift(jj, lvl, out=jj)
+    jj *= np.take(rows.mip_nx, key)
+    np.right_shift(ii, lvl, out=ii)
     ii += jj
-    ii += rows.off32[:, None, None]
-    h = np.take(rows.flat, ii)
+    ii += np.take(rows.mip_off, key)
+    h = np.take(rows.mip_flat, ii)
+    # The surface lies between the last free sample and the first hit: report the midpoint.
+    s_mid = np.concatenate([s[:1], (s[1:] + s[:-1]) / 2]).astype(np.float32)
     # Heights are >= 0 everywhere (the border is 0), so this also catches the ground plane.
     if level:
         hit = h >= pz[:, :, None]
         first = np.argmax(hit, axis=2)
-        d = s[first]
+        d = s_mid[first]
     else:
         np.multiply(scale[:, :, None], s, out=buf)  # sample distances
         rz = pz[:, :, None] + sin_el[:, :, None] * buf
         hit = rz <= h
         first = np.argmax(hit, axis=2)
-        d = np.take_along_axis(buf, first[..., None], axis=2)[..., 0]
+        d = s_mid[first] * scale
+        # Descending onto a flat top (ground, roof): the crossing of that plane is exact.
+        h_hit = np.take_along_axis(h, first[..., None], axis=2)[..., 0]
+        t_top = (pz - h_hit) / -sin_el
+        s_prev = np.where(first > 0, s[np.maximum(first - 1, 0)], 0.0) * scale
+        on_top = (t_top >= s_prev) & (t_top <= s[first] * scale)
+        d = np.where(on_top, t_top, d)
     return np.where(hit.any(axis=2), d, np.float32(max_depth))
 
 

@@ -345,6 +345,13 @@ class SceneStack:
             flat[self.offset[k] : self.offset[k] + sizes[k]] = g.reshape(-1)
         self.flat_height = flat
         self.max_height = np.array([float(s.height.max(initial=0.0)) for s in scenes])
+        mip = self._build_mip(scenes, levels=6)
+        # All levels in one flat array: level l of scene k starts at mip_off[k, l].
+        base = np.concatenate([[0], np.cumsum([len(m[0]) for m in mip])[:-1]])
+        self.mip_flat = np.concatenate([m[0] for m in mip])
+        self.mip_off = np.stack([m[1] + base[lv] for lv, m in enumerate(mip)], axis=1)
+        self.mip_nx = np.stack([m[2] for m in mip], axis=1)
+        self.mip_levels = len(mip)
 
         # Objects, padded (S, Mmax); radius 0 marks padding.
         from nkbench.world.embedding import category_embedding, color_rgb  # noqa: PLC0415
@@ -415,6 +422,36 @@ class SceneStack:
             if len(ph):
                 self.tex_freq[k, : len(ph)] = np.asarray(s.texture["freq"], dtype=np.float64)
                 self.tex_phase[k, : len(ph)] = ph
+
+    def _build_mip(
+        self, scenes: list[Scene], levels: int
+    ) -> list[tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.int64]]]:
+        """Max-pooled copies of the padded grids: level l has cells 2**l times larger.
+
+        Returns per level ``(flat, offset (S,), nx (S,))``; level 0 is :attr:`flat_height`.
+        A ray sample looked up at level l stands for every cell of its 2**l x 2**l block, so
+        coarse steps far from the camera cannot jump over thin walls (cone tracing).
+        """
+        out = [(self.flat_height, self.offset, self.nx)]
+        grids = [
+            self.flat_height[self.offset[k] : self.offset[k] + self.nx[k] * self.ny[k]].reshape(
+                self.ny[k], self.nx[k]
+            )
+            for k in range(len(scenes))
+        ]
+        for _ in range(1, levels):
+            nxt = []
+            for g in grids:
+                ny, nx = g.shape
+                e = np.zeros((ny + ny % 2, nx + nx % 2), np.float32)
+                e[:ny, :nx] = g
+                nxt.append(e.reshape(e.shape[0] // 2, 2, e.shape[1] // 2, 2).max(axis=(1, 3)))
+            grids = nxt
+            nx_l = np.array([g.shape[1] for g in grids], dtype=np.int64)
+            sizes = np.array([g.size for g in grids], dtype=np.int64)
+            off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+            out.append((np.concatenate([g.reshape(-1) for g in grids]), off, nx_l))
+        return out
 
     def index_of(self, scene_ids: ArrayLike) -> NDArray[np.int64]:
         """Stack row of each scene id."""

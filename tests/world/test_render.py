@@ -1,0 +1,171 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nkbench.world import FEATURE_DIM, VIEW_NAMES, RenderConfig, render_views, view_layout
+from nkbench.world.embedding import category_embedding, color_rgb
+from nkbench.world.noise import frame_noise_keys
+from nkbench.world.render import _OFF
+
+CLEAN = RenderConfig(noise_std=0.0, depth_noise_rel=0.0, glitch_rate=0.0)
+FRONT, REAR, LEFT, RIGHT, DOWN = range(5)
+
+
+def _one(scenes, pos, yaw, cfg=CLEAN, target=None, scene="wall"):
+    out = render_views(
+        scenes,
+        [scene],
+        np.array([pos], float),
+        np.array([yaw]),
+        np.array([7]),
+        None if target is None else np.array([target], float),
+        cfg,
+    )
+    return out
+
+
+def test_layout_matches_features(walls):
+    lay = view_layout()
+    assert lay["names"] == list(VIEW_NAMES)
+    assert sum(c["size"] for c in lay["channels"]) == lay["feature_dim"] == FEATURE_DIM
+    assert 24 <= FEATURE_DIM <= 40
+    out = _one(walls, [50, 50, 10], 0.0)
+    assert out.features.shape == (1, 5, FEATURE_DIM) and out.features.dtype == np.float32
+
+
+def test_depth_to_wall_and_ground(walls):
+    out = _one(walls, [80.0, 60.0, 10.0], 0.0)  # facing +x, wall at x = 100
+    d = out.features[0, FRONT, _OFF["depth"]] * 100.0
+    level = d[:4]  # the 4 level rays hit the wall at 20 m / cos(azimuth)
+    expect = 20.0 / np.cos(np.radians([33.75, 11.25, 11.25, 33.75]))
+    # Geometric sampling with max-pooled lookups (cone tracing): the hit lies within one
+    # sample step past the surface, or up to one coarse cell (<= 2 steps) before it.
+    assert np.all(level >= expect * 0.45) and np.all(level <= expect * 1.35)
+    assert out.min_depth[0, FRONT] == pytest.approx(d.min(), rel=1e-5)
+    # Looking down-forward at 30 deg from 10 m the ground is 20 m away (the outer rays' cones
+    # may touch the wall first).
+    assert np.all(d[4:] <= 20.0 + 1e-3) and np.all(d[4:] > 8.0)
+    assert np.allclose(
+        _one(walls, [80.0, 60.0, 10.0], np.pi).features[0, FRONT, 4:8], 0.2, atol=0.002
+    )
+    # Straight down: exactly the altitude over open ground.
+    assert out.min_depth[0, DOWN] <= 10.0 + 1e-5
+    assert out.features[0, DOWN, _OFF["depth"]][0] * 100 == pytest.approx(10.0, abs=1e-4)
+    # Rear looks at open space: level rays see nothing within 100 m.
+    clear = _one(walls, [80.0, 150.0, 10.0], 0.0)
+    assert np.allclose(clear.features[0, REAR, _OFF["depth"]][:4], 1.0)
+
+
+def test_thin_wall_is_never_jumped(walls):
+    # From anywhere 5-95 m in front of the one-cell wall, every level ray of the front view
+    # that meets the wall within 100 m reports a hit.
+    rng = np.random.default_rng(3)
+    n = 400
+    x = 100.0 - rng.uniform(5, 90, n)
+    pos = np.c_[x, rng.uniform(40, 160, n), rng.uniform(2, 25, n)]
+    yaw = rng.uniform(-0.5, 0.5, n)
+    out = render_views(walls, ["wall"] * n, pos, yaw, np.arange(n), None, CLEAN)
+    d = out.features[:, FRONT, _OFF["depth"]][:, :4] * 100
+    az = yaw[:, None] + np.radians([-33.75, -11.25, 11.25, 33.75])[None, :]
+    along = (100.0 - x)[:, None] / np.cos(az)  # distance to the wall along each ray
+    y_at = pos[:, 1:2] + np.sin(az) * along
+    meets = (along < 95.0) & (y_at > 1) & (y_at < 199)
+    assert meets.sum() > 800
+    assert np.all(d[meets] < 100.0)
+    assert np.all(d[meets] <= along[meets] * 1.35 + 0.5)
+
+
+def test_depth_over_a_block(walls):
+    out = _one(walls, [25.0, 25.0, 20.0], 0.0)  # above the 12 m block
+    assert out.features[0, DOWN, _OFF["depth"]][0] * 100 == pytest.approx(8.0, abs=1e-4)
+
+
+def test_object_semantics_visible_and_occluded(walls):
+    # The red car at (60, 100) is 30 m ahead; the blue car is hidden behind the wall.
+    out = _one(walls, [30.0, 100.0, 8.0], 0.0)
+    sem = out.features[0, FRONT, _OFF["semantic"]]
+    assert np.dot(sem, category_embedding("car")) > 0.05
+    assert np.allclose(out.features[0, FRONT, _OFF["colour"]], color_rgb("red"), atol=1e-5)
+    assert np.abs(out.features[0, REAR, _OFF["semantic"]]).sum() == 0
+    # Turned around, the car is in the rear view.
+    back = _one(walls, [30.0, 100.0, 8.0], np.pi)
+    assert np.dot(back.features[0, REAR, _OFF["semantic"]], category_embedding("car")) > 0.05
+    # Between the cars, facing the wall: the blue car behind it stays hidden.
+    hidden = _one(walls, [90.0, 100.0, 8.0], 0.0)
+    assert np.abs(hidden.features[0, FRONT, _OFF["semantic"]]).sum() == 0
+    # Above the wall the blue car shows.
+    high = _one(walls, [90.0, 100.0, 40.0], 0.0)
+    assert np.allclose(high.features[0, FRONT, _OFF["colour"]], color_rgb("blue"), atol=1e-5)
+
+
+def test_landmark_and_target_visibility(walls):
+    out = _one(walls, [65.0, 60.0, 15.0], np.pi / 2, target=[60, 100, 1])
+    # Facing north: the tower at (100, 190) is ahead.
+    assert (
+        np.dot(out.features[0, FRONT, _OFF["landmark"]], category_embedding("white clock tower"))
+        > 0.01
+    )
+    assert out.target_visible[0, FRONT]
+    assert out.target_distance[0] == pytest.approx(np.linalg.norm([5, 40, 14]))
+    far = _one(walls, [5.0, 5.0, 20.0], 0.0, target=[150, 100, 1])
+    assert not far.target_visible.any()
+
+
+def test_place_channels_vary_with_position(walls):
+    a = _one(walls, [40.0, 40.0, 20.0], 0.0).features[0, :, _OFF["place"]]
+    b = _one(walls, [140.0, 160.0, 20.0], 0.0).features[0, :, _OFF["place"]]
+    assert np.abs(a - b).max() > 0.05
+    assert np.all(np.abs(a) <= 1.0)
+
+
+def _batch(many, b=600, seed=0):
+    rng = np.random.default_rng(seed)
+    ids = rng.choice(list(many), b)
+    pos = np.c_[rng.uniform(-30, 330, (b, 2)), rng.uniform(1, 50, b)]
+    yaw = rng.uniform(-np.pi, np.pi, b)
+    keys = frame_noise_keys(rng.integers(0, 2**40, b), rng.integers(0, 50, b))
+    tg = pos + rng.normal(0, 30, (b, 3))
+    return ids, pos, yaw, keys, tg
+
+
+def test_same_key_same_bytes_any_batch(many):
+    ids, pos, yaw, keys, tg = _batch(many)
+    full = render_views(many, ids, pos, yaw, keys, tg, workers=2)
+    single = render_views(many, ids, pos, yaw, keys, tg, workers=1)
+    assert np.array_equal(full.features, single.features)
+    perm = np.random.default_rng(1).permutation(len(ids))[:37]
+    sub = render_views(many, ids[perm], pos[perm], yaw[perm], keys[perm], tg[perm])
+    for f in ("features", "min_depth", "target_visible", "glitched"):
+        assert np.array_equal(getattr(sub, f), getattr(full, f)[perm]), f
+    other = render_views(many, ids, pos, yaw, keys + 1, tg)
+    assert not np.array_equal(other.features, full.features)
+
+
+def test_noise_and_glitch_statistics(many):
+    ids, pos, yaw, keys, _ = _batch(many, b=2000)
+    cfg = RenderConfig(noise_std=0.05, depth_noise_rel=0.0, glitch_rate=0.1)
+    clean = render_views(many, ids, pos, yaw, keys, None, CLEAN)
+    noisy = render_views(many, ids, pos, yaw, keys, None, cfg)
+    assert abs(noisy.glitched.mean() - 0.1) < 0.02
+    ok = ~noisy.glitched
+    diff = (noisy.features - clean.features)[ok]
+    assert abs(diff.std() - 0.05) < 0.005 and abs(diff.mean()) < 0.003
+    bad = noisy.features[noisy.glitched]
+    assert bad.min() >= -1 and bad.max() <= 1 and bad.std() > 0.4
+    assert not clean.glitched.any()
+
+
+def test_clean_ranges(many):
+    ids, pos, yaw, keys, tg = _batch(many)
+    out = render_views(many, ids, pos, yaw, keys, tg, CLEAN)
+    f = out.features
+    assert np.isfinite(f).all()
+    d = f[..., _OFF["depth"]]
+    assert d.min() >= 0 and d.max() <= 1
+    assert (out.min_depth >= 0).all() and (out.min_depth <= 100).all()
+    for name in ("colour", "place", "landmark_geom"):
+        assert np.abs(f[..., _OFF[name]]).max() <= 1.0 + 1e-6
+    obj = f[..., _OFF["object"]]
+    assert obj[..., 0].min() >= 0 and obj[..., 0].max() < 1 and np.abs(obj[..., 1]).max() <= 1
+    assert np.isfinite(out.target_distance).all()
