@@ -11,6 +11,20 @@ from nkbench.replay import ClosedLoopResult, TeacherForcedResult
 from nkbench.spec import HINT_WORDS, RESULTS_SPEC_VERSION, schema_for
 
 DIAG_COLUMNS = ("gain_mean", "sigma", "memory_size", "innovation_norm")
+NAV_METRICS = (
+    "ne",
+    "sr",
+    "osr",
+    "osr_commanded",
+    "spl",
+    "spl_habitat",
+    "ndtw",
+    "sdtw",
+    "path_length",
+    "ate",
+    "oracle_ne",
+    "localization_error",
+)
 EPISODE_OPTIONAL = ("oracle_ne", "osr_commanded", "ade", "fde", "localization_error")
 _HINTS = np.array(list(HINT_WORDS) + [None], dtype=object)
 
@@ -55,6 +69,12 @@ def _meta_cols(meta: pd.DataFrame, level: str, mode: str) -> dict[str, list]:
     }
 
 
+def _diag_column(name: str, v: np.ndarray) -> list:
+    if name == "memory_size":
+        return [None if not np.isfinite(x) else int(round(x)) for x in v]
+    return _nan_to_none(v)
+
+
 def _nan_to_none(a: np.ndarray) -> list:
     return [None if not np.isfinite(x) else float(x) for x in np.asarray(a, dtype=np.float64)]
 
@@ -94,20 +114,7 @@ def closed_loop_tables(
         radius,
     )
     cols = _meta_cols(meta, level, "closed-loop")
-    for name in (
-        "ne",
-        "sr",
-        "osr",
-        "osr_commanded",
-        "spl",
-        "spl_habitat",
-        "ndtw",
-        "sdtw",
-        "path_length",
-        "ate",
-        "oracle_ne",
-        "localization_error",
-    ):
+    for name in NAV_METRICS:
         cols[name] = _nan_to_none(m[name])
     cols["collided"] = m["collided"].tolist()
     cols["steps"] = res.steps.astype(np.int32).tolist()
@@ -147,12 +154,7 @@ def closed_loop_tables(
         "flown_yaw": pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat_yaw, pa.float64())),
     }
     for d in diag:
-        v = res.diag[d][ts, rows]
-        scols[d] = (
-            [None if not np.isfinite(x) else int(round(x)) for x in v]
-            if d == "memory_size"
-            else _nan_to_none(v)
-        )
+        scols[d] = _diag_column(d, res.diag[d][ts, rows])
     return episodes, _table(scols, steps_schema(k, "closed-loop", diag))
 
 
@@ -169,20 +171,7 @@ def teacher_forced_tables(
     b = len(res.episode_index)
     lengths = res.mask.sum(1)
     cols = _meta_cols(meta, level, "teacher-forced")
-    for name in (
-        "ne",
-        "sr",
-        "osr",
-        "osr_commanded",
-        "spl",
-        "spl_habitat",
-        "ndtw",
-        "sdtw",
-        "path_length",
-        "ate",
-        "oracle_ne",
-        "localization_error",
-    ):
+    for name in NAV_METRICS:
         cols[name] = [None] * b
     cols["collided"] = [None] * b
     cols["steps"] = lengths.astype(np.int32).tolist()
@@ -206,10 +195,5 @@ def teacher_forced_tables(
         "hint": _hint_strings(hints[rows, ts]),
     }
     for d in diag:
-        v = res.diag[d][rows, ts]
-        scols[d] = (
-            [None if not np.isfinite(x) else int(round(x)) for x in v]
-            if d == "memory_size"
-            else _nan_to_none(v)
-        )
+        scols[d] = _diag_column(d, res.diag[d][rows, ts])
     return episodes, _table(scols, steps_schema(k, "teacher-forced", diag))
