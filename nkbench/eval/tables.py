@@ -7,24 +7,11 @@ import pandas as pd
 import pyarrow as pa
 
 from nkbench.metrics import EpisodeTrace, episode_metrics, step_errors
+from nkbench.metrics.episode import FLOAT_COLUMNS
 from nkbench.replay import ClosedLoopResult, TeacherForcedResult
 from nkbench.spec import HINT_WORDS, RESULTS_SPEC_VERSION, schema_for
 
 DIAG_COLUMNS = ("gain_mean", "sigma", "memory_size", "innovation_norm")
-NAV_METRICS = (
-    "ne",
-    "sr",
-    "osr",
-    "osr_commanded",
-    "spl",
-    "spl_habitat",
-    "ndtw",
-    "sdtw",
-    "path_length",
-    "ate",
-    "oracle_ne",
-    "localization_error",
-)
 EPISODE_OPTIONAL = ("oracle_ne", "osr_commanded", "ade", "fde", "localization_error")
 _HINTS = np.array(list(HINT_WORDS) + [None], dtype=object)
 
@@ -114,7 +101,7 @@ def closed_loop_tables(
         radius,
     )
     cols = _meta_cols(meta, level, "closed-loop")
-    for name in NAV_METRICS:
+    for name in FLOAT_COLUMNS:
         cols[name] = _nan_to_none(m[name])
     cols["collided"] = m["collided"].tolist()
     cols["steps"] = res.steps.astype(np.int32).tolist()
@@ -171,7 +158,7 @@ def teacher_forced_tables(
     b = len(res.episode_index)
     lengths = res.mask.sum(1)
     cols = _meta_cols(meta, level, "teacher-forced")
-    for name in NAV_METRICS:
+    for name in FLOAT_COLUMNS:
         cols[name] = [None] * b
     cols["collided"] = [None] * b
     cols["steps"] = lengths.astype(np.int32).tolist()

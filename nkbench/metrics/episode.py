@@ -19,6 +19,21 @@ from nkbench.metrics.navigation import (
 )
 from nkbench.metrics.path_similarity import NDTW_THRESHOLD_M, ndtw_batch
 
+# Float metric columns episode_metrics returns (plus the bool ``collided``).
+FLOAT_COLUMNS = (
+    "ne",
+    "sr",
+    "osr",
+    "osr_commanded",
+    "spl",
+    "spl_habitat",
+    "ndtw",
+    "sdtw",
+    "path_length",
+    "ate",
+    "oracle_ne",
+    "localization_error",
+)
 DTW_SPACING_M = 1.0  # executed paths are resampled like the reference before nDTW
 
 
@@ -58,21 +73,7 @@ def episode_metrics(
     A missing target (converted logs) falls back to the reference end, as the episodes spec says.
     """
     b = len(traces)
-    cols: dict[str, list[float]] = {
-        k: []
-        for k in (
-            "ne",
-            "sr",
-            "osr",
-            "osr_commanded",
-            "spl",
-            "spl_habitat",
-            "path_length",
-            "ate",
-            "oracle_ne",
-            "localization_error",
-        )
-    }
+    cols: dict[str, list[float]] = {k: [] for k in FLOAT_COLUMNS if k not in ("ndtw", "sdtw")}
     collided = np.zeros(b, dtype=bool)
     resampled = []
     for i, tr in enumerate(traces):
