@@ -11,7 +11,7 @@ from nkbench.cli.common import console, err_console, handle_errors
 from nkbench.errors import ReportError
 
 
-def _rich_table(table) -> RichTable:  # noqa: ANN001 - nkbench.report.Table
+def rich_table(table) -> RichTable:  # noqa: ANN001 - nkbench.report.Table
     from nkbench.report import display_rows
 
     header, rows = display_rows(table)
@@ -80,7 +80,7 @@ def register(app: typer.Typer) -> None:
             md_ci=md_ci,
         )
         for t in res.tables:
-            console.print(_rich_table(t))
+            console.print(rich_table(t))
         for d in res.duplicates:
             err_console.print(f"[yellow]duplicate:[/] {d['dropped']} left out ({d['reason']})")
         for w in res.warnings:

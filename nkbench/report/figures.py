@@ -162,6 +162,7 @@ def trajectory_figure(
     episode_index: int,
     reference: np.ndarray | None,
     scene: SceneGrid | None,
+    target: np.ndarray | None,
     title: str,
     png: Path,
     csv_path: Path,
@@ -186,6 +187,9 @@ def trajectory_figure(
         ax.plot(reference[-1, 0], reference[-1, 1], "k*", ms=10)
         rows += [["reference", i, *map(float, p)] for i, p in enumerate(reference)]
         pts_all.append(reference)
+    if target is not None and np.all(np.isfinite(target)):
+        ax.plot(target[0], target[1], "rx", ms=9, mew=2, label="target")
+        rows.append(["target", 0, *map(float, target)])
     for e in entries:
         p = executed_path(e, episode_index)
         if not len(p):
@@ -281,12 +285,17 @@ def make_figures(tables: list[Table], out: Path, warnings: list[str]) -> list[Pa
                     )
             ds = datasets[key]
             for i in pick_episodes(ents):
-                ref, scene = None, None
+                ref, scene, target = None, None, None
                 row = ents[0].episodes.set_index("episode_index").loc[i]
                 if ds is not None:
                     ref = ds.reference_path(i)
                     meta = ds.episodes().set_index("episode_index")
                     sid = meta.at[i, "scene_id"] if "scene_id" in meta.columns else None
+                    tgt = (
+                        meta.at[i, "target_position"] if "target_position" in meta.columns else None
+                    )
+                    if tgt is not None and not isinstance(tgt, float):
+                        target = np.asarray(tgt, dtype=np.float64).reshape(3)
                     if sid and ds.has_scenes:
                         scene = load_scene_grid(ds.root, str(sid))
                 ep_id = str(row["episode_id"])
@@ -295,6 +304,6 @@ def make_figures(tables: list[Table], out: Path, warnings: list[str]) -> list[Pa
                 )
                 tstem = _slug(f"traj_{split}_{level}{suffix}_{ep_id}")
                 png, csv_path = fig_dir / f"{tstem}.png", fig_dir / f"{tstem}.csv"
-                trajectory_figure(ents, i, ref, scene, title, png, csv_path)
+                trajectory_figure(ents, i, ref, scene, target, title, png, csv_path)
                 written += [png, csv_path]
     return written

@@ -34,6 +34,29 @@ _ALIASES: dict[str, tuple[str, ...]] = {
 }
 
 
+# Registry names as the paper's tables call the methods.
+DISPLAY_NAMES = {
+    "random": "Random Action",
+    "fixed": "Fixed Action",
+    "cma": "CMA",
+    "traveluav": "TravelUAV",
+    "neurokalman": "NeuroKalman",
+    "expert": "Expert",
+}
+
+
+def postkf_inner(config: dict[str, Any]) -> str:
+    """Registry name of the model a post-hoc KF wraps."""
+    return str(config.get("inner") or config.get("base") or "traveluav")
+
+
+def display_name(name: str, config: dict[str, Any]) -> str:
+    """Paper-style method name of a registry model ('postkf' over X reads 'X + Post-KF')."""
+    if name == "postkf":
+        return f"{DISPLAY_NAMES.get(postkf_inner(config), postkf_inner(config))} + Post-KF"
+    return DISPLAY_NAMES.get(name, name)
+
+
 def _is_int_type(t: pa.DataType) -> bool:
     return pa.types.is_integer(t)
 
@@ -140,8 +163,12 @@ class Run:
 
     @property
     def method(self) -> str:
-        """Row label: the model's label, else its registry name."""
-        return str(self.meta["model"].get("label") or self.meta["model"]["name"])
+        """Row label: the model's label; a bare registry name reads as the paper's name."""
+        model = self.meta["model"]
+        label = model.get("label")
+        if label and label != model["name"]:
+            return str(label)
+        return display_name(str(model["name"]), model.get("config") or {})
 
     @property
     def split(self) -> str:

@@ -31,7 +31,14 @@ from nkbench.report.aggregate import (
     aggregate_values,
     mean_std_over_runs,
 )
-from nkbench.report.runs import ABLATION_DEFAULTS, Run, as_float_array, episode_counts, subset_frame
+from nkbench.report.runs import (
+    ABLATION_DEFAULTS,
+    Run,
+    as_float_array,
+    episode_counts,
+    postkf_inner,
+    subset_frame,
+)
 
 LEVELS = ("L1", "L2", "L3")
 PAPER_LABEL = "published, measured in AirSim on TravelUAV"
@@ -477,7 +484,7 @@ def _closed_loop_tables(
             key=lambda sl: (_split_order(sl[0]), _level_order(sl[1])),
         ):
             bases = {
-                str((e.first.meta["model"].get("config") or {}).get("base") or "traveluav")
+                postkf_inner(e.first.meta["model"].get("config") or {})
                 for e in post
                 if (e.split, e.level) == (split, level)
             }

@@ -29,11 +29,13 @@ from typing import Any
 import numpy as np
 
 from nkbench import __version__
+from nkbench.dataset.episode import EASY_MAX_M
 from nkbench.errors import ReportError
-from nkbench.geometry import enu_to_ned, quat_enu_flu_to_ned_frd, quat_from_yaw
+from nkbench.geometry import enu_to_ned, path_length, quat_enu_flu_to_ned_frd, quat_from_yaw
 from nkbench.report.runs import Run, load_run, resolve_dataset
 
 EXPORT_FORMATS = ("traveluav",)
+REF_TOLERANCE_M = 1e-6
 
 
 @dataclass
@@ -46,6 +48,8 @@ class ExportResult:
     folders: dict[str, int]
     exact: bool
     notes: list[str] = field(default_factory=list)
+    max_reference_length_gap_m: float = 0.0
+    difficulty_changes: int = 0
 
 
 def _safe_name(text: str) -> str:
@@ -145,7 +149,10 @@ def export_run(
     final_ref_root = out.resolve() / "reference"
     folders = {"success": 0, "oracle": 0, "other": 0}
     exact_all = True
+    all_flown = True
     notes: list[str] = []
+    ref_gap = 0.0  # largest |reference polyline length - ref_path_length| over the episodes
+    flips = 0  # episodes whose easy/hard class TravelUAV's 250 m rule would change
     try:
         for ep in r.episodes.itertuples(index=False):
             i = int(ep.episode_index)
@@ -162,6 +169,7 @@ def export_run(
                 name, kind = ep_name, "other"
             folders[kind] += 1
             pos, yaw, exact = executed_trace(by_ep[i])
+            all_flown &= exact
             exact_all &= exact
             ned, quat = _ned_xyzw(pos, yaw)
             ep_dir = tmp / split_dir_name / name
@@ -179,6 +187,9 @@ def export_run(
             if not ref_dir.exists():
                 ref_dir.mkdir(parents=True)
                 ref = ds.reference_path(i)
+                ref_len = path_length(ref)
+                ref_gap = max(ref_gap, abs(ref_len - float(ep.ref_path_length)))
+                flips += int((ref_len <= EASY_MAX_M) != (ep.difficulty == "easy"))
                 rned, rquat = _ned_xyzw(ref, _path_yaw(ref))
                 states = _states(rned, rquat)
                 instruction = str(meta.at[i, "instruction"] or "")
@@ -208,7 +219,15 @@ def export_run(
                     else None
                 )
                 _write_json(ref_dir / "object_description.json", [str(desc)] if desc else [])
-        if not exact_all:
+        if ref_gap > REF_TOLERANCE_M:
+            exact_all = False
+            notes.append(
+                f"the dataset stores its reference paths resampled at 1 m; their length is up to "
+                f"{ref_gap:.3f} m off ref_path_length (measured on the full-rate poses), so SPL "
+                f"from these folders can differ slightly from the run's"
+                + (f"; {flips} episode(s) change easy/hard class" if flips else "")
+            )
+        if not all_flown:
             notes.append(
                 "steps.parquet has no `flown` column: logs hold decision positions only, "
                 "so NE and SPL from these folders can differ from the run's"
@@ -231,6 +250,8 @@ def export_run(
                 "frames": "AirSim NED (x north, y east, z down), quaternions x,y,z,w",
                 "folders": folders,
                 "exact": exact_all,
+                "max_reference_length_gap_m": ref_gap,
+                "difficulty_changes": flips,
                 "notes": notes,
             },
         )
@@ -240,4 +261,6 @@ def export_run(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return ExportResult(out, out / split_dir_name, len(r.episodes), folders, exact_all, notes)
+    return ExportResult(
+        out, out / split_dir_name, len(r.episodes), folders, exact_all, notes, ref_gap, flips
+    )

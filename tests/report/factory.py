@@ -369,7 +369,7 @@ def golden_specs() -> list[RunSpec]:
         RunSpec("CMA", "cma", drift=1.0, difficulty="easy"),
         RunSpec("TravelUAV", "traveluav", drift=0.8),
         RunSpec("NeuroKalman", nk, drift=0.2),
-        RunSpec("TravelUAV + Post-KF", "postkf", drift=0.6, config={"base": "traveluav"}),
+        RunSpec("TravelUAV + Post-KF", "postkf", drift=0.6, config={"inner": "traveluav"}),
     ]
     for level, d in (("L2", 1.2), ("L3", 2.0)):
         specs += [
