@@ -297,6 +297,13 @@ class McapScan:
     # -- the pass
     def run(self) -> None:
         size = self.path.stat().st_size
+        got = read_summary(self.path)
+        if got is not None and got[1] is not None:
+            # Channels known up front survive a damaged chunk that held their first record.
+            for schema in got[1].schemas.values():
+                self._on_schema(schema)
+            for channel in got[1].channels.values():
+                self._on_channel(channel)
         pending: dict[int, tuple[list, list, list]] = {}
         loose = bytearray()
 
