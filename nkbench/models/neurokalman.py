@@ -136,13 +136,13 @@ class NeuroKalman(NavModule):
         if m == 0:
             return torch.zeros_like(f)
         valid = torch.arange(m, device=f.device)[None, :] < count.clamp(max=m)[:, None]
-        scores = torch.einsum("bmd,bd->bm", memory, f) / math.sqrt(f.shape[-1])
+        scores = (memory @ f[:, :, None]).squeeze(-1) / math.sqrt(f.shape[-1])
         scores = scores.masked_fill(~valid, float("-inf"))
         has = valid.any(1)
         # Rows with an empty bank would be all -inf; give them finite scores, then zero them.
         scores = torch.where(has[:, None], scores, torch.zeros_like(scores))
         alpha = torch.softmax(scores, dim=1) * has[:, None]
-        return torch.einsum("bm,bmd->bd", alpha, memory)
+        return (alpha[:, None, :] @ memory).squeeze(1)
 
     def gain(self, r: torch.Tensor, z_prior: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
         """K_t in (0, 1)^d (or the fixed ablation value)."""

@@ -17,7 +17,7 @@ class TrainError(NkbenchError):
 def select_subset(episodes: pd.DataFrame, fraction: float, seed: int) -> list[int]:
     """Episode indices of a uniform trajectory-level subset keeping the Easy/Hard proportions.
 
-    Each difficulty stratum contributes round(fraction * n) episodes (at least one), drawn
+    Each difficulty stratum contributes floor(fraction * n + 0.5) episodes (at least one), drawn
     without replacement by ``numpy.random.default_rng(seed)`` over the stratum's sorted indices,
     strata in sorted order; the same table, fraction and seed always give the same subset.
     """
@@ -30,7 +30,7 @@ def select_subset(episodes: pd.DataFrame, fraction: float, seed: int) -> list[in
     out: list[int] = []
     for diff in sorted(episodes["difficulty"].astype(str).unique()):
         idx = np.sort(episodes.loc[episodes["difficulty"] == diff, "episode_index"].to_numpy())
-        n = min(len(idx), max(1, int(round(fraction * len(idx)))))
+        n = min(len(idx), max(1, int(np.floor(fraction * len(idx) + 0.5))))
         out.extend(int(i) for i in rng.choice(idx, size=n, replace=False))
     return sorted(out)
 

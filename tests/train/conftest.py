@@ -1,0 +1,1 @@
+from tests.models.conftest import dataset, dataset_path  # noqa: F401  (shared fixtures)
