@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
+import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.records import Channel, Footer, Header, Metadata, Schema, Statistics
 
@@ -29,6 +30,7 @@ OP_SCHEMA = 0x03
 OP_CHANNEL = 0x04
 OP_MESSAGE = 0x05
 OP_CHUNK = 0x06
+OP_MESSAGE_INDEX = 0x07
 OP_METADATA = 0x0C
 OP_STATISTICS = 0x0B
 OP_DATA_END = 0x0F
@@ -231,6 +233,51 @@ def walk_chunk(
         pos = end
     for ch, lst in offs.items():
         counts[ch] = counts.get(ch, 0) + len(lst)
+    return out
+
+
+_INDEX_ENTRY = np.dtype([("t", "<u8"), ("o", "<u8")])
+_ARANGE8 = np.arange(8)
+
+
+def index_chunk(
+    data: bytes, indexes: list[bytes], wanted, counts: dict[int, int]
+) -> ChunkMessages | None:
+    """Message locations from the MessageIndex records that follow a chunk (vectorised).
+
+    Returns None when the indexes do not describe the chunk exactly (then walk it instead);
+    ``counts`` is only updated on success.
+    """
+    buf = np.frombuffer(data, dtype=np.uint8)
+    n = len(data)
+    out = ChunkMessages()
+    add: dict[int, int] = {}
+    for body in indexes:
+        if len(body) < 6:
+            return None
+        ch, nbytes = struct.unpack_from("<HI", body, 0)
+        if 6 + nbytes > len(body) or nbytes % 16:
+            return None
+        entries = np.frombuffer(body, dtype=_INDEX_ENTRY, count=nbytes // 16, offset=6)
+        add[ch] = add.get(ch, 0) + len(entries)
+        if ch not in wanted or len(entries) == 0:
+            continue
+        o = entries["o"].astype(np.int64)
+        if o.min() < 0 or o.max() + 9 + MESSAGE_HEADER_BYTES > n:
+            return None
+        if np.any(buf[o] != OP_MESSAGE):
+            return None
+        length = buf[(o + 1)[:, None] + _ARANGE8].view("<u8").reshape(-1).astype(np.int64)
+        chans = buf[(o + 9)[:, None] + _ARANGE8[:2]].view("<u2").reshape(-1)
+        end = o + 9 + length
+        if np.any(chans != ch) or np.any(end > n) or np.any(length < MESSAGE_HEADER_BYTES):
+            return None
+        times = buf[(o + 15)[:, None] + _ARANGE8].view("<u8").reshape(-1).astype(np.int64)
+        out.offsets[ch] = o + 9 + MESSAGE_HEADER_BYTES
+        out.ends[ch] = end
+        out.times[ch] = times
+    for ch, c in add.items():
+        counts[ch] = counts.get(ch, 0) + c
     return out
 
 

@@ -155,3 +155,49 @@ def test_generic_fallback_for_other_types(tmp_path, traj):
     src = write_pose_mcap(tmp_path / "fix.mcap", t, pos, q, message="navsatfix")
     track = McapSource.read(src, SourceOptions())
     assert track.meta["decoder"] == "generic"
+
+
+@pytest.mark.parametrize("layout", ["indexed", "no_index", "unchunked"])
+def test_chunk_index_walk_and_loose_messages_agree(tmp_path, traj, layout):
+    """MessageIndex lookup, the record walk and loose (unchunked) messages give the same poses."""
+    from mcap.writer import IndexType, Writer
+
+    t, pos, q = traj
+    path = tmp_path / f"{layout}.mcap"
+    name = "geometry_msgs/msg/PoseStamped"
+    payloads, _ = _ros2_payloads(
+        name,
+        [
+            {
+                "header": {
+                    "stamp": {"sec": int(x // 10**9), "nanosec": int(x % 10**9)},
+                    "frame_id": "m" * (i % 5),
+                },
+                "pose": {
+                    "position": {"x": p[0], "y": p[1], "z": p[2]},
+                    "orientation": {"w": o[0], "x": o[1], "y": o[2], "z": o[3]},
+                },
+            }
+            for i, (x, p, o) in enumerate(zip(t, pos, q, strict=True))
+        ],
+    )
+    kw = {"chunk_size": 1500}
+    if layout == "no_index":
+        kw["index_types"] = IndexType.NONE
+    if layout == "unchunked":
+        kw["use_chunking"] = False
+    with open(path, "wb") as f:
+        w = Writer(f, **kw)
+        w.start("ros2", "test")
+        sid = w.register_schema(name, "ros2msg", msgdef(name).encode())
+        other = w.register_channel("/other", "cdr", sid)
+        cid = w.register_channel("/uav/pose", "cdr", sid)
+        for i, (x, data) in enumerate(zip(t, payloads, strict=True)):
+            w.add_message(cid, log_time=int(x), data=data, publish_time=int(x))
+            if i % 3 == 0:
+                w.add_message(other, log_time=int(x), data=payloads[0], publish_time=int(x))
+        w.finish()
+    track = McapSource.read(path, SourceOptions(topic="/uav/pose"))
+    assert track.meta["decoder"] == "fast" and track.meta["messages"] == len(t)
+    np.testing.assert_array_equal(track.t_ns, t)
+    np.testing.assert_array_equal(track.positions, pos)

@@ -11,6 +11,7 @@ compact numpy arrays of what was extracted.
 from __future__ import annotations
 
 import json
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -22,11 +23,13 @@ from nkbench.convert.mcap_records import (
     OP_CHANNEL,
     OP_CHUNK,
     OP_MESSAGE,
+    OP_MESSAGE_INDEX,
     OP_METADATA,
     OP_SCHEMA,
     McapDamage,
     ReadReport,
     chunk_payload,
+    index_chunk,
     iter_records,
     parse_channel,
     parse_metadata,
@@ -320,12 +323,25 @@ class McapScan:
             pending.clear()
             loose = bytearray()
 
+        # A chunk is decoded once the MessageIndex records that follow it have been seen.
+        chunk: list = []
+
+        def flush_chunk() -> None:
+            if chunk:
+                body, offset, indexes = chunk
+                chunk.clear()
+                self._chunk(body, offset, indexes)
+
         with open(self.path, "rb") as f:
             try:
                 for op, body, offset in iter_records(f, size, self.report):
+                    if op == OP_MESSAGE_INDEX and chunk:
+                        chunk[2].append(body)
+                        continue
+                    flush_chunk()
                     if op == OP_CHUNK:
                         flush_loose()
-                        self._chunk(body, offset)
+                        chunk[:] = [body, offset, []]
                     elif op == OP_MESSAGE:
                         ch, _seq, lt = _unpack_msg(body)
                         self.counts[ch] = self.counts.get(ch, 0) + 1
@@ -344,12 +360,14 @@ class McapScan:
                         self._on_channel(parse_channel(body))
                     elif op == OP_METADATA:
                         self.metadata.append(parse_metadata(body))
+                flush_chunk()
                 flush_loose()
             except McapDamage as d:
+                flush_chunk()
                 flush_loose()
                 self._damaged(d, size)
 
-    def _chunk(self, body: bytes, offset: int) -> None:
+    def _chunk(self, body: bytes, offset: int, indexes: list[bytes]) -> None:
         try:
             data, _s, _e = chunk_payload(body, offset)
         except McapDamage as d:
@@ -357,9 +375,15 @@ class McapScan:
                 raise
             self.warnings.append(f"skipped a damaged chunk ({d.detail})")
             return
-        found = walk_chunk(
-            data, self.handlers, self.counts, self._on_schema, self._on_channel, offset
-        )
+        found = None
+        if indexes and all(
+            struct.unpack_from("<H", ib, 0)[0] in self.channels for ib in indexes if len(ib) >= 2
+        ):
+            found = index_chunk(data, indexes, self.handlers, self.counts)
+        if found is None:  # no (usable) index: walk the records one by one
+            found = walk_chunk(
+                data, self.handlers, self.counts, self._on_schema, self._on_channel, offset
+            )
         if not found.offsets:
             return
         buf = np.frombuffer(data, dtype=np.uint8)
@@ -403,8 +427,6 @@ class McapScan:
 
 
 def _unpack_msg(body: bytes) -> tuple[int, int, int]:
-    import struct
-
     return struct.unpack_from("<HIQ", body, 0)
 
 
