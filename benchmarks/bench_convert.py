@@ -14,8 +14,8 @@ same file, side by side:
 
 Memory: peak traced allocations (tracemalloc: Python objects and numpy buffers) of the fast
 read on the large log and on a log a quarter of its size. The reader holds one chunk plus
-the extracted arrays (8 float64 + 2 int64 per message), so the peak grows by the output
-arrays only; the generic route keeps nothing per message either but is far slower.
+the extracted arrays (7 float64 + 2 int64 per message, preallocated from the summary's
+message counts), so the peak is the output arrays plus a constant.
 """
 
 from __future__ import annotations
@@ -152,7 +152,7 @@ def run(rate_messages: int = 200_000, memory_messages: int = 1_000_000) -> dict:
             del tr
             peak_q, tr = _peak_mib(_fast, quarter)
             del tr
-            out_bytes = (8 * 8 + 2 * 8) * memory_messages / 2**20
+            out_bytes = (7 * 8 + 2 * 8) * memory_messages / 2**20
             rows += [
                 (f"fast read of {memory_messages:,} messages", t_read, "s"),
                 (f"fast path rate on {memory_messages:,} messages", n_read / t_read, "messages/s"),
@@ -163,8 +163,9 @@ def run(rate_messages: int = 200_000, memory_messages: int = 1_000_000) -> dict:
             ]
             notes.append(
                 f"large log written in {t_big:.1f} s; the result arrays alone take "
-                f"{out_bytes:.0f} MiB, so the rest of the peak is one chunk plus per-chunk "
-                "index lists and concatenation copies"
+                f"{out_bytes:.0f} MiB (7 float64 + 2 int64 per message); the rest of the peak "
+                "is one decompressed chunk and its decode temporaries, independent of the log "
+                "length"
             )
     return {
         "title": "convert: MCAP PoseStamped decoding (fast path vs generic)",

@@ -41,7 +41,6 @@ from nkbench.convert.poses import (
     FAST_KINDS,
     KINDS,
     SCHEMA_TO_KIND,
-    PoseBatch,
     PoseKind,
     attr,
     fast_extract,
@@ -59,6 +58,8 @@ IMAGE_SCHEMAS = (
     "foxglove.CompressedImage",
 )
 SUPPORTED_ENCODINGS = ("cdr", "json", "protobuf")
+_BLOCK = 65536
+_VELOCITY_KINDS = ("odometry", "px4_odometry", "px4_local_position")
 _LOOSE_BATCH = 4096
 
 
@@ -123,14 +124,61 @@ class _Handler:
                 ) from None
 
 
+class _Columns:
+    """Append-only numpy columns: preallocated to the expected count, doubled when full.
+
+    Keeps one copy of the extracted values (no list of batches to concatenate at the end),
+    so peak memory is the output plus one chunk.
+    """
+
+    def __init__(self, width: int, expected: int = 0) -> None:
+        cap = max(int(expected), 1024)
+        self.log = np.empty(cap, np.int64)
+        self.stamp = np.empty(cap, np.int64)
+        self.vals = np.empty((cap, width), np.float64)
+        self.n = 0
+
+    def append(self, log_ns, stamp_ns, vals) -> None:
+        k = len(log_ns)
+        if self.n + k > len(self.log):
+            cap = max(2 * len(self.log), self.n + k)
+            for name in ("log", "stamp", "vals"):
+                old = getattr(self, name)
+                new = np.empty((cap, *old.shape[1:]), old.dtype)
+                new[: self.n] = old[: self.n]
+                setattr(self, name, new)
+        sl = slice(self.n, self.n + k)
+        self.log[sl] = log_ns
+        self.stamp[sl] = stamp_ns
+        self.vals[sl] = vals[:, : self.vals.shape[1]]
+        self.n += k
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = self.n
+        if n < 0.75 * len(self.log):  # trim a large over-allocation
+            return self.log[:n].copy(), self.stamp[:n].copy(), self.vals[:n].copy()
+        return self.log[:n], self.stamp[:n], self.vals[:n]
+
+
 class PoseHandler(_Handler):
     """Poses of one pose-bearing channel, via the fast path when it applies."""
 
-    def __init__(self, path, channel, schema, kind: PoseKind, child: str | None, fast: bool):
+    def __init__(
+        self,
+        path,
+        channel,
+        schema,
+        kind: PoseKind,
+        child: str | None,
+        fast: bool,
+        expected: int = 0,
+    ):
         super().__init__(path, channel, schema)
         self.kind = kind
         self.child = child
-        self.batches: list[PoseBatch] = []
+        # Columns: x y z qw qx qy qz (+ vx vy vz for kinds that carry a velocity).
+        width = 10 if kind.name in _VELOCITY_KINDS else 7
+        self.columns = _Columns(width, expected)
         self.children: set[str] = set()
         self.walker: CdrWalker | None = None
         self.fast_used = 0
@@ -155,7 +203,7 @@ class PoseHandler(_Handler):
                 batch = fast_extract(self.kind, fields, buf, log_ns, self.child)
                 if batch.child_frames:
                     self.children |= batch.child_frames
-                self.batches.append(batch)
+                self.columns.append(batch.log_ns, batch.stamp_ns, batch.values)
                 self.fast_used += len(log_ns)
                 return
             except (CdrLayoutError, KeyError):
@@ -169,22 +217,14 @@ class PoseHandler(_Handler):
                 keep.append(i)
         self.generic_used += len(log_ns)
         if keep:
-            self.batches.append(
-                PoseBatch(
-                    np.asarray(log_ns)[keep],
-                    np.asarray(stamps, dtype=np.int64),
-                    np.asarray(vals, dtype=np.float64).reshape(-1, 10),
-                )
+            self.columns.append(
+                np.asarray(log_ns)[keep],
+                np.asarray(stamps, dtype=np.int64),
+                np.asarray(vals, dtype=np.float64).reshape(-1, 10),
             )
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if not self.batches:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 10))
-        return (
-            np.concatenate([b.log_ns for b in self.batches]).astype(np.int64),
-            np.concatenate([b.stamp_ns for b in self.batches]).astype(np.int64),
-            np.concatenate([b.values for b in self.batches]),
-        )
+        return self.columns.arrays()
 
 
 class FeatureHandler(_Handler):
@@ -268,6 +308,7 @@ class McapScan:
         self.metadata: list[Any] = []
         self.report = ReadReport()
         self.pose_filter: set[str] | None = None  # restrict pose handlers to these topics
+        self.expected: dict[int, int] = {}  # message counts from the summary, when present
         self.warnings: list[str] = []
 
     # -- channel selection
@@ -285,7 +326,15 @@ class McapScan:
         h: _Handler | None = None
         kind = SCHEMA_TO_KIND.get(name)
         if kind is not None and (self.pose_filter is None or topic in self.pose_filter):
-            h = PoseHandler(self.path, channel, schema, KINDS[kind.name], o.child_frame, o.fast)
+            h = PoseHandler(
+                self.path,
+                channel,
+                schema,
+                KINDS[kind.name],
+                o.child_frame,
+                o.fast,
+                self.expected.get(channel.id, 0),
+            )
         elif topic == o.features_topic or (o.features_topic is None and name in FEATURE_SCHEMAS):
             h = FeatureHandler(self.path, channel, schema)
         elif topic == o.instruction_topic or (
@@ -302,6 +351,8 @@ class McapScan:
         size = self.path.stat().st_size
         got = read_summary(self.path)
         if got is not None and got[1] is not None:
+            if got[1].statistics is not None:
+                self.expected = dict(got[1].statistics.channel_message_counts)
             # Channels known up front survive a damaged chunk that held their first record.
             for schema in got[1].schemas.values():
                 self._on_schema(schema)
@@ -548,20 +599,25 @@ def _build_track(path: Path, scan: McapScan, opts: SourceOptions) -> LogTrack:
     use_stamp = bool(np.all(stamp_ns > 0))
     t_ns = stamp_ns if use_stamp else log_ns
     # Offset that moves other channels' log times onto the pose clock.
-    shift = int(np.median(stamp_ns - log_ns)) if use_stamp else 0
+    shift = int(np.median(stamp_ns[:100_000] - log_ns[:100_000])) if use_stamp else 0
     frame = opts.frame or h.kind.frame
     if h.kind.klass == "geodetic":
         positions = geodetic_track(vals[:, 0], vals[:, 1], vals[:, 2], t_ns)
         orientations = None
         velocities = None
     else:
-        positions, orientations, velocities = to_enu(
-            vals[:, 0:3], vals[:, 3:7], vals[:, 7:10], frame
-        )
-        if np.all(np.isnan(vals[:, 3:7])):
-            orientations = None
-        if np.all(np.isnan(vals[:, 7:10])):
-            velocities = None
+        has_vel = vals.shape[1] == 10
+        # Convert in place, block by block, so large logs need no full-size temporaries.
+        for a in range(0, len(vals), _BLOCK):
+            b = vals[a : a + _BLOCK]
+            p, q, v = to_enu(b[:, 0:3], b[:, 3:7], b[:, 7:10] if has_vel else None, frame)
+            b[:, 0:3] = p
+            b[:, 3:7] = q
+            if has_vel:
+                b[:, 7:10] = v
+        positions = vals[:, 0:3]
+        orientations = None if np.all(np.isnan(vals[:, 3])) else vals[:, 3:7]
+        velocities = vals[:, 7:10] if has_vel and not np.all(np.isnan(vals[:, 7])) else None
     track = LogTrack(
         path=path,
         t_ns=t_ns,
