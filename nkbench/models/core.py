@@ -67,6 +67,13 @@ class NavModule(nn.Module):
             enc.fit(features)
 
     @property
+    def feature_dim(self) -> int | None:
+        """Per-view feature size the model expects (None for models that ignore views)."""
+        cfg = getattr(getattr(self, "inner", self), "config", None)
+        has_views = getattr(getattr(self, "inner", self), "views_enc", None) is not None
+        return int(cfg.feature_dim) if has_views and hasattr(cfg, "feature_dim") else None
+
+    @property
     def device(self) -> torch.device:
         return self._device_probe.device
 

@@ -207,7 +207,7 @@ def masked_update(
     active: torch.Tensor | None, new: torch.Tensor, old: torch.Tensor
 ) -> torch.Tensor:
     """``new`` where a row is active, ``old`` elsewhere (inactive episodes stop changing)."""
-    if active is None:
+    if active is None or bool(active.all()):
         return new
     a = active.to(new.device).view(-1, *([1] * (new.dim() - 1)))
     return torch.where(a, new, old)

@@ -10,8 +10,8 @@ One decision t, batched over B episodes (d = latent size, f = visual feature):
   z~_t = MLP_prior(h_t). Initialisation at t = 0: z_0 = r_0, h_0 = tanh(MLP(z_0)).
 - Correction: K_t = sigmoid(W_g [(r_t - z~_t); phi(sigma_t)] + b_g) element-wise
   (or a fixed value for the ablation), z_t = z~_t + K_t * (r_t - z~_t).
-- Memory insertion, post-correction: f_t is appended when sigma_t > threshold; the bank is a
-  batched ring buffer keeping the last M entries.
+- Memory insertion, post-correction: f_t is appended (as a fixed, detached snapshot) when
+  sigma_t > threshold; the bank is a batched ring buffer keeping the last M entries.
 - Heads on z_t: K waypoints (heading frame) and a stop logit; the same waypoint head decodes
   z~_t and r_t for the auxiliary loss (``aux["prior_waypoints"]``, ``aux["measurement_waypoints"]``).
 
@@ -159,19 +159,34 @@ class NeuroKalman(NavModule):
     def insert(
         self, memory: torch.Tensor, count: torch.Tensor, f: torch.Tensor, mask: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Append f to each row's ring buffer where ``mask``; keeps the last M entries."""
+        """Append f to each row's ring buffer where ``mask``; keeps the last M entries.
+
+        Entries are fixed snapshots (the paper's k_i = v_i "fixed visual features"): they are
+        stored detached, so gradients reach the view encoder through the query f_t only.
+        """
         m = memory.shape[1]
-        if m == 0:
+        if m == 0 or not bool(mask.any()):
             return memory, count
+        f = f.detach()
         slot = torch.remainder(count, m)
         hit = (torch.arange(m, device=f.device)[None, :] == slot[:, None]) & mask[:, None]
         memory = torch.where(hit[..., None], f[:, None, :], memory)
         return memory, count + mask.long()
 
+    def _measure_pre(self, f: torch.Tensor, ctx: torch.Tensor) -> torch.Tensor:
+        """First measurement layer on [f, 0, ctx]; the retrieved z_evi is added per step.
+
+        Split this way the observation part runs over all steps at once in training.
+        """
+        lin = self.measure[0]
+        dv = self.config.visual_dim
+        w_f, w_c = lin.weight[:, :dv], lin.weight[:, 2 * dv :]
+        return f @ w_f.T + ctx @ w_c.T + lin.bias
+
     def _cell(
         self,
+        pre: torch.Tensor,
         f: torch.Tensor,
-        ctx: torch.Tensor,
         w_prev: torch.Tensor,
         state: State,
         active: torch.Tensor | None,
@@ -179,20 +194,27 @@ class NeuroKalman(NavModule):
         c = self.config
         mem, count, started = state["memory"], state["memory_count"], state["started"]
         z_evi = self.retrieve(f, mem, count)
-        hm = self.measure(torch.cat([f, z_evi, ctx], dim=-1))
+        w_e = self.measure[0].weight[:, c.visual_dim : 2 * c.visual_dim]
+        hm = self.measure[2:](torch.relu(pre + z_evi @ w_e.T))
         r = self.r_head(hm)
         sigma = torch.sigmoid(self.sigma_head(hm)).squeeze(-1)
+        any_started, all_started = bool(started.any()), bool(started.all())
+        ones = torch.ones_like(r)
         # t = 0: z_0 = r_0, h_0 = tanh(MLP(z_0)); no prior step yet.
-        h_init = torch.tanh(self.h0(r))
-        h_run = self.prior_gru(torch.cat([state["z"], w_prev / c.wp_scale], dim=-1), state["h"])
-        z_prior_run = self.prior_mlp(h_run)
-        k_run = self.gain(r, z_prior_run, sigma)
-        z_run = self.correct(z_prior_run, r, k_run)
-        s = started[:, None]
-        h = torch.where(s, h_run, h_init)
-        z_prior = torch.where(s, z_prior_run, r)
-        k = torch.where(s, k_run, torch.ones_like(k_run))
-        z = torch.where(s, z_run, r)
+        if not any_started:
+            h, z_prior, k, z = torch.tanh(self.h0(r)), r, ones, r
+        else:
+            x = torch.cat([state["z"], w_prev / c.wp_scale], dim=-1)
+            h = self.prior_gru(x, state["h"])
+            z_prior = self.prior_mlp(h)
+            k = self.gain(r, z_prior, sigma)
+            z = self.correct(z_prior, r, k)
+            if not all_started:
+                s = started[:, None]
+                h = torch.where(s, h, torch.tanh(self.h0(r)))
+                z_prior = torch.where(s, z_prior, r)
+                k = torch.where(s, k, ones)
+                z = torch.where(s, z, r)
         insert = sigma > c.memory_threshold
         if active is not None:
             insert = insert & active
@@ -247,7 +269,8 @@ class NeuroKalman(NavModule):
             lead,
         )
         active = None if obs.active is None else obs.active.to(dev)
-        out, state = self._cell(f, ctx, obs.prev_waypoint.to(dev).float(), state, active)
+        pre = self._measure_pre(f, ctx)
+        out, state = self._cell(pre, f, obs.prev_waypoint.to(dev).float(), state, active)
         action = Action(self._decode(out["z"]), self.stop_head(out["z"]).squeeze(-1))
         diag = {k: out[k] for k in ("gain_mean", "sigma", "memory_size", "innovation_norm")}
         return action, state, diag
@@ -261,11 +284,12 @@ class NeuroKalman(NavModule):
             batch.hint, batch.position, batch.yaw, batch.prev_waypoint, state, lead
         )
         w_all = batch.prev_waypoint.float()
+        pre_all = self._measure_pre(f_all, ctx_all)
         keys = ("z", "z_prior", "r", "gain_mean", "sigma", "memory_size", "innovation_norm")
         acc: dict[str, list[torch.Tensor]] = {k: [] for k in keys}
         for t in range(lead[1]):
             out, state = self._cell(
-                f_all[:, t], ctx_all[:, t], w_all[:, t], state, batch.mask[:, t]
+                pre_all[:, t], f_all[:, t], w_all[:, t], state, batch.mask[:, t]
             )
             for key in keys:
                 acc[key].append(out[key])

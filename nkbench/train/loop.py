@@ -64,6 +64,8 @@ class TrainConfig:
         stop_pos_weight: Weight of the rare positive stop labels in the BCE.
         aux_weight: Coefficient of the auxiliary prior/measurement L1 (paper 0.2).
         noise: Localisation noise applied to the positions the model sees while training.
+        threads: torch intra-op threads while training (0 = torch's default). These networks
+            are small: one thread avoids synchronisation costs that dominate on shared cores.
         model_config: Overrides of the model's config.
     """
 
@@ -88,6 +90,7 @@ class TrainConfig:
     aux_weight: float = 0.2
     noise: PositionNoise = field(default_factory=PositionNoise)
     log_every: int = 10
+    threads: int = 1
     model_config: dict[str, Any] = field(default_factory=dict)
 
 
@@ -182,6 +185,16 @@ def train(config: TrainConfig, progress: Progress | None = None) -> Path:
     Returns:
         The checkpoint directory.
     """
+    before = torch.get_num_threads()
+    if config.threads > 0:
+        torch.set_num_threads(config.threads)
+    try:
+        return _train(config, progress)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _train(config: TrainConfig, progress: Progress | None) -> Path:
     cfg = config
     if cfg.noise.mode not in NOISE_MODES:
         raise TrainError(
@@ -254,6 +267,11 @@ def train(config: TrainConfig, progress: Progress | None = None) -> Path:
     model.to("cpu")
     sub_eps = eps.set_index("episode_index").loc[subset]
     meta = {
+        # Flat keys that runs record (eval reads them from ``checkpoint_info``).
+        "train_fingerprint": ds.fingerprint,
+        "fraction": cfg.fraction,
+        "subset_seed": cfg.subset_seed if cfg.fraction < 1.0 else None,
+        "init": str(cfg.init) if cfg.init is not None else None,
         "data": {
             "path": str(ds.root),
             "fingerprint": ds.fingerprint,
@@ -266,7 +284,7 @@ def train(config: TrainConfig, progress: Progress | None = None) -> Path:
             },
             "episode_ids_sha256": subset_digest(sub_eps["episode_id"].astype(str).tolist()),
         },
-        "init": init_meta or None,
+        "init_checkpoint": init_meta or None,
         "train": {**_jsonable(dataclasses.asdict(cfg)), "total_steps": n_total},
         "train_seconds": round(time.perf_counter() - t_start, 3),
         "final": history[-1] if history else None,

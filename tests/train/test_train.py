@@ -103,7 +103,8 @@ def test_pretrain_then_finetune_on_a_subset(dataset_path, tmp_path):
         )
     )
     info = json.loads((ft / "config.json").read_text())
-    assert info["init"]["sha256"] == checkpoint_hash(pre)
+    assert info["init_checkpoint"]["sha256"] == checkpoint_hash(pre)
+    assert info["init"] == str(pre) and info["fraction"] == 0.25 and info["subset_seed"] == 2
     assert info["data"]["fraction"] == 0.25 and info["data"]["n_episodes"] == 10
     # Vocabulary and view statistics come from the pretrained model, not the subset.
     assert load_checkpoint(ft).config.vocab == load_checkpoint(pre).config.vocab
