@@ -33,6 +33,7 @@ from nkbench.eval.config import EvalConfig
 from nkbench.eval.tables import closed_loop_tables, teacher_forced_tables
 from nkbench.replay import closed_loop, context_of, teacher_forced
 from nkbench.sim.assistant import RunTimeAssistant, level_support
+from nkbench.sim.collision import SceneCollider
 from nkbench.sim.kinematic import SIM_NAME, KinematicSim
 from nkbench.sim.localization import LocalizationConfig
 from nkbench.sim.observations import LogReplayProvider, RenderProvider
@@ -306,16 +307,13 @@ def _run_chunk_closed(cfg: EvalConfig, plan: _Plan, idxs: list[int], on_step) ->
             view_names=ds.view_names,
         )
         stack = plan.scenes.stack
-        rows = stack.index_of(meta["scene_id"].astype(str).to_numpy())
-
-        def segment_fn(p0, p1, r, _rows=rows, _stack=stack):
-            return _stack.segment_hits(_rows[r], p0, p1)
+        collider = SceneCollider(stack, stack.index_of(meta["scene_id"].astype(str).to_numpy()))
     else:
         provider = LogReplayProvider(
             batch.positions, batch.yaw, batch.mask, batch.features, targets, ds.view_names
         )
-        segment_fn = None
-    sim = KinematicSim(cfg.sim, segment_fn)
+        collider = None
+    sim = KinematicSim(cfg.sim, collider)
     assistant = _assistant(cfg, plan, batch)
     res = closed_loop(
         plan.model,

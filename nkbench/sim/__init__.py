@@ -2,6 +2,7 @@
 run-time assistant levels and stop policies."""
 
 from nkbench.sim.assistant import LEVELS, RunTimeAssistant, level_support
+from nkbench.sim.collision import Collider, SceneCollider
 from nkbench.sim.kinematic import (
     SIM_NAME,
     STOP_REASONS,
@@ -23,6 +24,8 @@ from nkbench.sim.observations import (
 
 __all__ = [
     "DETECTOR_RANGE_M",
+    "Collider",
+    "SceneCollider",
     "LEVELS",
     "LOCALIZATIONS",
     "SIM_NAME",

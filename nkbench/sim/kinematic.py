@@ -11,22 +11,20 @@ episode's noise does not depend on which other episodes share its batch, shard o
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
 from nkbench.errors import EvalError
+from nkbench.sim.collision import Collider
 
 SIM_NAME = "kinematic-v1"
 
 # Why an episode ended (run_episodes.stop_reason).
 RUNNING, STOPPED, COLLISION, MAX_STEPS, END_OF_DATA = 0, 1, 2, 3, 4
 STOP_REASONS = ("running", "stop", "collision", "max_steps", "end_of_data")
-
-# segment_fn(p0 (N, 3), p1 (N, 3), row (N,) episode rows) -> (hit (N,), frac (N,))
-SegmentFn = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -131,17 +129,15 @@ class KinematicSim:
 
     Args:
         config: Sim settings.
-        segment_fn: Collision test over flown segments (see :data:`SegmentFn`); None
-            disables collisions (log replay, or open sky).
+        collider: Collision tests against the scenes (:class:`nkbench.sim.collision.Collider`,
+            e.g. ``SceneCollider``); None disables collisions (log replay, open sky).
     """
 
     name = SIM_NAME
 
-    def __init__(
-        self, config: SimConfig | None = None, segment_fn: SegmentFn | None = None
-    ) -> None:
+    def __init__(self, config: SimConfig | None = None, collider: Collider | None = None) -> None:
         self.config = config or SimConfig()
-        self.segment_fn = segment_fn
+        self.collider = collider
         self.state: SimState | None = None
 
     # -- episodes
@@ -256,70 +252,72 @@ class KinematicSim:
         b, f = world.shape[:2]
         dt = cfg.dt
         pos, vel, yaw = s.position.copy(), s.velocity.copy(), s.yaw.copy()
-        # Remaining polyline length after each waypoint (for the braking profile).
-        seg = np.linalg.norm(np.diff(world, axis=1), axis=2)  # (B, f-1)
-        rem_after = np.concatenate(
-            [np.cumsum(seg[:, ::-1], axis=1)[:, ::-1], np.zeros((b, 1))], axis=1
-        )  # (B, f)
-        prev_pt = np.concatenate([pos[:, None], world[:, :-1]], axis=1)  # segment starts
-        wi = np.zeros(b, dtype=np.int64)
-        flying = fly_mask.copy()
+        # Segment starts/directions and the polyline length left after each waypoint.
+        prev_pt = np.concatenate([pos[:, None], world[:, :-1]], axis=1)
+        seg_dir = world - prev_pt
+        seg = np.sqrt(np.einsum("bfi,bfi->bf", seg_dir[:, 1:], seg_dir[:, 1:]))
+        rem_after = np.zeros((b, f))
+        rem_after[:, :-1] = np.cumsum(seg[:, ::-1], axis=1)[:, ::-1]
         step_idx = np.minimum(s.steps, cfg.max_steps - 1)
-        rows = np.arange(b)
-        gain = 1.0 + s.noise["gain"][rows, step_idx]
-        wind = s.noise["wind"] + s.noise["gust"][rows, step_idx]
+        rows_all = np.arange(b)
+        gain_dt = (1.0 + s.noise["gain"][rows_all, step_idx]) * dt
+        wind_dt = (s.noise["wind"] + s.noise["gust"][rows_all, step_idx]) * dt
         cap = cfg.max_substeps
         flown = np.empty((cap, b, 3))
         flown_yaw = np.empty((cap, b))
         n_flown = np.zeros(b, dtype=np.int64)
-        # Drop waypoints the row already sits on, so a zero action flies nothing.
-        self._advance(wi, pos, world, prev_pt, flying)
-        flying &= wi < f
+        wi = np.zeros(b, dtype=np.int64)
+        # Drop waypoints a row already sits on, so a zero action flies nothing.
+        idx = np.nonzero(fly_mask)[0]
+        wi[idx] = self._advance(np.zeros(len(idx), np.int64), pos[idx], world[idx], seg_dir[idx])
+        idx = idx[wi[idx] < f]
+        lim_v = cfg.max_accel * dt
+        lim_y = cfg.max_yaw_rate * dt
+        two_a = 2.0 * cfg.max_accel
         n_sub = 0
-        for k in range(cap):
-            if not flying.any():
-                break
-            wic = np.minimum(wi, f - 1)
-            tgt = world[rows, wic]
-            to = tgt - pos
-            d = np.linalg.norm(to, axis=1)
-            remaining = d + rem_after[rows, wic]
-            speed = np.minimum.reduce(
-                [
-                    np.full(b, cfg.max_speed),
-                    np.sqrt(2.0 * cfg.max_accel * remaining),
-                    remaining / dt,
-                ]
-            )
-            v_des = to / np.maximum(d, 1e-9)[:, None] * speed[:, None]
-            vz = v_des[:, 2]
-            v_des[:, 2] = np.clip(vz, -cfg.max_vertical_speed, cfg.max_vertical_speed)
-            dv = v_des - vel
-            dvn = np.linalg.norm(dv, axis=1)
-            lim = cfg.max_accel * dt
-            dv *= np.minimum(1.0, lim / np.maximum(dvn, 1e-12))[:, None]
-            new_vel = vel + dv
-            # Braking cannot always meet the accel limit at the very end; speed wins there.
-            sp = np.linalg.norm(new_vel, axis=1)
-            new_vel *= np.minimum(1.0, cfg.max_speed / np.maximum(sp, 1e-12))[:, None]
-            disp = new_vel * (gain[:, None] * dt) + wind * dt
-            new_pos = pos + disp
-            hs = np.hypot(new_vel[:, 0], new_vel[:, 1])
-            want = np.where(hs > 0.2, np.arctan2(new_vel[:, 1], new_vel[:, 0]), yaw)
-            dyaw = (want - yaw + np.pi) % (2 * np.pi) - np.pi
-            lim_y = cfg.max_yaw_rate * dt
-            new_yaw = yaw + np.clip(dyaw, -lim_y, lim_y)
-            new_yaw = (new_yaw + np.pi) % (2 * np.pi) - np.pi
-            m = flying[:, None]
-            pos = np.where(m, new_pos, pos)
-            vel = np.where(m, new_vel, vel)
-            yaw = np.where(flying, new_yaw, yaw)
-            flown[k] = pos
-            flown_yaw[k] = yaw
-            n_flown += flying
-            self._advance(wi, pos, world, prev_pt, flying)
-            flying &= wi < f
-            n_sub = k + 1
+        # The loop works on a compacted copy of the rows still flying; rows that arrive are
+        # frozen by a mask and dropped only when a quarter of the copy has arrived, so the
+        # per-row gathers happen a few times per decision rather than every sub-step.
+        while len(idx) and n_sub < cap:
+            p, v, y, w = pos[idx], vel[idx], yaw[idx], wi[idx]
+            wld, sdir, rem = world[idx], seg_dir[idx], rem_after[idx]
+            g_dt, w_dt = gain_dt[idx, None], wind_dt[idx]
+            r = np.arange(len(idx))
+            live = np.ones(len(idx), dtype=bool)
+            n_live = len(idx)
+            while n_live > 0.75 * len(idx) and n_sub < cap:
+                wc = np.minimum(w, f - 1)  # arrived rows point past the end
+                tgt = wld[r, wc]
+                to = tgt - p
+                d = np.sqrt(np.einsum("ij,ij->i", to, to))
+                remaining = d + rem[r, wc]
+                speed = np.minimum(
+                    np.minimum(cfg.max_speed, np.sqrt(two_a * remaining)), remaining / dt
+                )
+                v_des = to * (speed / np.maximum(d, 1e-9))[:, None]
+                np.clip(v_des[:, 2], -cfg.max_vertical_speed, cfg.max_vertical_speed, v_des[:, 2])
+                dv = v_des - v
+                dvn = np.sqrt(np.einsum("ij,ij->i", dv, dv))
+                scale = np.minimum(1.0, lim_v / np.maximum(dvn, 1e-12)) * live
+                v_new = v + dv * scale[:, None]
+                # Projection onto the speed ball never increases the velocity change.
+                sp = np.sqrt(np.einsum("ij,ij->i", v_new, v_new))
+                v_new *= np.minimum(1.0, cfg.max_speed / np.maximum(sp, 1e-12))[:, None]
+                p = p + (v_new * g_dt + w_dt) * live[:, None]
+                v = v_new
+                hs2 = v[:, 0] ** 2 + v[:, 1] ** 2
+                want = np.where((hs2 > 0.04) & live, np.arctan2(v[:, 1], v[:, 0]), y)
+                dyaw = (want - y + np.pi) % (2 * np.pi) - np.pi
+                y = (y + np.clip(dyaw, -lim_y, lim_y) + np.pi) % (2 * np.pi) - np.pi
+                flown[n_sub, idx] = p
+                flown_yaw[n_sub, idx] = y
+                n_flown[idx] += live
+                w = np.where(live, self._advance(wc, p, wld, sdir), w)
+                live &= w < f
+                n_live = int(live.sum())
+                n_sub += 1
+            pos[idx], vel[idx], yaw[idx], wi[idx] = p, v, y, w
+            idx = idx[live]
         flown, flown_yaw = flown[:n_sub], flown_yaw[:n_sub]
         collided = self._collide(flown, n_flown, fly_mask)
         if collided is not None:
@@ -336,36 +334,55 @@ class KinematicSim:
         s.position, s.velocity, s.yaw = pos, vel, yaw
         return flown, flown_yaw, n_flown
 
-    def _advance(self, wi, pos, world, prev_pt, flying) -> None:
-        """Move each flying row's waypoint pointer past reached (or passed) waypoints."""
+    def _advance(
+        self, wi: np.ndarray, pos: np.ndarray, world: np.ndarray, seg_dir: np.ndarray
+    ) -> np.ndarray:
+        """Waypoint pointers (n,) moved past the reached (or passed) waypoints of n rows."""
         cfg = self.config
-        b, f = world.shape[:2]
-        rows = np.arange(b)
+        n, f = world.shape[:2]
+        r = np.arange(n)
+        wi = wi.copy()
         for _ in range(f):
+            live = wi < f
             wic = np.minimum(wi, f - 1)
-            tgt = world[rows, wic]
-            d = np.linalg.norm(tgt - pos, axis=1)
+            rel = pos - world[r, wic]
+            d2 = np.einsum("ij,ij->i", rel, rel)
             last = wic == f - 1
-            seg_dir = tgt - prev_pt[rows, wic]
-            passed = (np.einsum("ij,ij->i", pos - tgt, seg_dir) >= 0.0) & ~last
-            reached = np.where(last, d <= cfg.arrive_radius, (d <= cfg.pass_radius) | passed)
-            move = flying & (wi < f) & reached
+            passed = np.einsum("ij,ij->i", rel, seg_dir[r, wic]) >= 0.0
+            reached = np.where(
+                last, d2 <= cfg.arrive_radius**2, (d2 <= cfg.pass_radius**2) | passed
+            )
+            move = live & reached
             if not move.any():
-                return
+                break
             wi += move
+        return wi
 
     def _collide(self, flown: np.ndarray, n_flown: np.ndarray, fly_mask: np.ndarray):
         """First colliding sub-step of each row, checking every flown segment."""
-        if self.segment_fn is None or len(flown) == 0:
+        col = self.collider
+        if col is None or len(flown) == 0:
             return None
         s = self.state
         n_sub, b = flown.shape[:2]
-        ks, rs = np.nonzero(np.arange(n_sub)[:, None] < n_flown[None, :])
+        rs, ks = np.nonzero(np.arange(n_sub)[None, :] < n_flown[:, None])  # row-major
         if len(ks) == 0:
             return None
         p1 = flown[ks, rs]
-        p0 = np.where((ks > 0)[:, None], flown[np.maximum(ks - 1, 0), rs], s.position[rs])
-        hit, _ = self.segment_fn(p0, p1, rs)
+        first_of_row = np.r_[True, rs[1:] != rs[:-1]]
+        p0 = np.empty_like(p1)
+        p0[1:] = p1[:-1]
+        p0[first_of_row] = s.position[rs[first_of_row]]
+        seg = p1 - p0
+        longest = float(np.sqrt(np.einsum("ij,ij->i", seg, seg).max()))
+        if longest <= col.max_step_m:
+            # Both ends of every segment are sampled: the row starts plus every flown point.
+            starts = np.nonzero(fly_mask)[0]
+            start_hit = col.point_hits(s.position[starts], starts)
+            hit = col.point_hits(p1, rs)
+            hit |= np.isin(rs, starts[start_hit]) & first_of_row
+        else:
+            hit, _ = col.segment_hits(p0, p1, rs)
         if not hit.any():
             return None
         hk, hr = ks[hit], rs[hit]

@@ -8,6 +8,7 @@ from nkbench.dataset import Dataset
 from nkbench.models import Action, SequenceOutput, build_model
 from nkbench.replay import closed_loop, context_of, teacher_forced
 from nkbench.sim import KinematicSim, RenderProvider, RunTimeAssistant, SimConfig
+from nkbench.sim.collision import SceneCollider
 from nkbench.world import SceneSet
 
 
@@ -65,7 +66,7 @@ def _closed(ds, b, rows, cfg=None):
     scenes = SceneSet.from_dataset(ds)
     stack = scenes.stack
     srows = stack.index_of(sb.meta["scene_id"].astype(str).to_numpy())
-    sim = KinematicSim(cfg or SimConfig(), lambda p0, p1, r: stack.segment_hits(srows[r], p0, p1))
+    sim = KinematicSim(cfg or SimConfig(), SceneCollider(stack, srows))
     prov = RenderProvider(
         scenes, sb.meta["scene_id"].to_numpy(), sb.meta["render_seed"].to_numpy(), tg, None
     )

@@ -6,12 +6,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from nkbench.sim import STOP_REASONS, KinematicSim, SimConfig, episode_rngs
+from nkbench.sim.collision import SceneCollider
 from nkbench.world import Scene, SceneSet
 
 
-def _sim(b, cfg=None, segment_fn=None, start=None, yaw=None, target=None, seed=0):
+def _sim(b, cfg=None, collider=None, start=None, yaw=None, target=None, seed=0):
     cfg = cfg or SimConfig().without_noise()
-    sim = KinematicSim(cfg, segment_fn)
+    sim = KinematicSim(cfg, collider)
     start = np.tile([0.0, 0.0, 20.0], (b, 1)) if start is None else start
     yaw = np.zeros(b) if yaw is None else yaw
     target = np.full((b, 3), 1e4) if target is None else target
@@ -19,14 +20,8 @@ def _sim(b, cfg=None, segment_fn=None, start=None, yaw=None, target=None, seed=0
     return sim
 
 
-def _wall_fn(scene):
-    ss = SceneSet([scene])
-    stack = ss.stack
-
-    def fn(p0, p1, rows):
-        return stack.segment_hits(np.zeros(len(rows), dtype=np.int64), p0, p1)
-
-    return fn
+def _wall_fn(scene, b=8):
+    return SceneCollider(SceneSet([scene]).stack, np.zeros(b, dtype=np.int64))
 
 
 def _velocities(sim_start, res, dt):
@@ -111,7 +106,7 @@ def test_no_tunnelling_through_a_thin_wall_at_top_speed(dt):
 def test_ground_collision_ends_episode_above_ground():
     sim = _sim(
         1,
-        segment_fn=_wall_fn(
+        collider=_wall_fn(
             Scene("flat", "t", np.array([-50.0, -50]), 2.0, np.zeros((50, 50), np.float32))
         ),
     )

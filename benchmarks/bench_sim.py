@@ -1,0 +1,165 @@
+"""Closed-loop throughput: env-steps/s of the batched engine at B = 1,410 against B = 1.
+
+    python benchmarks/bench_sim.py [--batch 1410] [--steps 60] [--checkpoint CKPT]
+
+One env-step is one decision of one active episode (views rendered, assistant hint, model
+step, sim flight of 5 waypoints with collision checks, localisation). The scene set, the
+episodes and the model are built in memory (no dataset needed): 4 procedural 1 km maps with
+blocks, starts and targets 50-400 m apart, the default NeuroKalman (untrained weights unless
+--checkpoint is given; the timings do not depend on the weights' values). The same
+``closed_loop`` engine runs the big batch and the B = 1 comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from nkbench.models import EpisodeContext, build_model, load_checkpoint
+from nkbench.replay import closed_loop
+from nkbench.sim import KinematicSim, RenderProvider, RunTimeAssistant, SimConfig
+from nkbench.sim.collision import SceneCollider
+from nkbench.world import FEATURE_DIM, VIEW_NAMES, RenderConfig, Scene, SceneSet
+
+PAPER_TEST_SEEN = 1410
+
+
+def _scenes(n: int = 4, seed: int = 0) -> SceneSet:
+    rng = np.random.default_rng(seed)
+    out = []
+    for s in range(n):
+        res, cells = 2.0, 500  # 1 km x 1 km
+        h = np.zeros((cells, cells), dtype=np.float32)
+        for _ in range(120):  # buildings
+            i, j = rng.integers(0, cells - 20, 2)
+            w, d = rng.integers(5, 20, 2)
+            h[j : j + d, i : i + w] = rng.uniform(8, 60)
+        m = 200
+        pos = np.column_stack([rng.uniform(-480, 480, (m, 2)), np.full(m, 1.0)])
+        out.append(
+            Scene(
+                f"bench{s}",
+                "city",
+                np.array([-500.0, -500.0]),
+                res,
+                h,
+                obj_position=pos,
+                obj_radius=np.full(m, 1.5, np.float32),
+                obj_height=np.full(m, 2.0, np.float32),
+                obj_category=["car"] * m,
+                obj_color=["red"] * m,
+                obj_size=["medium"] * m,
+                obj_kind=["vehicle"] * m,
+            )
+        )
+    return SceneSet(out)
+
+
+def _episodes(scenes: SceneSet, b: int, seed: int = 1):
+    rng = np.random.default_rng(seed)
+    ids = np.array([scenes.stack.ids[i % len(scenes)] for i in range(b)])
+    start = np.column_stack([rng.uniform(-300, 300, (b, 2)), np.full(b, 65.0)])
+    ang = rng.uniform(-np.pi, np.pi, b)
+    dist = rng.uniform(50, 400, b)
+    target = start + np.column_stack([np.cos(ang) * dist, np.sin(ang) * dist, np.full(b, -64)])
+    paths = [np.linspace(start[i], target[i] + [0, 0, 10], max(int(dist[i]), 2)) for i in range(b)]
+    ctx = EpisodeContext(
+        instructions=["fly to the medium red car"] * b,
+        start_position=torch.as_tensor(start, dtype=torch.float32),
+        start_yaw=torch.as_tensor(ang, dtype=torch.float32),
+        episode_index=torch.arange(b),
+        reference_paths=paths,
+        target_positions=torch.as_tensor(target, dtype=torch.float32),
+    )
+    return ids, ctx, target, paths
+
+
+def measure(model, scenes: SceneSet, b: int, max_steps: int, seed: int = 0) -> dict:
+    ids, ctx, target, paths = _episodes(scenes, b)
+    stack = scenes.stack
+    rows = stack.index_of(ids)
+    sim = KinematicSim(SimConfig(max_steps=max_steps), SceneCollider(stack, rows))
+    prov = RenderProvider(scenes, ids, np.arange(b) + 7, target, RenderConfig())
+    asst = RunTimeAssistant("L1", paths, list(VIEW_NAMES), target)
+    steps = [0]
+
+    def progress(active_before: int, active_after: int) -> None:
+        steps[0] += active_before
+
+    t0 = time.perf_counter()
+    res = closed_loop(model, ctx, sim, prov, target, assistant=asst, seed=seed, progress=progress)
+    wall = time.perf_counter() - t0
+    return {
+        "batch": b,
+        "env_steps": steps[0],
+        "wall_s": wall,
+        "rate": steps[0] / wall,
+        "timing": res.timing,
+    }
+
+
+def run(
+    batch: int = PAPER_TEST_SEEN, steps: int = 60, checkpoint: str | None = None, threads: int = 2
+) -> dict:
+    """Both measurements; returns the benchmarks/run.py result dict."""
+    torch.set_num_threads(threads)
+    scenes = _scenes()
+    if checkpoint:
+        model, label = load_checkpoint(checkpoint), f"neurokalman ({checkpoint})"
+    else:
+        torch.manual_seed(0)
+        model = build_model("neurokalman", {"n_views": len(VIEW_NAMES), "feature_dim": FEATURE_DIM})
+        label = "neurokalman (default config, untrained weights)"
+    model.eval()
+    measure(model, scenes, 8, 3)  # warm-up (allocations, torch kernels)
+    big = measure(model, scenes, batch, steps)
+    one_eps = []
+    for i in range(3):
+        one_eps.append(measure(model, scenes, 1, steps, seed=i))
+    one_rate = sum(m["env_steps"] for m in one_eps) / sum(m["wall_s"] for m in one_eps)
+    t = big["timing"]
+    total = sum(t.values())
+    shares = {k: v / total for k, v in t.items()}
+    rows = [
+        (f"env-steps/s, B = {batch}", round(big["rate"]), "steps/s"),
+        ("env-steps/s, B = 1 (same engine)", round(one_rate), "steps/s"),
+        (f"speed-up B = {batch} vs B = 1", round(big["rate"] / one_rate, 1), "x"),
+        ("share in renderer", round(100 * shares["render"], 1), "%"),
+        ("share in model", round(100 * shares["model"], 1), "%"),
+        ("share in sim (flight, collisions, localisation)", round(100 * shares["sim"], 1), "%"),
+        ("share in assistant", round(100 * shares["assistant"], 1), "%"),
+        ("share in recording", round(100 * shares["record"], 1), "%"),
+        (f"wall time B = {batch} ({big['env_steps']} env-steps)", round(big["wall_s"], 2), "s"),
+    ]
+    return {
+        "title": "Closed-loop sim throughput (nkbench.replay.closed_loop)",
+        "rows": rows,
+        "notes": [
+            f"model: {label}; {threads} torch threads; max {steps} decisions per episode",
+            "scenes: 4 procedural 1 km maps (2 m grid, 120 blocks, 200 objects each)",
+            "B = 1 is the same engine on 3 single episodes, run one after another",
+        ],
+        "raw": {"big": big, "one": one_eps},
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--batch", type=int, default=PAPER_TEST_SEEN)
+    ap.add_argument("--steps", type=int, default=60, help="max decisions per episode")
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args()
+    out = run(a.batch, a.steps, a.checkpoint, a.threads)
+    print(out["title"])
+    for name, value, unit in out["rows"]:
+        print(f"  {name:<52} {value:>10} {unit}")
+    for n in out["notes"]:
+        print(f"  - {n}")
+
+
+if __name__ == "__main__":
+    main()

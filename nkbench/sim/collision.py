@@ -1,0 +1,68 @@
+"""Collision tests of flown sub-step segments against scene geometry and the ground.
+
+:class:`SceneCollider` wraps a ``nkbench.world.SceneStack`` (many scenes, one call) for the
+sim. Two cheap exact shortcuts keep it fast without letting anything tunnel:
+
+- points higher than every obstacle of their scene (and above the ground) cannot collide,
+  so only the others are looked up in the height grid;
+- when every segment is at most half a cell long, sampling both ends of each segment is
+  what ``Scene.segment_hits`` does, and consecutive sub-steps share their ends, so each
+  flown point is tested once. Longer segments go through ``segment_hits`` itself.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+
+
+class Collider(Protocol):
+    """What the sim needs from the world: segment and point tests per episode row."""
+
+    max_step_m: float
+
+    def point_hits(self, points: np.ndarray, rows: np.ndarray) -> np.ndarray: ...
+
+    def segment_hits(
+        self, p0: np.ndarray, p1: np.ndarray, rows: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class SceneCollider:
+    """Collisions for B episodes, each in one scene of a stack.
+
+    Args:
+        stack: ``SceneSet.stack`` holding every episode's scene.
+        scene_rows: (B,) stack row of each episode's scene.
+    """
+
+    def __init__(self, stack: Any, scene_rows: np.ndarray) -> None:
+        self.stack = stack
+        self.scene_rows = np.asarray(scene_rows, dtype=np.int64)
+        used = np.unique(self.scene_rows)
+        self.max_step_m = float(stack.res[used].min()) / 2.0 if len(used) else 0.5
+        self._top = stack.max_height[self.scene_rows]  # (B,) highest obstacle per row
+
+    def point_hits(self, points: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """(N,) True where points (N, 3) of episode ``rows`` (N,) are inside geometry."""
+        p = np.asarray(points, dtype=np.float64)
+        out = p[:, 2] <= 0.0
+        low = np.nonzero(~out & (p[:, 2] <= self._top[rows]))[0]
+        if len(low):
+            out[low] = self.stack.collides(self.scene_rows[rows[low]], p[low])
+        return out
+
+    def segment_hits(
+        self, p0: np.ndarray, p1: np.ndarray, rows: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``Scene.segment_hits`` per row, skipping segments wholly above their scene."""
+        n = len(p0)
+        hit = np.zeros(n, dtype=bool)
+        frac = np.ones(n)
+        zmin = np.minimum(p0[:, 2], p1[:, 2])
+        low = np.nonzero(zmin <= np.maximum(self._top[rows], 0.0))[0]
+        if len(low):
+            h, f = self.stack.segment_hits(self.scene_rows[rows[low]], p0[low], p1[low])
+            hit[low], frac[low] = h, f
+        return hit, frac
