@@ -31,8 +31,12 @@ PAD, UNK, NUM = "<pad>", "<unk>", "<num>"
 SPECIALS = (PAD, UNK, NUM)
 MAX_TOKENS = 96
 _TOKEN_RE = re.compile(r"[a-z]+|\d+(?:\.\d+)?")
-# "yaw angle of -35 degrees", "35.5 deg", "-35°": the first signed number followed by a degree unit.
-_ANGLE_RE = re.compile(r"(-?\d+(?:\.\d+)?)\s*(?:degrees?|deg\b|°)", re.IGNORECASE)
+# "yaw angle of -35 degrees", "35.5 deg", "turn left about 35 degrees": the first number followed
+# by a degree unit; a preceding "left"/"right" (with an optional "about") gives its sign.
+_ANGLE_RE = re.compile(
+    r"(?:\b(left|right)\s+(?:about\s+|by\s+)?)?(-?\d+(?:\.\d+)?)\s*(?:degrees?|deg\b|°)",
+    re.IGNORECASE,
+)
 POSE_FEATURES = 11
 
 
@@ -47,7 +51,15 @@ def tokenize(text: str) -> list[str]:
 def parse_yaw_degrees(text: str) -> float | None:
     """The yaw angle an instruction states, in degrees (positive = to the right), or None."""
     m = _ANGLE_RE.search(text)
-    return float(m.group(1)) if m else None
+    if not m:
+        return None
+    value = float(m.group(2))
+    side = (m.group(1) or "").lower()
+    if side == "left":
+        return -abs(value)
+    if side == "right":
+        return abs(value)
+    return value
 
 
 def fit_vocabulary(instructions: Iterable[str], min_count: int = 1) -> list[str]:

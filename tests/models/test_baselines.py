@@ -67,6 +67,9 @@ def test_tokenizer_and_angle_parser():
     text = "The target is at a yaw angle of -35.5 degrees from you. A red car."
     assert parse_yaw_degrees(text) == -35.5
     assert parse_yaw_degrees("no angle here") is None
+    assert parse_yaw_degrees("Turn left about 35 degrees and head to the left.") == -35.0
+    assert parse_yaw_degrees("Turn right about 120 degrees.") == 120.0
+    assert parse_yaw_degrees("It lies to your left, -80.5 degrees from your heading") == -80.5
     assert tokenize("Go 20 m LEFT.") == ["go", "<num>", "m", "left"]
     vocab = fit_vocabulary([text, "fly left"])
     assert vocab[:3] == ["<pad>", "<unk>", "<num>"] and "left" in vocab
