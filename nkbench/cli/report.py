@@ -14,14 +14,24 @@ from nkbench.errors import ReportError
 def rich_table(table) -> RichTable:  # noqa: ANN001 - nkbench.report.Table
     from nkbench.report import display_rows
 
-    header, rows = display_rows(table)
-    rt = RichTable(title=f"{table.title}  [dim]({table.protocol})[/]", show_lines=False)
+    header, rows = display_rows(table, subsets=("Full",))
+    rt = RichTable(
+        title=f"{table.title}  [dim]({table.protocol})[/]",
+        caption="[dim]paper: published, measured in AirSim on TravelUAV (not ranked)[/]"
+        if any(r.paper for r in table.rows)
+        else None,
+    )
+    width = max([len(line[1][0]) for line in rows] + [6])
     for i, h in enumerate(header):
-        rt.add_column(h, justify="left" if i < 2 else "right", no_wrap=i < 2)
+        # The method column keeps its width; numeric headers wrap on narrow terminals.
+        rt.add_column(
+            h, justify="left" if i < 2 else "right", min_width=min(width, 28) if i == 1 else None
+        )
     prev = None
     for r, line in zip(table.rows, rows, strict=True):
         cells = [f"[bold green]{t}[/]" if b else t for t, b in line]
         if r.paper:
+            cells[1] = f"{r.method} (paper)"
             cells = [f"[dim italic]{c}[/]" for c in cells]
         if r.group == prev:
             cells[0] = ""

@@ -79,7 +79,7 @@ def drift_curve(entry: Entry, min_count: int | None = None) -> pd.DataFrame:
     Steps where fewer than ``min_count`` episodes are still flying (default 5% of the episodes,
     at least 1) are cut, so a curve ends where its episodes do, like the paper's Figure 4.
     """
-    frames = [r.steps()[["episode_index", "step", "ref_error"]] for r in entry.runs]
+    frames = [r.steps(("episode_index", "step", "ref_error")) for r in entry.runs]
     df = pd.concat(frames, ignore_index=True)
     df = df[df["episode_index"].isin(entry.episodes["episode_index"])]
     g = df.groupby("step")["ref_error"]
@@ -144,7 +144,7 @@ def executed_path(entry: Entry, episode_index: int) -> np.ndarray:
     """(N, 3) ENU path of one episode: decision positions, or the sim-rate path when the
     trace has ``flown``."""
     for r in entry.runs:
-        st = r.steps()
+        st = r.steps(("episode_index", "step", "position", "flown"))
         rows = st[st["episode_index"] == episode_index].sort_values("step")
         if len(rows):
             pts = [np.asarray(rows["position"].iloc[0], dtype=np.float64)]
@@ -224,22 +224,16 @@ def pick_episodes(entries: list[Entry]) -> list[int]:
     if not common:
         return []
     out = []
-    base = entries[0].episodes.set_index("episode_index")
+    indexed = [e.episodes.set_index("episode_index") for e in entries]
     for diff in ("easy", "hard"):
-        cand = sorted(i for i in common if base.at[i, "difficulty"] == diff)
+        cand = sorted(i for i in common if indexed[0].at[i, "difficulty"] == diff)
         if not cand:
             continue
-        ne = np.array(
-            [
-                [
-                    float(e.episodes.set_index("episode_index").at[i, "ne"])
-                    if pd.notna(e.episodes.set_index("episode_index").at[i, "ne"])
-                    else 0.0
-                    for e in entries
-                ]
-                for i in cand
-            ]
+        ne = np.stack(
+            [pd.to_numeric(ix.loc[cand, "ne"], errors="coerce").to_numpy(float) for ix in indexed],
+            axis=1,
         )
+        ne = np.nan_to_num(ne, nan=0.0)
         spread = ne.max(1) - ne.min(1)
         out.append(cand[int(np.argmax(spread))])
     return out

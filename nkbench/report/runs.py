@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -154,7 +155,7 @@ class Run:
     path: Path
     meta: dict[str, Any]
     episodes: pd.DataFrame
-    _steps: pd.DataFrame | None = field(default=None, repr=False)
+    _steps: dict[tuple[str, ...], pd.DataFrame] = field(default_factory=dict, repr=False)
 
     # -- identity
     @property
@@ -230,22 +231,29 @@ class Run:
         return json.dumps(key, sort_keys=True, default=str)
 
     # -- traces
-    def steps(self) -> pd.DataFrame:
-        """steps.parquet as pandas (read once, on first use)."""
-        if self._steps is None:
-            p = self.path / "steps.parquet"
-            if not p.is_file():
-                raise ReportError(f"{self.path}: steps.parquet is missing")
+    def steps(self, columns: Sequence[str] | None = None) -> pd.DataFrame:
+        """steps.parquet as pandas, only ``columns`` when given (each set read once).
+
+        Optional columns the run lacks are left out of the frame.
+        """
+        p = self.path / "steps.parquet"
+        if not p.is_file():
+            raise ReportError(f"{self.path}: steps.parquet is missing")
+        try:
+            names = pq.read_schema(p).names
+        except (OSError, pa.ArrowInvalid) as e:
+            raise ReportError(f"{p}: unreadable ({e})") from None
+        spec = load_table_spec("run_steps")
+        missing = [c.name for c in spec.columns if c.required and c.name not in names]
+        if missing:
+            raise SpecError(f"{p}: missing required columns {missing}")
+        want = tuple(names if columns is None else [c for c in columns if c in names])
+        if want not in self._steps:
             try:
-                t = pq.read_table(p)
+                self._steps[want] = pq.read_table(p, columns=list(want)).to_pandas()
             except (OSError, pa.ArrowInvalid) as e:
                 raise ReportError(f"{p}: unreadable ({e})") from None
-            spec = load_table_spec("run_steps")
-            missing = [c.name for c in spec.columns if c.required and c.name not in t.column_names]
-            if missing:
-                raise SpecError(f"{p}: missing required columns {missing}")
-            self._steps = t.to_pandas()
-        return self._steps
+        return self._steps[want]
 
     def has_steps(self) -> bool:
         return (self.path / "steps.parquet").is_file()

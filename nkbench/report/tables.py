@@ -13,6 +13,7 @@ import csv
 import io
 import math
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
@@ -323,6 +324,24 @@ def _level_order(level: str) -> int:
     return LEVELS.index(level) if level in LEVELS else len(LEVELS)
 
 
+# The paper's row order: naive baselines first, the proposed method last; the privileged
+# expert (an upper bound) after it. Unknown models sit before NeuroKalman. Sorting is stable,
+# so runs of one kind keep the order they were given in.
+_METHOD_RANK = {
+    "random": 0,
+    "fixed": 1,
+    "cma": 2,
+    "traveluav": 3,
+    "postkf": 4,
+    "neurokalman": 6,
+    "expert": 7,
+}
+
+
+def _method_order(entry: Entry) -> int:
+    return _METHOD_RANK.get(entry.first.model_name, 5)
+
+
 def _split_order(split: str) -> tuple[int, str]:
     order = ("test_seen", "test_unseen_object", "test_unseen_map")
     return (order.index(split) if split in order else len(order), split)
@@ -385,7 +404,7 @@ def _closed_loop_tables(
     for split in seen_splits:
         tid = f"main_{split}{suffix}"
         items = _dedupe_cells([("", e) for e in main if e.split == split], duplicates, tid)
-        items.sort(key=lambda it: _level_order(it[1].level))
+        items.sort(key=lambda it: (_level_order(it[1].level), _method_order(it[1])))
         rows = [_measured_row(e, e.level, "", NAV_METRICS, ci, seed) for _, e in items]
         name = SPLIT_NAMES.get(split, split)
         out.append(
@@ -406,7 +425,13 @@ def _closed_loop_tables(
     if unseen:
         tid = f"unseen{suffix}"
         items = _dedupe_cells([("", e) for e in unseen], duplicates, tid)
-        items.sort(key=lambda it: (_level_order(it[1].level), _split_order(it[1].split)))
+        items.sort(
+            key=lambda it: (
+                _level_order(it[1].level),
+                _split_order(it[1].split),
+                _method_order(it[1]),
+            )
+        )
         rows = [
             _measured_row(e, _group_label("split", e.split, e.level), "", NAV_METRICS, ci, seed)
             for _, e in items
@@ -572,7 +597,7 @@ def _teacher_forced_tables(
         items = _dedupe_cells(
             [(e.setting_label(), e) for e in pe if e.split == split], duplicates, tid
         )
-        items.sort(key=lambda it: _level_order(it[1].level))
+        items.sort(key=lambda it: (_level_order(it[1].level), _method_order(it[1])))
         rows = [_measured_row(e, e.level, s, TF_METRICS, ci, seed) for s, e in items]
         name = SPLIT_NAMES.get(split, split)
         out.append(
@@ -655,17 +680,19 @@ def _counts(row: Row) -> str:
 
 
 def display_rows(
-    table: Table, md_ci: bool = False
+    table: Table, md_ci: bool = False, subsets: Sequence[str] | None = None
 ) -> tuple[list[str], list[list[tuple[str, bool]]]]:
     """Header and rows of a table as (text, bold) cells; shared by markdown and the terminal.
 
     A paper row's method reads ``<method> (published, measured in AirSim on TravelUAV)``.
+    ``subsets`` narrows the columns (the terminal shows Full only).
     """
+    shown = tuple(table.subsets if subsets is None else [s for s in table.subsets if s in subsets])
     header = ["Group", "Method"]
     if table.show_setting:
         header.append("Setting")
     header.append("Episodes (F/E/H)")
-    for s in table.subsets:
+    for s in shown:
         header += [f"{s} {m.name} {m.arrow}" for m in table.metrics]
     best = table.best()
     rows = []
@@ -675,7 +702,7 @@ def display_rows(
         if table.show_setting:
             line.append((r.setting or "-", False))
         line.append((_counts(r), False))
-        for s in table.subsets:
+        for s in shown:
             for m in table.metrics:
                 c = r.cells.get((s, m.name), MISSING)
                 bold = (
