@@ -109,6 +109,32 @@ def _peak_mib(fn, *args) -> tuple[float, object]:
     return peak / 2**20, out
 
 
+_E2E = """
+import json, resource, sys, time
+from pathlib import Path
+from nkbench.convert import convert_logs
+t0 = time.perf_counter()
+r = convert_logs([Path(sys.argv[1])], Path(sys.argv[2]), resample=sys.argv[3])
+print(json.dumps({"s": time.perf_counter() - t0, "steps": r.steps,
+                  "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def end_to_end(path: Path, out: Path, resample: str) -> dict:
+    """convert_logs on one log in a fresh process: wall time, steps and peak RSS (MiB)."""
+    import json
+    import subprocess
+    import sys
+
+    res = subprocess.run(
+        [sys.executable, "-c", _E2E, str(path), str(out), resample],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
 def run(rate_messages: int = 200_000, memory_messages: int = 1_000_000) -> dict:
     """Measure and return ``{"title", "rows", "notes"}`` for benchmarks/run.py."""
     rows, notes = [], []
@@ -161,6 +187,25 @@ def run(rate_messages: int = 200_000, memory_messages: int = 1_000_000) -> dict:
                 ("peak memory per message (large log)", peak_big * 2**20 / memory_messages, "B"),
                 ("file size of the large log", big.stat().st_size / 2**20, "MiB"),
             ]
+            for rs in ("none", "distance:1"):
+                e2e = end_to_end(big, tmp / f"ds_{rs.replace(':', '_')}", rs)
+                rows += [
+                    (
+                        f"end-to-end convert, {memory_messages:,} msgs, --resample {rs}",
+                        e2e["s"],
+                        "s",
+                    ),
+                    (
+                        f"end-to-end peak RSS, --resample {rs} ({e2e['steps']:,} steps)",
+                        e2e["rss"],
+                        "MiB",
+                    ),
+                ]
+            notes.append(
+                "end-to-end = read, clean, label (reference path, K=7 lookahead) and write the "
+                "parquet dataset, in a fresh process; its peak RSS is dominated by the one "
+                "episode's step table and labels held while writing it"
+            )
             notes.append(
                 f"large log written in {t_big:.1f} s; the result arrays alone take "
                 f"{out_bytes:.0f} MiB (7 float64 + 2 int64 per message); the rest of the peak "

@@ -20,8 +20,9 @@ import numpy as np
 from nkbench.convert.frames import slerp_many, yaw_from_motion
 from nkbench.convert.track import LogTrack
 from nkbench.dataset import EpisodeRecord
+from nkbench.dataset.episode import REFERENCE_SPACING_M
 from nkbench.errors import ConvertError
-from nkbench.geometry import cumulative_arclength, interpolate_along
+from nkbench.geometry import cumulative_arclength, interpolate_along, resample_path
 
 MIN_POSES = 2
 
@@ -138,6 +139,28 @@ def resample_segment(
     return ts, p, slerp_many(t, quat, ts), None
 
 
+def _reference_and_arclength(
+    t: np.ndarray, pos: np.ndarray, ts: np.ndarray, idx: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The 1 m reference path and each step's arc length along it, in O(N).
+
+    A step's arc length is its arc length along the full-rate poses, scaled onto the
+    reference path (whose 1 m resampling is slightly shorter at corners). This replaces the
+    nearest-vertex projection, which is quadratic on long logs and can jump where a path
+    crosses itself.
+    """
+    s_full = cumulative_arclength(pos)
+    ref = resample_path(pos, REFERENCE_SPACING_M)
+    ref_len = float(cumulative_arclength(ref)[-1]) if len(ref) > 1 else 0.0
+    total = float(s_full[-1])
+    if idx is not None:
+        s = s_full[idx]
+    else:
+        s = np.interp(ts, t, s_full)
+    scale = ref_len / total if total > 0 else 0.0
+    return ref, np.maximum.accumulate(s * scale) if len(s) else s
+
+
 def _nearest(src_t: np.ndarray, dst_t: np.ndarray) -> np.ndarray:
     i = np.clip(np.searchsorted(src_t, dst_t), 1, max(len(src_t) - 1, 1))
     if len(src_t) == 1:
@@ -197,6 +220,7 @@ def build_episodes(
             source_hash=source_hash,
             full_rate_positions=pos,
         )
+        rec.reference_path, rec.step_arclength = _reference_and_arclength(t, pos, ts, idx)
         if track.velocities is not None:
             v = track.velocities[seg]
             if idx is not None:
