@@ -153,10 +153,7 @@ def _reference_and_arclength(
     ref = resample_path(pos, REFERENCE_SPACING_M)
     ref_len = float(cumulative_arclength(ref)[-1]) if len(ref) > 1 else 0.0
     total = float(s_full[-1])
-    if idx is not None:
-        s = s_full[idx]
-    else:
-        s = np.interp(ts, t, s_full)
+    s = s_full[idx] if idx is not None else np.interp(ts, t, s_full)
     scale = ref_len / total if total > 0 else 0.0
     return ref, np.maximum.accumulate(s * scale) if len(s) else s
 
