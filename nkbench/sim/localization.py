@@ -1,5 +1,9 @@
 """What position the model sees: ``gps`` (truth + noise) or ``odometry`` (dead reckoning).
 
+GPS error is a first-order Gauss-Markov process per axis (stationary std ``gps_sigma_m``,
+correlation ``gps_correlation`` from one decision to the next), because real GNSS errors
+drift slowly rather than jumping independently every few seconds.
+
 Odometry integrates the executed displacement of every decision with a per-decision scale
 error, a heading error that random-walks (so drift grows with distance flown, as in
 GPS-denied flight) and additive noise. Noise tapes are drawn per episode from its own
@@ -25,8 +29,9 @@ class LocalizationConfig:
 
     Attributes:
         mode: "gps" or "odometry".
-        gps_sigma_m: Std (m) of the GPS error per axis, independent per decision.
-        gps_yaw_sigma: Std (rad) of the compass error.
+        gps_sigma_m: Stationary std (m) of the GPS error per axis.
+        gps_correlation: Correlation of the GPS (and compass) error between decisions.
+        gps_yaw_sigma: Stationary std (rad) of the compass error.
         odo_scale_sigma: Std of the per-decision odometry scale error.
         odo_yaw_sigma: Std (rad) of the heading random walk per decision.
         odo_sigma_m: Std (m) per axis of additive odometry noise per decision.
@@ -34,6 +39,7 @@ class LocalizationConfig:
 
     mode: str = "gps"
     gps_sigma_m: float = 1.0
+    gps_correlation: float = 0.9
     gps_yaw_sigma: float = 0.02
     odo_scale_sigma: float = 0.03
     odo_yaw_sigma: float = 0.01
@@ -80,14 +86,20 @@ class Localizer:
         self.est_position = self.true_prev.copy()
         self.yaw_error = np.zeros(b)
         self.est_yaw = np.array(start_yaw, dtype=np.float64).reshape(b).copy()
+        self._gps_err = np.zeros((b, 4))  # x, y, z, yaw
         if config.mode == "gps":
             self._gps(self.true_prev, self.est_yaw, np.ones(b, dtype=bool))
 
     def _gps(self, true_pos: np.ndarray, true_yaw: np.ndarray, rows: np.ndarray) -> None:
         c = self.config
-        n = self._tape[np.arange(len(rows)), np.minimum(self._t, self._tape.shape[1] - 1)]
-        est = true_pos + c.gps_sigma_m * n[:, :3]
-        yaw = true_yaw + c.gps_yaw_sigma * n[:, 3]
+        n = self._tape[np.arange(len(rows)), np.minimum(self._t, self._tape.shape[1] - 1), :4]
+        first = self._t == 0
+        rho_b = np.where(first, 0.0, c.gps_correlation)[:, None]
+        sigma = np.array([c.gps_sigma_m] * 3 + [c.gps_yaw_sigma])
+        err = rho_b * self._gps_err + np.sqrt(1.0 - rho_b**2) * sigma * n
+        self._gps_err = np.where(rows[:, None], err, self._gps_err)
+        est = true_pos + self._gps_err[:, :3]
+        yaw = true_yaw + self._gps_err[:, 3]
         self.est_position = np.where(rows[:, None], est, self.est_position)
         self.est_yaw = np.where(rows, _wrap(yaw), self.est_yaw)
 

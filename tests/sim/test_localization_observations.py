@@ -37,6 +37,17 @@ def test_gps_error_is_stationary_with_the_configured_sigma():
     assert errs[:10].mean() == pytest.approx(errs[-10:].mean(), rel=0.1)
 
 
+def test_gps_error_is_correlated_between_decisions():
+    b = 2000
+    cfg = LocalizationConfig(mode="gps", gps_sigma_m=1.0, gps_correlation=0.9)
+    loc = Localizer(cfg, np.zeros((b, 3)), np.zeros(b), episode_rngs(1, range(b)), 10)
+    e0 = loc.est_position[:, 0].copy()
+    loc.update(np.zeros((b, 3)), np.zeros(b), np.ones(b, dtype=bool))
+    e1 = loc.est_position[:, 0]
+    assert np.corrcoef(e0, e1)[0, 1] == pytest.approx(0.9, abs=0.03)
+    assert e1.std() == pytest.approx(1.0, rel=0.06)
+
+
 def test_odometry_starts_exact_and_drift_grows():
     b = 300
     loc = Localizer(
