@@ -157,7 +157,7 @@ def test_generic_fallback_for_other_types(tmp_path, traj):
     assert track.meta["decoder"] == "generic"
 
 
-@pytest.mark.parametrize("layout", ["indexed", "no_index", "unchunked"])
+@pytest.mark.parametrize("layout", ["indexed", "no_index", "unchunked", "lz4", "uncompressed"])
 def test_chunk_index_walk_and_loose_messages_agree(tmp_path, traj, layout):
     """MessageIndex lookup, the record walk and loose (unchunked) messages give the same poses."""
     from mcap.writer import IndexType, Writer
@@ -186,6 +186,10 @@ def test_chunk_index_walk_and_loose_messages_agree(tmp_path, traj, layout):
         kw["index_types"] = IndexType.NONE
     if layout == "unchunked":
         kw["use_chunking"] = False
+    if layout in ("lz4", "uncompressed"):
+        from mcap.writer import CompressionType
+
+        kw["compression"] = CompressionType.LZ4 if layout == "lz4" else CompressionType.NONE
     with open(path, "wb") as f:
         w = Writer(f, **kw)
         w.start("ros2", "test")

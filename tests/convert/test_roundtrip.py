@@ -106,3 +106,23 @@ def test_split_on_gap_and_marker(tmp_path, traj):
     eps = Dataset(res.out).episodes()
     assert list(eps["n_steps"]) == [60, 60] and eps["episode_id"].is_unique
     assert_valid(res.out)
+
+
+def test_roundtrip_synth_benchmark(tmp_path):
+    """The synthetic benchmark's episodes survive dataset -> MCAP/TravelUAV -> convert."""
+    synth = pytest.importorskip("nkbench.synth")
+    if not hasattr(synth, "generate_benchmark"):
+        pytest.skip("synthetic benchmark generator not available")
+    synth.generate_benchmark(tmp_path / "tiny", preset="tiny")
+    ds = Dataset(tmp_path / "tiny")
+    for kind in ("mcap", "traveluav"):
+        write_logs(ds, tmp_path / kind, kind, limit=3)
+        back = Dataset(convert_logs([tmp_path / kind], tmp_path / f"back_{kind}").out)
+        assert_valid(back.root)
+        by_instr = {e.meta["instruction"]: e for e in back.iter_episodes()}
+        idx = ds.episodes()["episode_index"].tolist()[:3]
+        for orig in ds.load_episodes(idx):
+            ep = by_instr[orig.meta["instruction"]]
+            np.testing.assert_allclose(ep.positions, orig.positions, atol=1e-6, rtol=0)
+            if orig.features is not None:
+                np.testing.assert_array_equal(ep.features, orig.features)
