@@ -22,7 +22,13 @@ import numpy as np
 
 from nkbench.dataset import DatasetWriter, EpisodeRecord, difficulty_of
 from nkbench.errors import NkbenchError
-from nkbench.geometry import interpolate_along, path_length, quat_from_yaw, resample_path
+from nkbench.geometry import (
+    interpolate_along,
+    path_length,
+    quat_from_yaw,
+    resample_path,
+    yaw_from_quat,
+)
 from nkbench.spec import HINT_WORDS
 from nkbench.synth.instructions import make_instruction
 from nkbench.synth.planner import PlanningMaps, distance_field, flight_path
@@ -244,7 +250,6 @@ def _episode(
     rec.extra.update(
         {
             "render_seed": _render_seed(unit, j),
-            "yaw": yaw,
             "template": template,
             "object_index": obj,
         }
@@ -342,7 +347,9 @@ def _observe(recs: list[EpisodeRecord], sset: SceneSet, cfg: RenderConfig) -> No
 
     n = [r.n_steps for r in recs]
     pos = np.concatenate([r.positions for r in recs])
-    yaw = np.concatenate([r.extra["yaw"] for r in recs])
+    # The heading as stored (quaternion round trip), so re-rendering from the dataset's poses
+    # reproduces the features bit for bit.
+    yaw = np.concatenate([yaw_from_quat(r.orientations) for r in recs])
     steps = np.concatenate([np.arange(k) for k in n])
     seeds = np.concatenate(
         [np.full(k, r.extra["render_seed"], dtype=np.int64) for r, k in zip(recs, n, strict=True)]
@@ -359,7 +366,6 @@ def _observe(recs: list[EpisodeRecord], sset: SceneSet, cfg: RenderConfig) -> No
     for r, k in zip(recs, n, strict=True):
         r.features = out.features[o : o + k]
         r.hints = [HINT_WORDS[int(h)] for h in hints[o : o + k]]
-        r.extra.pop("yaw")
         o += k
 
 
