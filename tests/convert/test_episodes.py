@@ -112,3 +112,37 @@ def test_cli_help_texts():
     assert r.exit_code == 0
     for name in ("mcap", "ulog", "tum", "euroc", "kitti", "traveluav"):
         assert name in r.output
+
+
+def test_library_imports_no_cli_packages():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, nkbench.convert, nkbench.synth.logs; "
+        "print(sorted(m for m in ('rich', 'typer') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_globs_and_progress_callback(tmp_path, traj):
+    from nkbench.synth.logs import write_tum
+
+    t, pos, q = traj
+    for i in range(3):
+        write_tum(tmp_path / "logs" / f"run{i}.txt", t + i, pos + i, q)
+    calls = []
+    res = convert_logs(
+        [str(tmp_path / "logs" / "run*.txt")],
+        tmp_path / "ds",
+        progress=lambda done, total, label: calls.append((done, total, label)),
+    )
+    assert res.episodes == 3 and [f.source for f in res.files] == [
+        "run0.txt",
+        "run1.txt",
+        "run2.txt",
+    ]
+    assert calls[0] == (0, 3, "run0.txt") and calls[-1] == (3, 3, "writing")
+    with pytest.raises(ConvertError, match="no match"):
+        convert_logs([str(tmp_path / "nothing*.mcap")], tmp_path / "ds2")
