@@ -59,6 +59,7 @@ def register(app: typer.Typer) -> None:
             1024, "--chunk-size", help="Episodes stepped as one batch and committed together."
         ),
         device: str = typer.Option("cpu", "--device", help="Torch device of the model."),
+        threads: int = typer.Option(1, "--threads", help="Torch CPU threads (0: torch's default)."),
     ) -> None:
         """Evaluate a model teacher-forced or closed-loop; writes run.json, episodes.parquet
         and steps.parquet."""

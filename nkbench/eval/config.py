@@ -42,6 +42,8 @@ class EvalConfig:
         model_config: Overrides of the model config when building without a checkpoint.
         use_step: Teacher-forced through ``model.step`` instead of ``forward_sequence``.
         device: Torch device of the model.
+        threads: Torch CPU threads while evaluating (1 by default: the batched small nets
+            gain nothing from more, and thread hand-offs dominate on shared cores).
     """
 
     model: str
@@ -64,6 +66,7 @@ class EvalConfig:
     model_config: dict[str, Any] | None = None
     use_step: bool = False
     device: str = "cpu"
+    threads: int | None = 1
 
     def __post_init__(self) -> None:
         self.data = Path(self.data)
@@ -101,7 +104,7 @@ class EvalConfig:
     def identity(self) -> dict[str, Any]:
         """Every setting that decides the run's content (resume refuses a different one)."""
         d = asdict(self)
-        for k in ("out", "resume", "overwrite", "device"):
+        for k in ("out", "resume", "overwrite", "device", "threads"):
             d.pop(k)
         d["data"] = str(self.data)
         d["checkpoint"] = None if self.checkpoint is None else str(self.checkpoint)

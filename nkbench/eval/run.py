@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+import torch
 
 from nkbench import __version__
 from nkbench.dataset import Dataset
@@ -90,6 +91,8 @@ def _build_model(cfg: EvalConfig, ds: Dataset) -> tuple[Any, dict[str, Any]]:
         ck_hash = info.get("sha256")
         ck_hash = None if ck_hash is None else f"sha256:{ck_hash}"
     else:
+        # An untrained build must not depend on the process's global RNG state.
+        torch.manual_seed(cfg.seed)
         model = models_pkg.build_model(cfg.model, cfg.model_config, dataset=ds)
         model.to(cfg.device)
         model.eval()
@@ -285,7 +288,11 @@ def _assistant(cfg: EvalConfig, plan: _Plan, batch: Any) -> RunTimeAssistant:
 
 
 def _targets(batch: Any) -> np.ndarray:
-    return context_of(batch).target_positions.numpy().astype(np.float64)
+    """(B, 3) targets; episodes without one (converted logs) use their reference end."""
+    tgt = context_of(batch).target_positions.numpy().astype(np.float64)
+    for i in np.nonzero(~np.isfinite(tgt).all(axis=1))[0]:
+        tgt[i] = batch.reference_paths[i][-1]
+    return tgt
 
 
 def _run_chunk_closed(cfg: EvalConfig, plan: _Plan, idxs: list[int], on_step) -> tuple:
@@ -351,6 +358,16 @@ def _run_chunk_teacher(cfg: EvalConfig, plan: _Plan, idxs: list[int]) -> tuple:
 
 def evaluate(config: EvalConfig, progress: Progress | None = None) -> Path:
     """Run one evaluation and return its run directory (see the module docstring)."""
+    threads = torch.get_num_threads()
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    try:
+        return _evaluate(config, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _evaluate(config: EvalConfig, progress: Progress | None) -> Path:
     cfg = config
     plan = _plan(cfg)  # every input check happens here, before anything is written
     identity = {

@@ -150,3 +150,18 @@ def test_sim_settings_are_recorded(scene_ds, tmp_path):
     df = pq.read_table(run / "episodes.parquet").to_pandas()
     assert (df["steps"] <= 3).all() and (df["stop_reason"] == "max_steps").all()
     assert (df["sr"] == 0).all()
+
+
+def test_untrained_neurokalman_is_deterministic_and_records_diagnostics(scene_ds, tmp_path):
+    kw = {"model": "neurokalman", "episodes": 2, "sim": SimConfig(max_steps=6)}
+    a = evaluate(_cfg(scene_ds, tmp_path / "a", **kw))
+    b = evaluate(_cfg(scene_ds, tmp_path / "b", **kw))
+    assert _files(a) == _files(b)
+    steps = pq.read_table(a / "steps.parquet")
+    for col in ("gain_mean", "sigma", "memory_size", "innovation_norm"):
+        assert col in steps.column_names
+        assert steps[col].null_count == 0
+    g = steps["gain_mean"].to_numpy()
+    assert ((g >= 0) & (g <= 1)).all()  # K_0 = 1: the belief starts at the first measurement
+    meta = json.loads((a / "run.json").read_text())
+    assert meta["settings"]["memory"] == 10 and meta["settings"]["gain"] == "learnable"
