@@ -169,7 +169,7 @@ def trajectory_figure(
 ) -> None:
     """Top-down plot of one episode: obstacles, reference path and every method's path."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.6, 5.6))
+    fig, ax = plt.subplots(figsize=(5.6, 6.4))
     rows: list[list[Any]] = []
     if scene is not None:
         im = ax.imshow(
@@ -181,33 +181,38 @@ def trajectory_figure(
             alpha=0.8,
         )
         fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="obstacle height (m)")
-    pts_all = []
+    focus = []  # what the view frames: the reference and the target (runaway paths leave it)
     if reference is not None and len(reference):
-        ax.plot(reference[:, 0], reference[:, 1], "k--", lw=1.4, label="reference")
-        ax.plot(reference[-1, 0], reference[-1, 1], "k*", ms=10)
+        ax.plot(reference[:, 0], reference[:, 1], "k--", lw=2.2, zorder=5, label="reference")
+        ax.plot(reference[-1, 0], reference[-1, 1], "k*", ms=10, zorder=6)
+        ax.plot(reference[0, 0], reference[0, 1], "ko", ms=6, mfc="white", zorder=6, label="start")
         rows += [["reference", i, *map(float, p)] for i, p in enumerate(reference)]
-        pts_all.append(reference)
+        focus.append(reference[:, :2])
     if target is not None and np.all(np.isfinite(target)):
-        ax.plot(target[0], target[1], "rx", ms=9, mew=2, label="target")
+        ax.plot(target[0], target[1], "rx", ms=9, mew=2, zorder=6, label="target")
         rows.append(["target", 0, *map(float, target)])
+        focus.append(np.asarray(target[:2]).reshape(1, 2))
+    paths = []
     for e in entries:
         p = executed_path(e, episode_index)
         if not len(p):
             continue
-        ax.plot(p[:, 0], p[:, 1], lw=1.3, label=e.method)
+        ax.plot(p[:, 0], p[:, 1], lw=1.3, alpha=0.9, label=e.method)
         rows += [[e.method, i, *map(float, q)] for i, q in enumerate(p)]
-        pts_all.append(p)
-    if pts_all:
-        allp = np.vstack(pts_all)
-        lo, hi = allp[:, :2].min(0), allp[:, :2].max(0)
-        pad = max(20.0, 0.1 * float((hi - lo).max()))
+        paths.append(p[:, :2])
+    if not focus:
+        focus = paths
+    if focus:
+        allp = np.vstack(focus)
+        lo, hi = allp.min(0), allp.max(0)
+        pad = max(40.0, 0.3 * float((hi - lo).max()))
         ax.set_xlim(lo[0] - pad, hi[0] + pad)
         ax.set_ylim(lo[1] - pad, hi[1] + pad)
     ax.set_aspect("equal")
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, frameon=False)
     fig.tight_layout()
     _save(fig, png)
     plt.close(fig)
@@ -294,7 +299,8 @@ def make_figures(tables: list[Table], out: Path, warnings: list[str]) -> list[Pa
                         scene = load_scene_grid(ds.root, str(sid))
                 ep_id = str(row["episode_id"])
                 title = (
-                    f"{name} {level}: {ep_id} ({row['difficulty']}, {row['ref_path_length']:.0f} m)"
+                    f"{name} {level}: {ep_id}\n{row['difficulty']}, "
+                    f"reference {row['ref_path_length']:.0f} m"
                 )
                 tstem = _slug(f"traj_{split}_{level}{suffix}_{ep_id}")
                 png, csv_path = fig_dir / f"{tstem}.png", fig_dir / f"{tstem}.csv"

@@ -342,9 +342,12 @@ def resolve_dataset(run: Run, override: str | Path | None = None, strict: bool =
     from nkbench.errors import NkbenchError
 
     raw = override if override is not None else run.meta["dataset"].get("path")
-    cands = (
-        [] if not raw else [Path(raw)] + ([run.path / raw] if not Path(raw).is_absolute() else [])
-    )
+    cands: list[Path] = []
+    if raw:
+        cands.append(Path(raw))
+        if not Path(raw).is_absolute():
+            # A relative path was relative to where eval ran: try the run dir and its parents.
+            cands += [base / raw for base in [run.path, *list(run.path.resolve().parents)[:3]]]
     for cand in cands:
         if (cand / "meta" / "info.json").is_file():
             try:

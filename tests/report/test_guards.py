@@ -113,3 +113,17 @@ def test_bad_options(base, tmp_path):
         build_report([a], tmp_path / "o", formats=("md", "html"))
     with pytest.raises(ReportError, match="no runs"):
         build_report([], tmp_path / "o")
+
+
+def test_relative_dataset_path_resolves_from_the_run(base, tmp_path):
+    from nkbench.report.runs import resolve_dataset
+
+    ds, _, a, _ = base
+    run_dir = tmp_path / "runs" / "a"
+    shutil.copytree(a, run_dir)
+    shutil.copytree(ds, tmp_path / "data")
+    meta = json.loads((run_dir / "run.json").read_text())
+    meta["dataset"]["path"] = "data"  # relative to where eval ran (tmp_path)
+    (run_dir / "run.json").write_text(json.dumps(meta))
+    found = resolve_dataset(load_run(run_dir))
+    assert found is not None and found.root.resolve() == (tmp_path / "data").resolve()

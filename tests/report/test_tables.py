@@ -159,3 +159,12 @@ def test_report_json_records_inputs(golden_report):
     assert rep["sim_versions"] == ["kinematic-v1"] and rep["mixed"] is False
     assert rep["duplicates"] == [] and rep["options"]["seed"] == 0
     assert all(f.startswith("figures/") for f in rep["figures"])
+
+
+def test_bare_registry_names_read_as_the_papers_method_names():
+    from nkbench.report.runs import display_name
+
+    assert display_name("random", {}) == "Random Action"
+    assert display_name("neurokalman", {}) == "NeuroKalman"
+    assert display_name("postkf", {"inner": "cma"}) == "CMA + Post-KF"
+    assert display_name("mymodel", {}) == "mymodel"
