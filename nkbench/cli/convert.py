@@ -96,6 +96,12 @@ def register(app: typer.Typer) -> None:
             "NaN/inf poses (with warnings).",
         ),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
+        images: str = typer.Option(
+            "refs",
+            "--images",
+            help="Compressed image topics: refs (references into the source log), files (copy "
+            "the bytes into the dataset's images/ folder) or none.",
+        ),
         no_fast: bool = typer.Option(
             False, "--no-fast", help="Decode every message with the generic decoders."
         ),
@@ -137,6 +143,7 @@ def register(app: typer.Typer) -> None:
                 marker_topic=marker_topic,
                 times_file=times,
                 fast=not no_fast,
+                images=images,
             )
         console.print(summary_table(result))
         console.print(

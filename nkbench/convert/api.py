@@ -12,6 +12,8 @@ from __future__ import annotations
 import glob
 import hashlib
 import json
+import shutil
+import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +33,7 @@ from nkbench.convert.track import LogTrack, SourceOptions
 from nkbench.dataset import DatasetWriter, file_sha256
 from nkbench.errors import ConvertError, NkbenchError
 
+IMAGE_MODES = ("refs", "files", "none")
 FORMATS = ("mcap", "ulog", "tum", "euroc", "kitti", "traveluav")
 DETECT_ORDER = ("mcap", "ulog", "traveluav", "euroc", "tum", "kitti")
 LOOKAHEAD_K = 7
@@ -256,6 +259,7 @@ def convert_logs(
     marker_topic: str | None = None,
     times_file: str | None = None,
     fast: bool = True,
+    images: str = "refs",
 ) -> ConvertResult:
     """Convert flight logs into one nkbench dataset at ``out``.
 
@@ -275,6 +279,9 @@ def convert_logs(
         marker_topic: Start a new episode at each message of this topic.
         times_file: KITTI times file.
         fast: Use the vectorised CDR fast path (off: generic decoder only).
+        images: Compressed image topics as ``refs`` (``<file>#<topic>@<ns>`` references into
+            the source), ``files`` (bytes copied into ``images/`` of the dataset, referenced
+            by relative path) or ``none``.
 
     Returns:
         A :class:`ConvertResult` with per-file outcomes.
@@ -291,6 +298,26 @@ def convert_logs(
     tmap = load_topic_map(topic_map)
     gap = split_gap_s if split_gap_s is not None else tmap.get("split_gap_s")
     opts = _options(topic, tmap, salvage, marker_topic, times_file, fast)
+    if images not in IMAGE_MODES:
+        raise ConvertError(f"bad --images {images!r}; choose {', '.join(IMAGE_MODES)}")
+    opts.images = images
+    if images != "files":
+        return _convert(
+            sources, out, opts, rule, gap, format, split, keep_going, overwrite, progress, resample
+        )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # Image bytes are staged beside the output and removed whatever happens.
+    with tempfile.TemporaryDirectory(prefix=f".{out.name}.images-", dir=out.parent) as staging:
+        opts.staging = Path(staging)
+        return _convert(
+            sources, out, opts, rule, gap, format, split, keep_going, overwrite, progress, resample
+        )
+
+
+def _convert(
+    sources, out, opts, rule, gap, format, split, keep_going, overwrite, progress, resample
+) -> ConvertResult:
+    salvage = opts.salvage
     units, outcomes = expand_sources(sources)
     if outcomes and not keep_going:
         raise ConvertError(outcomes[0].error)
@@ -411,6 +438,8 @@ def convert_logs(
         step_columns=tuple(step_columns),
         overwrite=overwrite,
     ) as w:
+        if opts.images == "files":
+            _copy_images(records, image_views, w.asset_dir("images"))
         for r in records:
             w.add_episode(r)
     result.out = out
@@ -419,6 +448,25 @@ def convert_logs(
     result.spacing_m = spacing
     result.step_rule = step_rule
     return result
+
+
+def _copy_images(records, views: list[str], asset: Path) -> None:
+    """Copy the staged images steps use into ``images/<episode_id>/<view>/`` and repoint refs."""
+    for r in records:
+        if not r.image_refs:
+            continue
+        done: dict[str, str] = {}
+        for row in r.image_refs:
+            for j, ref in enumerate(row):
+                if not ref:
+                    continue
+                if ref not in done:
+                    rel = f"{r.episode_id}/{views[j]}/{Path(ref).name}"
+                    dest = asset / rel
+                    dest.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(ref, dest)
+                    done[ref] = f"{asset.name}/{rel}"
+                row[j] = done[ref]
 
 
 def _layout(views: dict[str, Any]) -> tuple[int, int]:

@@ -23,6 +23,9 @@ class SourceOptions:
         image_topics: ``{view name: topic}`` of compressed image topics.
         marker_topic: Topic whose messages start new episodes.
         times_file: KITTI timestamps file.
+        images: ``refs`` (references into the source log), ``files`` (image bytes written
+            under ``staging``, later copied into the dataset) or ``none``.
+        staging: Folder for image files while converting (``files`` mode).
         salvage: Recover what is readable from damaged files and drop bad poses.
         fast: Use the vectorised CDR fast path where it applies.
     """
@@ -35,6 +38,8 @@ class SourceOptions:
     image_topics: dict[str, str] = field(default_factory=dict)
     marker_topic: str | None = None
     times_file: str | None = None
+    images: str = "refs"
+    staging: Path | None = None
     salvage: bool = False
     fast: bool = True
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 _CHUNK = 1 << 20
+ASSET_DIRS = ("images",)  # step-referenced files (image_refs) inside a dataset
 
 
 def file_sha256(path: str | Path) -> str:
@@ -32,7 +33,8 @@ def canonical_json(obj: Any) -> str:
 def dataset_fingerprint(root: str | Path, info: dict[str, Any]) -> str:
     """Fingerprint of a dataset: info.json (minus ``fingerprint``) and every data file's bytes.
 
-    Data files are ``episodes.parquet``, ``steps/**`` and ``scenes/**``, hashed in sorted
+    Data files are ``episodes.parquet``, ``steps/**``, ``scenes/**`` and ``images/**``
+    (files ``image_refs`` point to), hashed in sorted
     relative-path order, each as its path then its bytes.
     """
     root = Path(root)
@@ -40,7 +42,7 @@ def dataset_fingerprint(root: str | Path, info: dict[str, Any]) -> str:
     meta = {k: v for k, v in info.items() if k != "fingerprint"}
     h.update(canonical_json(meta).encode())
     files = [root / "episodes.parquet"] if (root / "episodes.parquet").exists() else []
-    for sub in ("steps", "scenes"):
+    for sub in ("steps", "scenes", *ASSET_DIRS):
         if (root / sub).is_dir():
             files.extend(p for p in (root / sub).rglob("*") if p.is_file())
     for p in sorted(files, key=lambda p: p.relative_to(root).as_posix()):

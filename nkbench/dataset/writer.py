@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 
 from nkbench import __version__
 from nkbench.dataset.episode import EpisodeRecord, difficulty_of
-from nkbench.dataset.fingerprint import dataset_fingerprint
+from nkbench.dataset.fingerprint import ASSET_DIRS, dataset_fingerprint
 from nkbench.errors import DatasetError
 from nkbench.spec import HINT_WORDS, SPEC_VERSION, schema_for
 
@@ -141,6 +141,18 @@ class DatasetWriter:
         d.mkdir(parents=True, exist_ok=True)
         if scene_id not in self._scene_ids:
             self._scene_ids.append(scene_id)
+        return d
+
+    def asset_dir(self, name: str = "images") -> Path:
+        """A directory inside the pending dataset for files steps refer to (e.g. images).
+
+        Paths under it, relative to the dataset root, are what ``image_refs`` holds; the
+        files are part of the fingerprint and move into place atomically with the rest.
+        """
+        if name not in ASSET_DIRS:
+            raise DatasetError(f"unknown asset directory {name!r}; known: {list(ASSET_DIRS)}")
+        d = self._tmp / name
+        d.mkdir(parents=True, exist_ok=True)
         return d
 
     def add_episode(self, rec: EpisodeRecord) -> int:

@@ -193,3 +193,22 @@ def test_content_detection_ignores_extension(tmp_path, traj):
     src = write_pose_mcap(tmp_path / "log.bin", t, pos, q)
     tum = write_tum(tmp_path / "poses.dat", t, pos, q)
     assert detect_format(src) == "mcap" and detect_format(tum) == "tum"
+
+
+def test_images_copied_into_the_dataset(tmp_path, traj):
+    t, pos, q = traj
+    src = write_pose_mcap(tmp_path / "img.mcap", t, pos, q, image_views=["front"])
+    res = convert_logs([src], tmp_path / "ds", images="files")
+    assert_valid(res.out)
+    ds = Dataset(res.out)
+    ep = ds.load_episodes([0])[0]
+    eid = ep.episode_id
+    assert ep.image_refs[0] == [f"images/{eid}/front/{t[0]}.jpg"]
+    assert ep.image_refs[7] == [f"images/{eid}/front/{t[5]}.jpg"]
+    files = sorted((res.out / "images" / eid / "front").iterdir())
+    assert len(files) == len(range(0, len(t), 5))
+    assert (res.out / ep.image_refs[0][0]).read_bytes() == b"\xff\xd8\xff\xd9"
+    leftovers = [p.name for p in tmp_path.iterdir() if p.name.startswith(".ds")]
+    assert leftovers == []
+    none = convert_logs([src], tmp_path / "ds_none", images="none")
+    assert Dataset(none.out).load_episodes([0])[0].image_refs is None

@@ -283,6 +283,47 @@ class TimesHandler(_Handler):
         return np.concatenate(self.times) if self.times else np.zeros(0, np.int64)
 
 
+class ImageHandler(TimesHandler):
+    """Compressed images: log times, and with a staging folder the image bytes as files.
+
+    Bytes go to disk as they are read (``<staging>/<log time ns>.<ext>``), so images never
+    accumulate in memory; the converter later copies the ones steps use into the dataset.
+    """
+
+    def __init__(self, path, channel, schema, staging: Path | None):
+        super().__init__(path, channel, schema)
+        self.staging = staging
+        self.files: list[str] = []
+        if staging is not None:
+            staging.mkdir(parents=True, exist_ok=True)
+
+    def feed(self, data, buf, starts, ends, log_ns) -> None:
+        super().feed(data, buf, starts, ends, log_ns)
+        if self.staging is None:
+            return
+        for t, obj in zip(
+            np.asarray(log_ns).tolist(), self.decode_each(data, starts, ends), strict=True
+        ):
+            raw = attr(obj, "data")
+            if isinstance(raw, str):  # JSON carries bytes as base64
+                import base64
+
+                raw = base64.b64decode(raw)
+            elif raw is not None and not isinstance(raw, (bytes, bytearray)):
+                raw = bytes(bytearray(raw))
+            fmt = str(attr(obj, "format") or "").lower()
+            ext = "jpg" if ("jpeg" in fmt or "jpg" in fmt) else ("png" if "png" in fmt else "bin")
+            out = self.staging / f"{t}.{ext}"
+            out.write_bytes(raw or b"")
+            self.files.append(str(out))
+
+
+def _file_key(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:16]
+
+
 def _norm(name: str) -> str:
     parts = name.split("/")
     return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else name
@@ -341,8 +382,12 @@ class McapScan:
             o.instruction_topic is None and name in STRING_SCHEMAS and "instruction" in topic
         ):
             h = TextHandler(self.path, channel, schema)
-        elif topic == o.marker_topic or name in IMAGE_SCHEMAS or topic in o.image_topics.values():
+        elif topic == o.marker_topic:
             h = TimesHandler(self.path, channel, schema)
+        elif (name in IMAGE_SCHEMAS or topic in o.image_topics.values()) and o.images != "none":
+            view = {t: v for v, t in o.image_topics.items()}.get(topic) or view_name_of(topic)
+            staging = o.staging / _file_key(self.path) / view if o.images == "files" else None
+            h = ImageHandler(self.path, channel, schema, staging)
         if h is not None:
             self.handlers[channel.id] = h
 
@@ -682,10 +727,11 @@ def _attach_extras(track: LogTrack, scan: McapScan, opts: SourceOptions, shift: 
                     f"{track.path}: feature topic {topic} has {v}x{d} values, its view "
                     "metadata says otherwise"
                 )
-        elif isinstance(h, TimesHandler) and topic == opts.marker_topic:
-            track.markers_ns = h.all() + shift
-        elif isinstance(h, TimesHandler):
+        elif isinstance(h, ImageHandler):
             t = h.all()
             view = topic_to_view.get(topic) or view_name_of(topic)
-            images[view] = (t + shift, [f"{src}#{topic}@{x}" for x in t.tolist()])
+            refs = h.files if h.staging is not None else [f"{src}#{topic}@{x}" for x in t.tolist()]
+            images[view] = (t + shift, refs)
+        elif isinstance(h, TimesHandler) and topic == opts.marker_topic:
+            track.markers_ns = h.all() + shift
     track.images = images
