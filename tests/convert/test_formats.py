@@ -212,3 +212,52 @@ def test_images_copied_into_the_dataset(tmp_path, traj):
     assert leftovers == []
     none = convert_logs([src], tmp_path / "ds_none", images="none")
     assert Dataset(none.out).load_episodes([0])[0].image_refs is None
+
+
+def test_foxglove_json_images_and_poses(tmp_path, traj):
+    """foxglove.CompressedImage in JSON (bytes as base64) next to foxglove.PoseInFrame."""
+    import base64
+    import json as _json
+
+    from mcap.writer import Writer
+
+    t, pos, q = traj
+    path = tmp_path / "fox.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start("", "test")
+        ps = w.register_schema("foxglove.PoseInFrame", "jsonschema", b"{}")
+        im = w.register_schema("foxglove.CompressedImage", "jsonschema", b"{}")
+        pc = w.register_channel("/pose", "json", ps)
+        ic = w.register_channel("/cam/left/compressed", "json", im)
+        for i in range(len(t)):
+            sec, nsec = divmod(int(t[i]), 10**9)
+            pose = {
+                "timestamp": {"sec": sec, "nsec": nsec},
+                "frame_id": "map",
+                "pose": {
+                    "position": dict(zip("xyz", pos[i].tolist(), strict=True)),
+                    "orientation": {"x": q[i, 1], "y": q[i, 2], "z": q[i, 3], "w": q[i, 0]},
+                },
+            }
+            w.add_message(
+                pc, log_time=int(t[i]), data=_json.dumps(pose).encode(), publish_time=int(t[i])
+            )
+            if i % 10 == 0:
+                img = {
+                    "timestamp": {"sec": sec, "nsec": nsec},
+                    "frame_id": "cam",
+                    "format": "png",
+                    "data": base64.b64encode(bytes([i % 256]) * 3).decode(),
+                }
+                w.add_message(
+                    ic, log_time=int(t[i]), data=_json.dumps(img).encode(), publish_time=int(t[i])
+                )
+        w.finish()
+    res = convert_logs([path], tmp_path / "ds", images="files")
+    assert_valid(res.out)
+    ep = Dataset(res.out).load_episodes([0])[0]
+    np.testing.assert_allclose(ep.positions, pos, atol=1e-12)
+    ref = ep.image_refs[20][0]
+    assert ref.endswith(f"/left/{t[20]}.png")
+    assert (res.out / ref).read_bytes() == bytes([20]) * 3
