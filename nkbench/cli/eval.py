@@ -56,7 +56,10 @@ def register(app: typer.Typer) -> None:
             help="render (scene renderer at sim poses) or log-replay (nearest recorded frame).",
         ),
         chunk_size: int = typer.Option(
-            1024, "--chunk-size", help="Episodes stepped as one batch and committed together."
+            2048, "--chunk-size", help="Episodes stepped as one batch and committed together."
+        ),
+        use_step: bool = typer.Option(
+            False, "--use-step", help="Teacher-forced through model.step, not forward_sequence."
         ),
         device: str = typer.Option("cpu", "--device", help="Torch device of the model."),
         threads: int = typer.Option(1, "--threads", help="Torch CPU threads (0: torch's default)."),

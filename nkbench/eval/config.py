@@ -14,7 +14,7 @@ MODES = ("closed-loop", "teacher-forced")
 LOCALIZATIONS = ("gps", "odometry")
 STOPS = ("model", "detector")
 OBSERVATIONS = ("render", "log-replay")
-DEFAULT_CHUNK = 1024
+DEFAULT_CHUNK = 2048  # the paper test_seen split (1,410) steps as one batch
 
 
 @dataclass
