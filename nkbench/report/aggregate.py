@@ -47,6 +47,9 @@ EXTRA_METRICS: tuple[MetricDef, ...] = (
     MetricDef("CR", "collided", 100.0, lower_better=True),
     MetricDef("ATE", "ate", 1.0, lower_better=True),
     MetricDef("steps", "steps", 1.0),
+    MetricDef("OSR_commanded", "osr_commanded", 100.0),
+    MetricDef("oracle_NE", "oracle_ne", 1.0, lower_better=True),
+    MetricDef("localization_error", "localization_error", 1.0, lower_better=True),
 )
 # Teacher-forced waypoint errors.
 TF_METRICS: tuple[MetricDef, ...] = (

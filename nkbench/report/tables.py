@@ -267,7 +267,9 @@ def _cells(
     for s in SUBSETS:
         sub = subset_frame(df, s)
         for m in metrics:
-            if m.column not in sub.columns or len(sub) == 0:
+            if m.column not in sub.columns:
+                continue  # an optional column this run does not have: no cell at all
+            if len(sub) == 0:
                 out[(s, m.name)] = MISSING
                 continue
             vals = as_float_array(sub[m.column])

@@ -168,3 +168,27 @@ def test_bare_registry_names_read_as_the_papers_method_names():
     assert display_name("neurokalman", {}) == "NeuroKalman"
     assert display_name("postkf", {"inner": "cma"}) == "CMA + Post-KF"
     assert display_name("mymodel", {}) == "mymodel"
+
+
+def test_packaged_paper_tables_hold_tables_1_to_7():
+    from nkbench.report.tables import load_paper_tables
+
+    p = load_paper_tables()
+    assert len(p) == 496
+    assert set(p["table"]) == {
+        "main_test_seen",
+        "unseen",
+        "low_data",
+        "ablation_gain",
+        "ablation_memory",
+        "post_kf",
+        "ablation_threshold",
+    }
+    nk = p[
+        (p["table"] == "main_test_seen")
+        & (p["level"] == "L1")
+        & (p["method"] == "NeuroKalman")
+        & (p["subset"] == "Full")
+        & (p["metric"] == "SR")
+    ]
+    assert nk["value"].tolist() == ["25.86"]
