@@ -26,11 +26,17 @@ def register(app: typer.Typer) -> None:
             None, "--data", help="The run's dataset, when run.json's dataset.path does not resolve."
         ),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing DIR."),
+        oracle: str = typer.Option(
+            "visited",
+            "--oracle",
+            help="Oracle success naming oracle_ folders: visited (the run's OSR) or commanded "
+            "(TravelUAV's rule over commanded waypoints, the run's osr_commanded).",
+        ),
     ) -> None:
         """Export a run so TravelUAV's analysis scripts compute its NE / SR / OSR / SPL."""
         from nkbench.report import export_run
 
-        res = export_run(run, out, fmt, dataset=dataset, overwrite=overwrite)
+        res = export_run(run, out, fmt, dataset=dataset, overwrite=overwrite, oracle=oracle)
         f = res.folders
         console.print(
             f"{res.episodes} episodes -> {res.analysis_dir}  "

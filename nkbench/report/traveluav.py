@@ -113,6 +113,7 @@ def export_run(
     *,
     dataset: Path | str | None = None,
     overwrite: bool = False,
+    oracle: str = "visited",
 ) -> ExportResult:
     """Write a closed-loop run in TravelUAV's result layout (see the module docstring).
 
@@ -123,6 +124,8 @@ def export_run(
         dataset: The run's dataset (default: run.json's dataset.path); its reference paths
             become the ``trajectory_raw_detailed`` of each episode.
         overwrite: Replace an existing ``out``.
+        oracle: Which oracle success names ``oracle_`` folders: ``visited`` (the run's ``osr``,
+            nkbench's default) or ``commanded`` (``osr_commanded``, TravelUAV's own rule).
 
     Raises:
         ReportError: unknown format, teacher-forced run, missing dataset or traces.
@@ -131,7 +134,12 @@ def export_run(
         raise ReportError(
             f"unknown export format {format!r}; choose from {', '.join(EXPORT_FORMATS)}"
         )
+    if oracle not in ("visited", "commanded"):
+        raise ReportError(f"unknown oracle rule {oracle!r}; choose visited or commanded")
     r: Run = load_run(Path(run))
+    osr_col = "osr" if oracle == "visited" else "osr_commanded"
+    if osr_col not in r.episodes.columns:
+        raise ReportError(f"{r.path}: episodes.parquet has no {osr_col} column (--oracle {oracle})")
     if r.mode != "closed-loop":
         raise ReportError(f"{r.path}: only closed-loop runs can be exported (this one is {r.mode})")
     out = Path(out)
@@ -158,12 +166,13 @@ def export_run(
             i = int(ep.episode_index)
             if i not in by_ep:
                 raise ReportError(f"{r.path}: steps.parquet has no rows for episode {i}")
-            if ep.sr is None or np.isnan(ep.sr) or ep.osr is None or np.isnan(ep.osr):
+            osr = getattr(ep, osr_col)
+            if ep.sr is None or np.isnan(ep.sr) or osr is None or np.isnan(osr):
                 raise ReportError(f"{r.path}: episode {ep.episode_id} has no sr/osr")
             ep_name = _safe_name(ep.episode_id)
             if ep.sr >= 0.5:
                 name, kind = f"success_{ep_name}", "success"
-            elif ep.osr >= 0.5:
+            elif osr >= 0.5:
                 name, kind = f"oracle_{ep_name}", "oracle"
             else:
                 name, kind = ep_name, "other"
@@ -249,6 +258,7 @@ def export_run(
                 },
                 "frames": "AirSim NED (x north, y east, z down), quaternions x,y,z,w",
                 "folders": folders,
+                "oracle": f"{oracle} ({osr_col})",
                 "exact": exact_all,
                 "max_reference_length_gap_m": ref_gap,
                 "difficulty_changes": flips,

@@ -108,3 +108,12 @@ def test_export_refusals(golden, tmp_path):
     with pytest.raises(ReportError, match="not found"):
         export_run(cl, tmp_path / "o3", dataset=tmp_path / "no_dataset")
     assert not (tmp_path / "o3").exists()
+
+
+def test_oracle_rule_commanded_needs_its_column(golden, tmp_path):
+    ds, _ = golden
+    run = write_run(tmp_path / "run", ds, RunSpec("TravelUAV", "traveluav"))
+    with pytest.raises(ReportError, match="no osr_commanded column"):
+        export_run(run, tmp_path / "tu", oracle="commanded")
+    with pytest.raises(ReportError, match="unknown oracle rule"):
+        export_run(run, tmp_path / "tu", oracle="sometimes")

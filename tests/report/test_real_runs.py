@@ -60,3 +60,13 @@ def test_traveluav_scripts_reproduce_real_run_numbers(real_runs, tmp_path):
         # than ref_path_length, which bounds the SPL difference.
         spl = row.cells[(subset, "SPL")].value
         assert theirs["SPL"] == pytest.approx(spl, abs=100 * ex.max_reference_length_gap_m / 20.0)
+
+
+def test_commanded_oracle_rule_names_folders_from_osr_commanded(real_runs, tmp_path):
+    import pandas as pd
+
+    _, runs = real_runs
+    run = runs[2]  # random, L1
+    ep = pd.read_parquet(run / "episodes.parquet")
+    ex = export_run(run, tmp_path / "tu", oracle="commanded")
+    assert ex.folders["oracle"] == int(((ep["osr_commanded"] == 1) & (ep["sr"] == 0)).sum())
