@@ -11,8 +11,8 @@ semantic        8     sum over visible objects of salience x category code
 colour          3     salience-weighted mean RGB of visible objects
 object          3     tanh(total salience), bearing in view (-1..1), range/100 of the
                       most salient object
-landmark        8     sum over landmarks in the cone of weight x landmark code
-landmark_geom   2     bearing in view (-1..1) and range/600 of the nearest landmark
+landmark        8     name code of the nearest landmark in the cone (zeros if none)
+landmark_geom   2     bearing in view (-1..1) and range/600 of that landmark
 place           2     scene ground-texture field at the point the view looks at
 ==============  ====  ===========================================================
 
@@ -45,8 +45,8 @@ CHANNELS: tuple[tuple[str, int, str], ...] = (
     ("semantic", EMBED_DIM, "sum of salience x hashed category code of visible objects"),
     ("colour", 3, "salience-weighted mean RGB of visible objects"),
     ("object", 3, "tanh(total salience), bearing in view and range of the most salient object"),
-    ("landmark", EMBED_DIM, "sum of weight x hashed name code of landmarks in the cone"),
-    ("landmark_geom", 2, "bearing in view and range of the nearest landmark in the cone"),
+    ("landmark", EMBED_DIM, "hashed name code of the nearest landmark in the cone (0 if none)"),
+    ("landmark_geom", 2, "bearing in view (-1..1) and range/600 of that landmark (1 if none)"),
     ("place", 2, "scene ground-texture field at the point the view looks at"),
 )
 FEATURE_DIM = sum(c[1] for c in CHANNELS)
@@ -486,12 +486,14 @@ def _render(
     lv = np.where(ldxy <= st.lm_radius[si], 4, lv)
     lin = np.where(lv == 4, 0.0, lin)
     lok = st.lm_valid[si] & (ldxy <= cfg.landmark_range_m) & (lv >= 0)
-    lw = np.where(lok, (st.lm_height[si] / 60.0) * np.exp(-ldxy / 250.0), 0.0)
     onehot = (lv[..., None] == np.arange(nv)) & lok[..., None]  # (B, L, V)
-    feats[:, :, _OFF["landmark"]] = np.einsum("blv,bl,ble->bve", onehot, lw, st.lm_emb[si])
     ld = np.where(onehot, ldxy[..., None], np.inf)  # (B, L, V)
     near = np.argmin(ld, axis=1)  # (B, V)
     has = np.isfinite(np.take_along_axis(ld, near[:, None, :], axis=1)[:, 0, :])
+    # The nearest landmark of each view: its identity code, bearing and range form a fix
+    # that pins the position down once the landmark is known (re-localisation).
+    code = np.take_along_axis(st.lm_emb[si], near[:, :, None], axis=1)  # (B, V, E)
+    feats[:, :, _OFF["landmark"]] = np.where(has[..., None], code, 0.0)
     nb = np.take_along_axis(lin[..., None].repeat(nv, -1), near[:, None, :], 1)[:, 0, :]
     nr = np.take_along_axis(ldxy[..., None].repeat(nv, -1), near[:, None, :], 1)[:, 0, :]
     lg = np.stack(

@@ -169,3 +169,59 @@ def test_clean_ranges(many):
     obj = f[..., _OFF["object"]]
     assert obj[..., 0].min() >= 0 and obj[..., 0].max() < 1 and np.abs(obj[..., 1]).max() <= 1
     assert np.isfinite(out.target_distance).all()
+
+
+def test_landmark_fixes_relocalise():
+    """Item 8 of the synth issue: the views carry enough evidence to undo drift.
+
+    Given the scene's landmarks and the heading, each view's landmark fix (identity code,
+    bearing, range) gives a position; their median is within a few metres of the truth
+    despite the default noise and glitches.
+    """
+    from nkbench.world import Scene, SceneSet
+    from nkbench.world.render import HALF_FOV, VIEW_AZIMUTH
+
+    rng = np.random.default_rng(5)
+    names = [
+        "red clock tower",
+        "blue water tower",
+        "white radio mast",
+        "gray monument",
+        "green grain silo",
+        "black office tower",
+    ]
+    lms = [
+        {
+            "name": n,
+            "category": n.split(" ", 1)[1],
+            "color": n.split()[0],
+            "position": [float(x), float(y), 0.0],
+            "radius_m": 5.0,
+            "height_m": 50.0,
+        }
+        for n, (x, y) in zip(names, rng.uniform(50, 550, (6, 2)), strict=True)
+    ]
+    scene = Scene("lm", "test", np.zeros(2), 2.0, np.zeros((300, 300), np.float32), landmarks=lms)
+    ss = SceneSet([scene])
+    n = 300
+    pos = np.c_[rng.uniform(100, 500, (n, 2)), np.full(n, 20.0)]
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    out = render_views(ss, ["lm"] * n, pos, yaw, rng.integers(0, 2**60, n), None, RenderConfig())
+    codes = np.stack([category_embedding(f"{m['color']} {m['category']}") for m in lms])
+    lm_xy = np.array([m["position"][:2] for m in lms])
+    est = np.full((n, 4, 2), np.nan)
+    for v in range(4):
+        f = out.features[:, v]
+        code = f[:, _OFF["landmark"]]
+        geom = f[:, _OFF["landmark_geom"]]
+        seen = np.linalg.norm(code, axis=1) > 0.5
+        k = np.argmax(code @ codes.T, axis=1)
+        ang = yaw + VIEW_AZIMUTH[v] + geom[:, 0] * HALF_FOV
+        r = geom[:, 1] * 600.0
+        e = lm_xy[k] - r[:, None] * np.c_[np.cos(ang), np.sin(ang)]
+        est[seen, v] = e[seen]
+    ok = np.isfinite(est[..., 0]).any(axis=1)
+    assert ok.mean() > 0.9
+    guess = np.nanmedian(est[ok], axis=1)
+    err = np.linalg.norm(guess - pos[ok, :2], axis=1)
+    assert np.median(err) < 15.0
