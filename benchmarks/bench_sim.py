@@ -58,7 +58,7 @@ def _scenes(n: int = 4, seed: int = 0) -> SceneSet:
     return SceneSet(out)
 
 
-def _episodes(scenes: SceneSet, b: int, seed: int = 1):
+def _episodes(scenes: SceneSet, b: int, seed: int = 1, part: tuple[int, int] = (0, 1)):
     rng = np.random.default_rng(seed)
     ids = np.array([scenes.stack.ids[i % len(scenes)] for i in range(b)])
     start = np.column_stack([rng.uniform(-300, 300, (b, 2)), np.full(b, 65.0)])
@@ -66,23 +66,36 @@ def _episodes(scenes: SceneSet, b: int, seed: int = 1):
     dist = rng.uniform(50, 400, b)
     target = start + np.column_stack([np.cos(ang) * dist, np.sin(ang) * dist, np.full(b, -64)])
     paths = [np.linspace(start[i], target[i] + [0, 0, 10], max(int(dist[i]), 2)) for i in range(b)]
+    keep = np.arange(b)[part[0] :: part[1]]
+    ids, start, ang, target = ids[keep], start[keep], ang[keep], target[keep]
+    paths = [paths[i] for i in keep]
+    b = len(keep)
     ctx = EpisodeContext(
         instructions=["fly to the medium red car"] * b,
         start_position=torch.as_tensor(start, dtype=torch.float32),
         start_yaw=torch.as_tensor(ang, dtype=torch.float32),
-        episode_index=torch.arange(b),
+        episode_index=torch.as_tensor(keep),
         reference_paths=paths,
         target_positions=torch.as_tensor(target, dtype=torch.float32),
     )
     return ids, ctx, target, paths
 
 
-def measure(model, scenes: SceneSet, b: int, max_steps: int, seed: int = 0) -> dict:
-    ids, ctx, target, paths = _episodes(scenes, b)
+def measure(
+    model,
+    scenes: SceneSet,
+    b: int,
+    max_steps: int,
+    seed: int = 0,
+    part: tuple[int, int] = (0, 1),
+    workers: int | None = None,
+) -> dict:
+    ids, ctx, target, paths = _episodes(scenes, b, part=part)
     stack = scenes.stack
     rows = stack.index_of(ids)
     sim = KinematicSim(SimConfig(max_steps=max_steps), SceneCollider(stack, rows))
-    prov = RenderProvider(scenes, ids, np.arange(b) + 7, target, RenderConfig())
+    seeds = ctx.episode_index.numpy() + 7
+    prov = RenderProvider(scenes, ids, seeds, target, RenderConfig(), workers=workers)
     asst = RunTimeAssistant("L1", paths, list(VIEW_NAMES), target)
     steps = [0]
 
@@ -101,8 +114,39 @@ def measure(model, scenes: SceneSet, b: int, max_steps: int, seed: int = 0) -> d
     }
 
 
+_SHARED: dict = {}
+
+
+def _shard_worker(args: tuple[int, int, int]) -> dict:
+    """One of two processes, each stepping half of the batch (``--shard i/2``)."""
+    i, batch, steps = args
+    torch.set_num_threads(1)
+    model, scenes = _SHARED["model"], _SHARED["scenes"]
+    measure(model, scenes, 8, 3, workers=1)
+    return measure(model, scenes, batch, steps, part=(i, 2), workers=1)
+
+
+def measure_two_processes(model, scenes: SceneSet, batch: int, steps: int) -> dict:
+    """Aggregate env-steps/s of two concurrent processes on the two halves of the batch."""
+    import multiprocessing as mp
+
+    _SHARED.update(model=model, scenes=scenes)
+    ctx = mp.get_context("fork")
+    t0 = time.perf_counter()
+    with ctx.Pool(2) as pool:
+        parts = pool.map(_shard_worker, [(0, batch, steps), (1, batch, steps)])
+    wall = time.perf_counter() - t0
+    env = sum(p["env_steps"] for p in parts)
+    return {
+        "env_steps": env,
+        "rate": env / max(p["wall_s"] for p in parts),
+        "wall_incl_start_s": wall,
+        "parts": parts,
+    }
+
+
 def run(
-    batch: int = PAPER_TEST_SEEN, steps: int = 60, checkpoint: str | None = None, threads: int = 2
+    batch: int = PAPER_TEST_SEEN, steps: int = 60, checkpoint: str | None = None, threads: int = 1
 ) -> dict:
     """Both measurements; returns the benchmarks/run.py result dict."""
     torch.set_num_threads(threads)
@@ -120,12 +164,18 @@ def run(
     for i in range(3):
         one_eps.append(measure(model, scenes, 1, steps, seed=i))
     one_rate = sum(m["env_steps"] for m in one_eps) / sum(m["wall_s"] for m in one_eps)
+    two = measure_two_processes(model, scenes, batch, steps)
     t = big["timing"]
     total = sum(t.values())
     shares = {k: v / total for k, v in t.items()}
     rows = [
         (f"env-steps/s, B = {batch}", round(big["rate"]), "steps/s"),
         ("env-steps/s, B = 1 (same engine)", round(one_rate), "steps/s"),
+        (
+            f"env-steps/s, B = {batch} as 2 processes x {batch // 2} (--shard i/2)",
+            round(two["rate"]),
+            "steps/s",
+        ),
         (f"speed-up B = {batch} vs B = 1", round(big["rate"] / one_rate, 1), "x"),
         ("share in renderer", round(100 * shares["render"], 1), "%"),
         ("share in model", round(100 * shares["model"], 1), "%"),
@@ -141,8 +191,10 @@ def run(
             f"model: {label}; {threads} torch threads; max {steps} decisions per episode",
             "scenes: 4 procedural 1 km maps (2 m grid, 120 blocks, 200 objects each)",
             "B = 1 is the same engine on 3 single episodes, run one after another",
+            "time shares are of the single-process B run; one process uses 1 torch thread and "
+            "the renderer's default threads, each of the 2 processes 1 of each",
         ],
-        "raw": {"big": big, "one": one_eps},
+        "raw": {"big": big, "one": one_eps, "two_processes": two},
     }
 
 
@@ -151,7 +203,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=PAPER_TEST_SEEN)
     ap.add_argument("--steps", type=int, default=60, help="max decisions per episode")
     ap.add_argument("--checkpoint", default=None)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args()
     out = run(a.batch, a.steps, a.checkpoint, a.threads)
     print(out["title"])

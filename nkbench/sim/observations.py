@@ -55,6 +55,8 @@ class RenderProvider:
         render_seeds: (B,) the episodes' ``render_seed``.
         targets: (B, 3) target positions (NaN rows allowed).
         config: ``nkbench.world.RenderConfig`` (the dataset's renderer settings).
+        view_names: The dataset's view names.
+        workers: Renderer threads (None: the renderer's default).
     """
 
     approximate = False
@@ -67,6 +69,7 @@ class RenderProvider:
         targets: np.ndarray,
         config: Any = None,
         view_names: list[str] | None = None,
+        workers: int | None = None,
     ) -> None:
         from nkbench.world import render as _render
         from nkbench.world.noise import frame_noise_keys
@@ -79,11 +82,13 @@ class RenderProvider:
         self.targets = np.asarray(targets, dtype=np.float64)
         self.config = config
         self.view_names = list(view_names or _render.VIEW_NAMES)
+        self.workers = workers  # renderer threads (None: the renderer's default)
 
     def observe(self, positions: np.ndarray, yaws: np.ndarray, steps: np.ndarray) -> Views:
         keys = self._keys(self.render_seeds, steps)
+        kw = {} if self.workers is None else {"workers": self.workers}
         out = self._render(
-            self.scenes, self.scene_rows, positions, yaws, keys, self.targets, self.config
+            self.scenes, self.scene_rows, positions, yaws, keys, self.targets, self.config, **kw
         )
         return Views(out.features, out.min_depth, out.target_visible, out.target_distance)
 
