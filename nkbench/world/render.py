@@ -385,6 +385,15 @@ def render_views(
                 for f in ("features", "min_depth", "target_visible", "target_distance", "glitched")
             )
         )
+    if b == 0:
+        nv = len(VIEW_NAMES)
+        return RenderOutput(
+            np.zeros((0, nv, FEATURE_DIM), np.float32),
+            np.zeros((0, nv), np.float32),
+            np.zeros((0, nv), bool),
+            np.zeros(0),
+            np.zeros((0, nv), bool),
+        )
     return _render(scenes, scene_ids, pos, yaws, noise_keys, targets, config)
 
 

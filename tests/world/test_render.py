@@ -225,3 +225,8 @@ def test_landmark_fixes_relocalise():
     guess = np.nanmedian(est[ok], axis=1)
     err = np.linalg.norm(guess - pos[ok, :2], axis=1)
     assert np.median(err) < 15.0
+
+
+def test_empty_batch(walls):
+    out = render_views(walls, np.zeros(0, int), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64))
+    assert out.features.shape == (0, 5, FEATURE_DIM) and out.min_depth.shape == (0, 5)
