@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,7 @@ class EvalConfig:
         overwrite: Replace an existing run in ``out``.
         observations: "render" (scene renderer at sim poses) or "log-replay".
         chunk_size: Episodes stepped as one batch (and committed together).
-        sim: Sim settings.
+        sim: Sim settings (default: ``SimConfig(fly=<the dataset's fly>)``).
         model_config: Overrides of the model config when building without a checkpoint.
         use_step: Teacher-forced through ``model.step`` instead of ``forward_sequence``.
         device: Torch device of the model.
@@ -62,7 +62,7 @@ class EvalConfig:
     overwrite: bool = False
     observations: str = "render"
     chunk_size: int = DEFAULT_CHUNK
-    sim: SimConfig = field(default_factory=SimConfig)
+    sim: SimConfig | None = None
     model_config: dict[str, Any] | None = None
     use_step: bool = False
     device: str = "cpu"

@@ -35,7 +35,7 @@ from nkbench.eval.tables import closed_loop_tables, teacher_forced_tables
 from nkbench.replay import closed_loop, context_of, teacher_forced
 from nkbench.sim.assistant import RunTimeAssistant, level_support
 from nkbench.sim.collision import SceneCollider
-from nkbench.sim.kinematic import SIM_NAME, KinematicSim
+from nkbench.sim.kinematic import SIM_NAME, KinematicSim, SimConfig
 from nkbench.sim.localization import LocalizationConfig
 from nkbench.sim.observations import LogReplayProvider, RenderProvider
 from nkbench.spec import METRICS_VERSION, RESULTS_SPEC_VERSION
@@ -54,6 +54,7 @@ class _Plan:
     model_info: dict[str, Any]
     scenes: Any
     render_config: Any
+    sim: SimConfig
 
 
 def _packages() -> dict[str, str]:
@@ -167,8 +168,10 @@ def _plan(cfg: EvalConfig) -> _Plan:
     detector = closed and cfg.stop == "detector" and cfg.observations == "render"
     if detector and not {"front", "down"} & set(ds.view_names):
         raise EvalError(f"{ds.root}: the detector stop needs a 'front' or 'down' view")
-    if closed and cfg.sim.fly > ds.k:
-        raise EvalError(f"sim flies {cfg.sim.fly} waypoints but {ds.root} has K = {ds.k}")
+    # The dataset says how many of its K waypoints a decision flies (TravelUAV: 5 of 7).
+    sim = cfg.sim if cfg.sim is not None else SimConfig(fly=ds.fly)
+    if closed and sim.fly > ds.k:
+        raise EvalError(f"sim flies {sim.fly} waypoints but {ds.root} has K = {ds.k}")
     scenes = render_config = None
     if ds.has_scenes and (needs_scenes or cfg.level != "L1"):
         from nkbench.world import SceneSet
@@ -183,9 +186,13 @@ def _plan(cfg: EvalConfig) -> _Plan:
         raise
     except (KeyError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"model {cfg.model!r}: cannot be built for {ds.root} ({e})") from None
+    if int(getattr(model, "k", ds.k)) != ds.k:
+        raise CheckpointError(
+            f"model {cfg.model!r} predicts {model.k} waypoints, {ds.root} labels K = {ds.k}"
+        )
     size = cfg.chunk_size
     chunks = [episodes[i : i + size] for i in range(0, len(episodes), size)]
-    return _Plan(ds, episodes, chunks, model, model_info, scenes, render_config)
+    return _Plan(ds, episodes, chunks, model, model_info, scenes, render_config, sim)
 
 
 def _run_json(cfg: EvalConfig, plan: _Plan, complete: bool) -> dict[str, Any]:
@@ -195,16 +202,16 @@ def _run_json(cfg: EvalConfig, plan: _Plan, complete: bool) -> dict[str, Any]:
         "name": SIM_NAME if cfg.mode == "closed-loop" else None,
         "approximate": approximate,
         "observations": cfg.observations if cfg.mode == "closed-loop" else "recorded",
-        "config": cfg.sim.to_dict(),
+        "config": plan.sim.to_dict(),
         "localization": LocalizationConfig(mode=cfg.localization).to_dict(),
         "renderer": None if plan.render_config is None else plan.render_config.to_dict(),
     }
     settings = {
-        "max_steps": cfg.sim.max_steps,
+        "max_steps": plan.sim.max_steps,
         "k": ds.k,
-        "fly": cfg.sim.fly,
-        "success_radius_m": cfg.sim.success_radius,
-        "early_stop": cfg.sim.early_stop,
+        "fly": plan.sim.fly,
+        "success_radius_m": plan.sim.success_radius,
+        "early_stop": plan.sim.early_stop,
         "detector_range_m": 18.0,
         "episodes_limit": cfg.episodes,
         "shard": cfg.shard,
@@ -320,7 +327,7 @@ def _run_chunk_closed(cfg: EvalConfig, plan: _Plan, idxs: list[int], on_step) ->
             batch.positions, batch.yaw, batch.mask, batch.features, targets, ds.view_names
         )
         collider = None
-    sim = KinematicSim(cfg.sim, collider)
+    sim = KinematicSim(plan.sim, collider)
     assistant = _assistant(cfg, plan, batch)
     res = closed_loop(
         plan.model,
@@ -336,7 +343,7 @@ def _run_chunk_closed(cfg: EvalConfig, plan: _Plan, idxs: list[int], on_step) ->
     )
     expert = [batch.positions[i, : batch.lengths[i]] for i in range(len(idxs))]
     return closed_loop_tables(
-        res, meta, batch.reference_paths, expert, targets, cfg.level, ds.k, cfg.sim.success_radius
+        res, meta, batch.reference_paths, expert, targets, cfg.level, ds.k, plan.sim.success_radius
     ), res
 
 
