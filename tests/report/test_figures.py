@@ -35,3 +35,28 @@ def test_trajectory_csv_has_reference_and_methods(golden_report):
     trajs = [p for p in golden_report.figures if p.name.startswith("traj_") and p.suffix == ".csv"]
     series = {r["series"] for r in csv.DictReader(trajs[0].read_text().splitlines())}
     assert "reference" in series and len(series) >= 3
+
+
+def test_figures_degrade_without_the_dataset(golden, tmp_path):
+    import json
+
+    from nkbench.report import build_report
+    from tests.report.factory import RunSpec, write_run
+
+    ds, _ = golden
+    runs = [
+        write_run(tmp_path / n, ds, RunSpec(n, "traveluav", drift=d))
+        for n, d in (("A", 0.3), ("B", 1.0))
+    ]
+    for r in runs:
+        meta = json.loads((r / "run.json").read_text())
+        meta["dataset"]["path"] = str(tmp_path / "moved_away")
+        (r / "run.json").write_text(json.dumps(meta))
+    res = build_report(runs, tmp_path / "out")
+    assert any("not found" in w for w in res.warnings)
+    trajs = [p for p in res.figures if p.name.startswith("traj_") and p.suffix == ".png"]
+    assert trajs and image.imread(trajs[0]).size > 0
+    series = {
+        row.split(",")[0] for row in trajs[0].with_suffix(".csv").read_text().splitlines()[1:]
+    }
+    assert series == {"A", "B"}
