@@ -173,7 +173,8 @@ def _plan(cfg: EvalConfig) -> _Plan:
     if closed and sim.fly > ds.k:
         raise EvalError(f"sim flies {sim.fly} waypoints but {ds.root} has K = {ds.k}")
     scenes = render_config = None
-    if ds.has_scenes and (needs_scenes or cfg.level != "L1"):
+    stored_hints = "hint" in ds.info.get("columns", {}).get("steps", [])
+    if ds.has_scenes and (needs_scenes or cfg.level != "L1" or not stored_hints):
         from nkbench.world import SceneSet
 
         meta = ds.episodes(cfg.split)
@@ -350,12 +351,13 @@ def _run_chunk_closed(cfg: EvalConfig, plan: _Plan, idxs: list[int], on_step) ->
 def _run_chunk_teacher(cfg: EvalConfig, plan: _Plan, idxs: list[int]) -> tuple:
     ds = plan.dataset
     batch = ds.load_batch(idxs)
-    if cfg.level == "L1":
-        hints = batch.hints
+    stored = "hint" in ds.info.get("columns", {}).get("steps", [])
+    if cfg.level == "L1" and (stored or plan.scenes is None):
+        hints = batch.hints  # the dataset's own L1 hints of the expert steps
     else:
         targets = _targets(batch)
-        hints = RunTimeAssistant(cfg.level, batch.reference_paths, ds.view_names, targets)
-        hints = hints.replay_hints(batch, plan.scenes, plan.render_config, _targets(batch))
+        assistant = RunTimeAssistant(cfg.level, batch.reference_paths, ds.view_names, targets)
+        hints = assistant.replay_hints(batch, plan.scenes, plan.render_config, targets)
     res = teacher_forced(plan.model, batch, hints, use_step=cfg.use_step, seed=cfg.seed)
     tables = teacher_forced_tables(
         res, batch.meta, batch.positions, batch.yaw, hints, cfg.level, ds.k

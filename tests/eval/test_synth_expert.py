@@ -53,3 +53,18 @@ def test_expert_teacher_forced_reproduces_labels(tiny_synth, tmp_path):
     )
     df = pq.read_table(run / "episodes.parquet").to_pandas()
     assert df["ade"].max() < 1.0  # progress is found on the 1 m reference, labels per step
+
+
+def test_run_time_l1_hints_equal_the_stored_ones_at_expert_poses(tiny_synth):
+    from nkbench.dataset import Dataset
+    from nkbench.eval.run import _render_config, _targets
+    from nkbench.sim import RunTimeAssistant
+    from nkbench.world import SceneSet
+
+    ds = Dataset(tiny_synth)
+    batch = ds.load_batch(ds.episodes("test_seen")["episode_index"].tolist())
+    tg = _targets(batch)
+    hints = RunTimeAssistant("L1", batch.reference_paths, ds.view_names, tg).replay_hints(
+        batch, SceneSet.from_dataset(ds), _render_config(ds), tg
+    )
+    assert (hints[batch.mask] == batch.hints[batch.mask]).all()
