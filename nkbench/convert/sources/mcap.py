@@ -550,10 +550,16 @@ def _pose_candidates_from_summary(path: Path, opts: SourceOptions) -> set[str] |
         kind = SCHEMA_TO_KIND.get(s.name if s else "")
         if kind is None or kind.needs_child:
             continue
-        (pose if kind.klass == "pose" else geo).append((c.topic, counts.get(cid, 0)))
+        (pose if kind.klass == "pose" else geo).append((c.topic, s.name, counts.get(cid, 0)))
     best = pose or geo
     if len(best) == 1:
         return {best[0][0]}
+    if len(best) > 1:  # ambiguous: say so before decoding anything
+        listed = ", ".join(f"{t} ({n}, {k} msgs)" for t, n, k in best)
+        raise ConvertError(
+            f"{path}: several pose topics: {listed}; choose one with --topic NAME "
+            "(or 'pose' in a --topic-map file)"
+        )
     return None
 
 
