@@ -1,0 +1,241 @@
+"""`nkbench demo`: the whole pipeline, end to end, on a small preset.
+
+synth -> sample raw logs -> convert them -> train NeuroKalman, TravelUAV and CMA (short, the
+paper's protocol in miniature) -> closed-loop eval at L1/L2/L3 on test_seen and L1 on both
+unseen splits, plus teacher-forced runs -> report. Every stage goes through the same library
+calls the individual commands use, and writes the same files.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from nkbench.errors import NkbenchError
+
+
+class DemoReporter(Protocol):
+    """How the demo tells its caller what it is doing (the CLI draws rich progress bars)."""
+
+    def stage(self, name: str, total: int | None = None) -> Callable[..., None]:
+        """Start a stage; returns ``advance(done, total=None, info=None)``."""
+        ...
+
+    def done(self, name: str, summary: str) -> None:
+        """A stage finished; ``summary`` is one line."""
+        ...
+
+
+class _Silent:
+    def stage(self, name: str, total: int | None = None) -> Callable[..., None]:
+        return lambda *a, **k: None
+
+    def done(self, name: str, summary: str) -> None:
+        pass
+
+
+@dataclass(frozen=True)
+class DemoPlan:
+    """The demo's settings per preset: sizes chosen so `small` fits the 10-minute budget."""
+
+    preset: str
+    train_steps: dict[str, int]
+    log_episodes: int
+    eval_episodes: int | None
+    finetune_steps: int = 0
+    levels: tuple[str, ...] = ("L1", "L2", "L3")
+    unseen_splits: tuple[str, ...] = ("test_unseen_map", "test_unseen_object")
+    baselines: tuple[str, ...] = ("random", "fixed", "expert")
+
+
+PLANS = {
+    "tiny": DemoPlan(
+        "tiny", {"neurokalman": 20, "traveluav": 20, "cma": 20}, log_episodes=3, eval_episodes=4
+    ),
+    "small": DemoPlan(
+        "small",
+        {"neurokalman": 600, "traveluav": 500, "cma": 400},
+        log_episodes=8,
+        eval_episodes=None,
+    ),
+}
+
+# Display labels of the trained methods (the paper's row names).
+LABELS = {"neurokalman": "NeuroKalman", "traveluav": "TravelUAV", "cma": "CMA"}
+
+
+@dataclass
+class DemoResult:
+    """Where the demo put everything, and how long each stage took."""
+
+    out: Path
+    dataset: Path
+    converted: Path
+    checkpoints: dict[str, Path]
+    runs: list[Path]
+    report_dir: Path
+    leaderboard_md: Path
+    figures: list[Path]
+    timings: dict[str, float] = field(default_factory=dict)
+    report: Any = None
+
+
+def run_demo(
+    out: str | Path = "demo-out",
+    preset: str = "small",
+    seed: int = 0,
+    overwrite: bool = True,
+    reporter: DemoReporter | None = None,
+) -> DemoResult:
+    """Run the whole pipeline into ``out`` and return the paths of what it wrote.
+
+    Args:
+        out: Output directory (dataset/, logs/, converted/, checkpoints/, runs/, report/).
+        preset: Synth preset (``small`` is the default demo; ``tiny`` for tests).
+        seed: Seed of every stage.
+        overwrite: Replace the outputs of an earlier demo in ``out``.
+        reporter: Progress sink (default: silent).
+    """
+    from nkbench.convert import convert_logs
+    from nkbench.dataset import Dataset
+    from nkbench.dataset.validate import validate
+    from nkbench.eval import EvalConfig, evaluate
+    from nkbench.report import build_report
+    from nkbench.synth import generate_benchmark
+    from nkbench.synth.logs import write_logs
+    from nkbench.train import TrainConfig, train
+
+    if preset not in PLANS:
+        raise NkbenchError(f"demo preset {preset!r} unknown; choose from {', '.join(PLANS)}")
+    plan = PLANS[preset]
+    rep = reporter or _Silent()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+
+    def timed(name: str, fn: Callable[[], Any], summary: Callable[[Any], str]) -> Any:
+        t0 = time.perf_counter()
+        value = fn()
+        timings[name] = time.perf_counter() - t0
+        rep.done(name, f"{summary(value)} ({timings[name]:.1f} s)")
+        return value
+
+    # 1. synth
+    data = out / "dataset"
+    adv = rep.stage("synth", None)
+    timed(
+        "synth",
+        lambda: generate_benchmark(
+            data, preset=preset, seed=seed, overwrite=overwrite, progress=adv
+        ),
+        lambda p: f"{len(Dataset(p))} episodes in {data}",
+    )
+    ds = Dataset(data)
+
+    # 2. raw logs of a few test episodes, 3. converted back into a dataset
+    logs = out / "logs"
+    rep.stage("logs", None)
+    paths = timed(
+        "logs",
+        lambda: write_logs(ds, logs, "mcap", split="test_seen", limit=plan.log_episodes),
+        lambda p: f"{len(p)} MCAP flight logs in {logs}",
+    )
+    converted = out / "converted"
+    adv = rep.stage("convert", len(paths))
+
+    def _convert() -> Any:
+        res = convert_logs(
+            [logs],
+            converted,
+            split="flight",
+            resample="distance:10",
+            overwrite=True,
+            progress=lambda d, t, label: adv(d, t),
+        )
+        verdict = validate(converted)
+        if not verdict.ok:
+            raise NkbenchError(
+                f"{converted}: converted dataset does not validate: {verdict.problems[0]}"
+            )
+        return res
+
+    timed("convert", _convert, lambda r: f"{len(paths)} logs -> {converted} (valid)")
+
+    # 4. training
+    ckpts: dict[str, Path] = {}
+    for name, steps in plan.train_steps.items():
+        ckpt = out / "checkpoints" / name
+        adv = rep.stage(f"train {name}", steps)
+        cfg = TrainConfig(model=name, data=data, out=ckpt, steps=steps, seed=seed)
+        if ckpt.exists():
+            import shutil
+
+            shutil.rmtree(ckpt)
+        timed(
+            f"train {name}",
+            lambda cfg=cfg, adv=adv: train(cfg, progress=adv),
+            lambda p: f"checkpoint {p}",
+        )
+        ckpts[name] = ckpt
+
+    # 5. evaluation
+    jobs: list[dict[str, Any]] = []
+    models = [(m, ckpts[m]) for m in plan.train_steps] + [(m, None) for m in plan.baselines]
+    for model, ckpt in models:
+        for level in plan.levels:
+            jobs.append(
+                dict(
+                    model=model, checkpoint=ckpt, split="test_seen", level=level, mode="closed-loop"
+                )
+            )
+        for split in plan.unseen_splits:
+            jobs.append(
+                dict(model=model, checkpoint=ckpt, split=split, level="L1", mode="closed-loop")
+            )
+        if ckpt is not None:
+            jobs.append(
+                dict(
+                    model=model,
+                    checkpoint=ckpt,
+                    split="test_seen",
+                    level="L1",
+                    mode="teacher-forced",
+                )
+            )
+    runs: list[Path] = []
+    adv = rep.stage("eval", len(jobs))
+    t0 = time.perf_counter()
+    for i, job in enumerate(jobs):
+        tag = "tf" if job["mode"] == "teacher-forced" else "cl"
+        run_dir = out / "runs" / f"{job['model']}-{job['split']}-{job['level']}-{tag}"
+        cfg = EvalConfig(
+            data=data, out=run_dir, seed=seed, overwrite=True, episodes=plan.eval_episodes, **job
+        )
+        runs.append(evaluate(cfg))
+        adv(i + 1, len(jobs))
+    timings["eval"] = time.perf_counter() - t0
+    rep.done("eval", f"{len(runs)} runs in {out / 'runs'} ({timings['eval']:.1f} s)")
+
+    # 6. report
+    report_dir = out / "report"
+    rep.stage("report", None)
+    result = timed(
+        "report",
+        lambda: build_report(runs, report_dir, paper_rows=True, seed=seed),
+        lambda r: f"leaderboard in {report_dir}",
+    )
+    return DemoResult(
+        out=out,
+        dataset=data,
+        converted=converted,
+        checkpoints=ckpts,
+        runs=runs,
+        report_dir=report_dir,
+        leaderboard_md=report_dir / "leaderboard.md",
+        figures=sorted((report_dir / "figures").glob("*.png")),
+        timings=timings,
+        report=result,
+    )
