@@ -169,7 +169,12 @@ class Run:
         label = model.get("label")
         if label and label != model["name"]:
             return str(label)
-        return display_name(str(model["name"]), model.get("config") or {})
+        name = display_name(str(model["name"]), model.get("config") or {})
+        # The paper's "-FT" rows: fine-tuned on a data fraction from a full-data checkpoint.
+        frac = self.setting("fraction")
+        if frac is not None and float(frac) < 1.0 and self.setting("init"):
+            name += "-FT"
+        return name
 
     @property
     def split(self) -> str:

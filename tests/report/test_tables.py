@@ -192,3 +192,19 @@ def test_packaged_paper_tables_hold_tables_1_to_7():
         & (p["metric"] == "SR")
     ]
     assert nk["value"].tolist() == ["25.86"]
+
+
+def test_fine_tuned_runs_with_bare_labels_read_as_ft_rows(golden, tmp_path):
+    from nkbench.report import build_report
+    from tests.report.factory import RunSpec, write_run
+
+    ds, _ = golden
+    full = write_run(tmp_path / "full", ds, RunSpec("traveluav", "traveluav", drift=0.8))
+    ft = write_run(
+        tmp_path / "ft",
+        ds,
+        RunSpec("traveluav", "traveluav", drift=0.7, settings={"fraction": 0.1, "init": "ck/full"}),
+    )
+    res = build_report([full, ft], tmp_path / "out", figures=False)
+    assert [r.method for r in res.tables[0].rows] == ["TravelUAV", "TravelUAV-FT"]
+    assert not res.duplicates
