@@ -5,8 +5,9 @@ D[0, 0] = |p_0 - r_0|, D[i, j] = |p_i - r_j| + min(D[i-1, j], D[i, j-1], D[i-1, 
 DTW = D[N-1, M-1] (metres). nDTW = exp(-DTW / (M * d_th)) with M = len(reference),
 SDTW = success * nDTW. nDTW is in (0, 1], 1 exactly when every aligned pair coincides.
 
-The DP runs over anti-diagonals (cells with i + j = k depend only on diagonals k-1 and k-2),
-so each diagonal is one vectorised numpy operation, batched over many episodes at once.
+The DP runs row by row with the within-row dependency solved by a prefix-sum / running-min
+identity (see :func:`dtw_batch`), so each row is a few vectorised numpy operations, batched
+over many episodes at once.
 """
 
 from __future__ import annotations
@@ -26,12 +27,21 @@ def _points(x: ArrayLike) -> np.ndarray:
     return p
 
 
-def dtw_batch(paths: Sequence[ArrayLike], references: Sequence[ArrayLike]) -> np.ndarray:
+def dtw_batch(
+    paths: Sequence[ArrayLike], references: Sequence[ArrayLike], chunk: int = 32
+) -> np.ndarray:
     """Exact DTW (m) of many (path, reference) pairs at once.
+
+    Row by row over the path: with ``E[j] = c[i, j] + min(D[i-1, j], D[i-1, j-1])`` the
+    within-row recurrence ``D[i, j] = min(E[j], c[i, j] + D[i, j-1])`` unrolls to
+    ``D[i, j] = S[j] + min_{k <= j} (E[k] - S[k])`` with ``S`` the row's prefix sums of
+    ``c``, i.e. one ``cumsum`` and one ``minimum.accumulate``, batched over pairs. Pairs are
+    grouped by size so padding stays small.
 
     Args:
         paths: B arrays (N_b, d).
         references: B arrays (M_b, d).
+        chunk: Pairs per vectorised group.
 
     Returns:
         (B,) DTW costs.
@@ -39,52 +49,59 @@ def dtw_batch(paths: Sequence[ArrayLike], references: Sequence[ArrayLike]) -> np
     if len(paths) != len(references):
         raise ValueError("paths and references differ in number")
     b = len(paths)
+    out = np.empty(b)
     if b == 0:
-        return np.zeros(0)
+        return out
     ps = [_points(p) for p in paths]
     rs = [_points(r) for r in references]
+    order = np.argsort(
+        [len(r) * 100_000 + len(p) for p, r in zip(ps, rs, strict=True)], kind="stable"
+    )
+    for lo in range(0, b, chunk):
+        sel = order[lo : lo + chunk]
+        out[sel] = _dtw_group([ps[i] for i in sel], [rs[i] for i in sel])
+    return out
+
+
+def _dtw_group(ps: list[np.ndarray], rs: list[np.ndarray]) -> np.ndarray:
+    g = len(ps)
     dim = ps[0].shape[1]
     n_len = np.array([len(p) for p in ps])
     m_len = np.array([len(r) for r in rs])
     n, m = int(n_len.max()), int(m_len.max())
-    # Padding cells only feed cells beyond each pair's own (N_b-1, M_b-1); never read back.
-    pp = np.zeros((b, n, dim))
-    rr = np.zeros((b, m, dim))
+    # Padding lies beyond each pair's own (N_b-1, M_b-1) cell: below it or to its right,
+    # where neither recurrence can reach back.
+    pp = np.zeros((g, n, dim))
+    rr = np.zeros((g, m, dim))
     for i, (p, r) in enumerate(zip(ps, rs, strict=True)):
         pp[i, : len(p)] = p
         rr[i, : len(r)] = r
-    rr_rev = rr[:, ::-1]  # j = k - i runs backwards as i grows
-    inf = np.inf
-    out = np.empty(b)
-    end_diag = n_len + m_len - 2
-    # prev2/prev1 hold diagonals k-2 and k-1, indexed by row i (inf outside the band).
-    prev2 = np.full((b, n), inf)
-    prev1 = np.full((b, n), inf)
-    for k in range(n + m - 1):
-        i0, i1 = max(0, k - m + 1), min(k, n - 1) + 1  # rows on this diagonal
-        # rows i0..i1-1 pair with columns j = k - i, i.e. reversed columns m-1-k+i.
-        j_rev0 = m - 1 - k + i0
-        cost = np.linalg.norm(pp[:, i0:i1] - rr_rev[:, j_rev0 : j_rev0 + (i1 - i0)], axis=-1)
-        cur = np.full((b, n), inf)
-        if k == 0:
-            cur[:, 0] = cost[:, 0]
+    rows = np.arange(g)
+    out = np.empty(g)
+    prev = np.empty((g, m))
+    d = np.empty((g, m))
+    diff = np.empty((g, m, dim))
+    c = np.empty((g, m))
+    csum = np.empty((g, m))
+    e = np.empty((g, m))
+    for i in range(n):
+        np.subtract(rr, pp[:, i, None, :], out=diff)
+        np.einsum("gmd,gmd->gm", diff, diff, out=c)
+        np.sqrt(c, out=c)
+        np.cumsum(c, axis=1, out=csum)
+        if i == 0:
+            d[:] = csum
         else:
-            up = (
-                prev1[:, i0 - 1 : i1 - 1]
-                if i0 > 0
-                else np.concatenate([np.full((b, 1), inf), prev1[:, : i1 - 1]], axis=1)
-            )  # D[i-1, j]
-            left = prev1[:, i0:i1]  # D[i, j-1]
-            if i0 > 0:
-                diag = prev2[:, i0 - 1 : i1 - 1]
-            else:
-                diag = np.concatenate([np.full((b, 1), inf), prev2[:, : i1 - 1]], axis=1)
-            cur[:, i0:i1] = cost + np.minimum(np.minimum(up, left), diag)
-        done = end_diag == k
+            e[:, 0] = prev[:, 0]
+            np.minimum(prev[:, 1:], prev[:, :-1], out=e[:, 1:])
+            e += c
+            e -= csum
+            np.minimum.accumulate(e, axis=1, out=e)
+            np.add(csum, e, out=d)
+        done = n_len - 1 == i
         if done.any():
-            idx = np.nonzero(done)[0]
-            out[idx] = cur[idx, n_len[idx] - 1]
-        prev2, prev1 = prev1, cur
+            out[done] = d[rows[done], m_len[done] - 1]
+        prev, d = d, prev
     return out
 
 
