@@ -836,18 +836,14 @@ def tidy_rows(tables: list[Table]) -> list[dict[str, Any]]:
         metrics = t.metrics + t.extra_metrics
         for r in t.rows:
             method = f"{r.method} ({PAPER_LABEL})" if r.paper else r.method
-            extra = (
-                {}
-                if r.paper
-                else _cells(r.entries[0].episodes, t.extra_metrics, False, 0, "")
-                if t.extra_metrics and len(r.entries) == 1
-                else {}
-            )
+            extra: dict[tuple[str, str], Cell] = {}
+            if t.extra_metrics and not r.paper and len(r.entries) == 1:
+                extra = _cells(r.entries[0].episodes, t.extra_metrics, False, 0, "")
             for s in t.subsets:
                 for m in metrics:
                     c = r.cells.get((s, m.name)) or extra.get((s, m.name))
-                    if c is None:
-                        continue
+                    if c is None or (r.paper and c.missing):
+                        continue  # absent optional column, or a number the paper does not give
                     base = {
                         "table": t.id,
                         "split": r.split,

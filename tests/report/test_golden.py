@@ -13,9 +13,11 @@ def _what_changed(name: str, want: str, got: str) -> str:
     )
     shown = "\n".join(diff[:24])
     more = f"\n... {len(diff) - 24} more diff lines" if len(diff) > 24 else ""
+    added = sum(1 for d in diff if d.startswith("+") and not d.startswith("+++"))
+    removed = sum(1 for d in diff if d.startswith("-") and not d.startswith("---"))
     return (
-        f"report output {name} changed ({sum(1 for d in diff if d.startswith('+') and not d.startswith('+++'))} "
-        f"lines differ):\n{shown}{more}\nIf the change is intended, run "
+        f"report output {name} changed ({added} lines added, {removed} removed):\n"
+        f"{shown}{more}\nIf the change is intended, run "
         "`python tests/report/regen_golden.py`, review the diff and commit it."
     )
 
