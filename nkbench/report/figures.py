@@ -73,19 +73,26 @@ def _slug(text: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in text).strip("_")
 
 
-def drift_curve(entry: Entry, min_count: int | None = None) -> pd.DataFrame:
+def drift_curve(
+    entry: Entry, difficulty: str | None = None, min_count: int | None = None
+) -> pd.DataFrame:
     """Mean per-step L2 error to the reference (``ref_error``) with a 95% normal band.
 
-    Steps where fewer than ``min_count`` episodes are still flying (default 5% of the episodes,
-    at least 1) are cut, so a curve ends where its episodes do, like the paper's Figure 4.
+    Args:
+        entry: The experiment.
+        difficulty: Only ``easy`` or ``hard`` episodes (None: all).
+        min_count: Steps where fewer episodes are still flying are cut (default 5% of the
+            episodes, at least 1), so a curve ends where its episodes do, like Figure 4.
     """
+    eps = entry.episodes
+    if difficulty is not None:
+        eps = eps[eps["difficulty"] == difficulty]
     frames = [r.steps(("episode_index", "step", "ref_error")) for r in entry.runs]
     df = pd.concat(frames, ignore_index=True)
-    df = df[df["episode_index"].isin(entry.episodes["episode_index"])]
+    df = df[df["episode_index"].isin(eps["episode_index"])]
     g = df.groupby("step")["ref_error"]
     out = pd.DataFrame({"mean": g.mean(), "std": g.std(ddof=1), "n": g.count()}).reset_index()
-    n_eps = len(entry.episodes)
-    cut = min_count if min_count is not None else max(1, math.ceil(0.05 * n_eps))
+    cut = min_count if min_count is not None else max(1, math.ceil(0.05 * len(eps)))
     out = out[out["n"] >= cut].copy()
     half = Z_95 * out["std"].fillna(0.0) / np.sqrt(out["n"])
     out["ci_low"] = (out["mean"] - half).clip(lower=0.0)  # an L2 error is never negative
@@ -94,28 +101,35 @@ def drift_curve(entry: Entry, min_count: int | None = None) -> pd.DataFrame:
 
 
 def drift_figure(entries: list[Entry], title: str, png: Path, csv_path: Path) -> None:
-    """Drift figure of several methods (one line + band each) and its CSV."""
+    """Drift figure of several methods (one line + band each): all episodes and, beside it,
+    the Hard (long) ones where drift matters most; and its CSV."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    has_hard = any((e.episodes["difficulty"] == "hard").any() for e in entries)
+    panels = [("Full", None)] + ([("Hard", "hard")] if has_hard else [])
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.0), squeeze=False)
     rows: list[list[Any]] = []
-    for e in entries:
-        c = drift_curve(e)
-        label = e.method + (f" ({e.setting_label()})" if e.setting_label() else "")
-        (line,) = ax.plot(c["step"], c["mean"], label=label, lw=1.6)
-        ax.fill_between(c["step"], c["ci_low"], c["ci_high"], color=line.get_color(), alpha=0.2)
-        rows += [
-            [label, int(s), float(m), float(lo), float(hi), int(n)]
-            for s, m, lo, hi, n in c.itertuples(index=False)
-        ]
-    ax.set_xlabel("decision step")
-    ax.set_ylabel("L2 position error to the reference (m)")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    for ax, (subset, diff) in zip(axes[0], panels, strict=True):
+        for k, e in enumerate(entries):
+            c = drift_curve(e, diff)
+            if c.empty:
+                continue  # e.g. a method evaluated on easy episodes only
+            label = e.method + (f" ({e.setting_label()})" if e.setting_label() else "")
+            color = f"C{k % 10}"
+            ax.plot(c["step"], c["mean"], label=label, lw=1.6, color=color)
+            ax.fill_between(c["step"], c["ci_low"], c["ci_high"], color=color, alpha=0.2)
+            rows += [
+                [subset, label, int(s), float(m), float(lo), float(hi), int(n)]
+                for s, m, lo, hi, n in c.itertuples(index=False)
+            ]
+        ax.set_xlabel("decision step")
+        ax.set_ylabel("L2 position error to the reference (m)")
+        ax.set_title(f"{title} ({subset})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     _save(fig, png)
     plt.close(fig)
-    _write_csv(csv_path, ["method", "step", "mean", "ci_low", "ci_high", "n"], rows)
+    _write_csv(csv_path, ["subset", "method", "step", "mean", "ci_low", "ci_high", "n"], rows)
 
 
 def load_scene_grid(dataset_root: Path, scene_id: str) -> SceneGrid | None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 
 import numpy as np
+import pytest
 from matplotlib import image
 
 
@@ -23,12 +24,16 @@ def test_drift_csv_is_the_mean_ref_error_per_step(golden_report):
     main = golden_report.tables[0]
     row = next(r for r in main.rows if r.group == "L1" and r.method == "TravelUAV" and not r.paper)
     st = row.entries[0].first.steps()
-    want = st[st["step"] == 3]["ref_error"].mean()
+    eps = row.entries[0].episodes
+    hard = set(eps.loc[eps["difficulty"] == "hard", "episode_index"])
     path = golden_report.out / "figures" / "drift_test_seen_L1.csv"
     rows = [r for r in csv.DictReader(path.read_text().splitlines()) if r["method"] == "TravelUAV"]
-    got = next(r for r in rows if r["step"] == "3")
-    assert float(got["mean"]) == np.float64(want).round(4) or abs(float(got["mean"]) - want) < 1e-3
-    assert float(got["ci_low"]) <= float(got["mean"]) <= float(got["ci_high"])
+    for subset, sel in (("Full", st), ("Hard", st[st["episode_index"].isin(hard)])):
+        want = sel[sel["step"] == 3]["ref_error"]
+        got = next(r for r in rows if r["subset"] == subset and r["step"] == "3")
+        assert float(got["mean"]) == pytest.approx(want.mean(), rel=1e-5)
+        assert int(got["n"]) == len(want)
+        assert float(got["ci_low"]) <= float(got["mean"]) <= float(got["ci_high"])
 
 
 def test_trajectory_csv_has_reference_and_methods(golden_report):
