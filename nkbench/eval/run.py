@@ -155,6 +155,14 @@ def _plan(cfg: EvalConfig) -> _Plan:
             f"{ds.root}: split {cfg.split!r} has no scenes for a closed-loop sim; "
             "pass --observations log-replay to replay the recorded frames instead"
         )
+    if needs_scenes:
+        meta = ds.episodes(cfg.split)
+        sel = meta[meta["episode_index"].isin(episodes)]
+        if "render_seed" not in sel or sel["render_seed"].isna().any():
+            raise EvalError(
+                f"{ds.root}: closed-loop rendering needs the episodes' render_seed column; "
+                "pass --observations log-replay to replay the recorded frames instead"
+            )
     if not closed and cfg.observations != "render":
         raise EvalError("--observations log-replay applies to closed-loop runs only")
     problem = level_support(
