@@ -208,3 +208,15 @@ def test_fine_tuned_runs_with_bare_labels_read_as_ft_rows(golden, tmp_path):
     res = build_report([full, ft], tmp_path / "out", figures=False)
     assert [r.method for r in res.tables[0].rows] == ["TravelUAV", "TravelUAV-FT"]
     assert not res.duplicates
+
+
+def test_ci_options(golden, tmp_path):
+    from nkbench.report import build_report
+
+    _, runs = golden
+    res = build_report(runs[2:4], tmp_path / "a", figures=False, md_ci=True)
+    line = next(s for s in res.files["md"].read_text().splitlines() if "| NeuroKalman |" in s)
+    assert line.count("[") == 9  # NE, SR, SPL x Full, Easy, Hard
+    res = build_report(runs[2:4], tmp_path / "b", figures=False, ci=False)
+    rows = list(csv.DictReader(res.files["csv"].read_text().splitlines()))
+    assert rows and all(r["ci_low"] == "" and r["ci_high"] == "" for r in rows)
