@@ -155,7 +155,10 @@ def _plan(cfg: EvalConfig) -> _Plan:
             f"{ds.root}: split {cfg.split!r} has no scenes for a closed-loop sim; "
             "pass --observations log-replay to replay the recorded frames instead"
         )
-    if needs_scenes:
+    stored_hints = "hint" in ds.info.get("columns", {}).get("steps", [])
+    # Teacher-forced L2/L3 (or L1 without stored hints) renders at the expert poses too.
+    renders = needs_scenes or (ds.has_scenes and (cfg.level != "L1" or not stored_hints))
+    if renders:
         meta = ds.episodes(cfg.split)
         sel = meta[meta["episode_index"].isin(episodes)]
         if "render_seed" not in sel or sel["render_seed"].isna().any():
@@ -181,8 +184,7 @@ def _plan(cfg: EvalConfig) -> _Plan:
     if closed and sim.fly > ds.k:
         raise EvalError(f"sim flies {sim.fly} waypoints but {ds.root} has K = {ds.k}")
     scenes = render_config = None
-    stored_hints = "hint" in ds.info.get("columns", {}).get("steps", [])
-    if ds.has_scenes and (needs_scenes or cfg.level != "L1" or not stored_hints):
+    if renders:
         from nkbench.world import SceneSet
 
         meta = ds.episodes(cfg.split)
