@@ -764,7 +764,7 @@ def render_latex(tables: list[Table]) -> str:
     """All tables as booktabs LaTeX (needs \\usepackage{booktabs})."""
     out = ["% nkbench leaderboard (booktabs)", ""]
     for t in tables:
-        lead = 3 if t.show_setting else 2
+        lead = 4 if t.show_setting else 3  # group, method, [setting,] episodes
         ncol = lead + len(t.subsets) * len(t.metrics)
         spec = "l" * lead + "".join("|" + "c" * len(t.metrics) for _ in t.subsets)
         out += [
@@ -778,6 +778,7 @@ def render_latex(tables: list[Table]) -> str:
         head = [r"\textbf{Group}", r"\textbf{Method}"] + (
             [r"\textbf{Setting}"] if t.show_setting else []
         )
+        head.append(r"\textbf{$n$ (F/E/H)}")
         head += [rf"\multicolumn{{{len(t.metrics)}}}{{c}}{{\textbf{{{s}}}}}" for s in t.subsets]
         out.append(" & ".join(head) + r" \\")
         rules = []
@@ -802,6 +803,7 @@ def render_latex(tables: list[Table]) -> str:
             cells = [_tex(r.group) if r.group != prev_group else "", _tex(r.method)]
             if t.show_setting:
                 cells.append(_tex(r.setting) if r.setting else "--")
+            cells.append(_counts(r))
             for s in t.subsets:
                 for m in t.metrics:
                     c = r.cells.get((s, m.name), MISSING)

@@ -89,7 +89,8 @@ def test_missing_cells_are_dashes_never_zero(golden_report):
     cma_line = next(s for s in md.splitlines() if s.startswith("|  | CMA |"))
     assert cma_line.rstrip(" |").endswith("- | - | - | -")
     tex = golden_report.files["tex"].read_text()
-    assert "CMA & 3/3/0" not in tex and "-- & -- & -- & --" in tex
+    cma_tex = next(s for s in tex.splitlines() if s.startswith(" & CMA & 3/3/0 &"))
+    assert cma_tex.endswith("& -- & -- & -- & -- \\\\")
     rows_csv = list(csv.DictReader(golden_report.files["csv"].read_text().splitlines()))
     hard = [r for r in rows_csv if r["method"] == "CMA" and r["subset"] == "Hard"]
     assert hard and all(r["value"] == "" and r["n"] == "0" for r in hard)
