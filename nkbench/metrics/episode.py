@@ -13,6 +13,7 @@ from nkbench.metrics.navigation import (
     SUCCESS_RADIUS_M,
     navigation_error,
     oracle_distance,
+    oracle_success,
     path_length,
     spl,
     success,
@@ -87,9 +88,8 @@ def episode_metrics(
         od = oracle_distance(tr.executed, goal)
         cols["oracle_ne"].append(od)
         cols["osr"].append(1.0 if od <= radius else 0.0)
-        com = np.asarray(tr.commanded, dtype=np.float64).reshape(-1, 3)
         cols["osr_commanded"].append(
-            1.0 if len(com) and oracle_distance(com, goal) <= radius else 0.0
+            oracle_success(tr.executed, goal, radius, commanded=tr.commanded)
         )
         cols["spl"].append(spl(sr, ref_path_lengths[i], pl, "traveluav", radius))
         cols["spl_habitat"].append(spl(sr, ref_path_lengths[i], pl, "habitat", radius))

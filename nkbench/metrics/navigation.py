@@ -63,13 +63,23 @@ def oracle_distance(points: ArrayLike, target: ArrayLike) -> float:
     )
 
 
-def oracle_success(points: ArrayLike, target: ArrayLike, radius: float = SUCCESS_RADIUS_M) -> float:
-    """OSR of one episode: 1.0 if any point came within ``radius`` m of the target.
+def oracle_success(
+    points: ArrayLike,
+    target: ArrayLike,
+    radius: float = SUCCESS_RADIUS_M,
+    commanded: ArrayLike | None = None,
+) -> float:
+    """OSR of one episode: 1.0 if a point came within ``radius`` m of the target.
 
-    Pass the visited positions (nkbench default, VLN-CE's sticky oracle success) or, for the
-    TravelUAV-compatible variant, the commanded waypoints in the world frame.
+    By default over the visited positions ``points`` (nkbench, VLN-CE's sticky oracle
+    success). Passing ``commanded`` (the world-frame waypoints sent to the sim) gives the
+    TravelUAV-compatible variant, which looks at those instead.
     """
-    return 1.0 if oracle_distance(points, target) <= radius else 0.0
+    pts = points if commanded is None else commanded
+    p = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        return 0.0
+    return 1.0 if oracle_distance(p, target) <= radius else 0.0
 
 
 def spl(

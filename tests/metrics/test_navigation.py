@@ -38,6 +38,9 @@ def test_oracle_success_any_point():
     assert oracle_distance(pts, target) == pytest.approx(math.hypot(19, 6))
     assert oracle_success(pts, target) == 1.0
     assert oracle_success(pts[[0, 2]], target) == 0.0
+    # TravelUAV's variant looks at the commanded waypoints, not the visited positions
+    assert oracle_success(pts, target, commanded=[[0.0, 0, 30], [25, 0, 0]]) == 0.0
+    assert oracle_success(pts[[0, 2]], target, commanded=[[0.0, 0, 19.5]]) == 1.0
 
 
 def test_spl_traveluav_and_habitat_by_hand():
