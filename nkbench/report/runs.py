@@ -117,6 +117,11 @@ def validate_run_json(meta: Any, where: str) -> None:
             raise SpecError(f"{where}: {obj} must be an object with {list(keys)}")
     if not isinstance(meta["settings"], dict):
         raise SpecError(f"{where}: settings must be an object")
+    for name, typ in (("episodes", int), ("seed", int), ("complete", bool)):
+        # bool is an int in Python: an int field must not hold true/false.
+        val = meta[name]
+        if not isinstance(val, typ) or (typ is int and isinstance(val, bool)):
+            raise SpecError(f"{where}: {name} = {val!r}, expected {typ.__name__}")
 
 
 def _run_spec() -> dict[str, Any]:

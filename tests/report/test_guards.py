@@ -100,6 +100,8 @@ def test_spec_violations_are_named(base, tmp_path):
     for key, val, msg in (
         ("level", "L9", "level = 'L9'"),
         ("results_spec_version", "9.0", "cannot be read"),
+        ("episodes", "6", "episodes = '6', expected int"),
+        ("complete", 1, "complete = 1, expected bool"),
     ):
         shutil.copytree(a, tmp_path / key)
         (tmp_path / key / "run.json").write_text(json.dumps({**meta, key: val}))
