@@ -18,6 +18,8 @@ import numpy as np
 from nkbench.errors import EvalError
 
 LEVELS = ("L1", "L2", "L3")
+GROUPS = 4  # length groups of the reference paths
+MIN_GROUP_ROWS = 64
 
 
 def level_support(level: str, *, has_scenes: bool, has_hints: bool, mode: str) -> str | None:
@@ -62,7 +64,15 @@ class RunTimeAssistant:
         self.rules = rules
         self.view_names = list(view_names)
         b = len(reference_paths)
-        self._paths, self._lengths = rules.pad_paths(list(reference_paths))
+        # Rows grouped by path length and padded per group: the rules scan every padded
+        # point, so one batch-wide padding to the longest path would waste most of the work.
+        order = np.argsort([len(p) for p in reference_paths], kind="stable")
+        n_groups = max(1, min(GROUPS, b // MIN_GROUP_ROWS))
+        self._groups = []
+        for rows in np.array_split(order, n_groups):
+            if len(rows):
+                pts, lengths = rules.pad_paths([reference_paths[i] for i in rows])
+                self._groups.append((rows, pts, lengths))
         self._targets = (
             np.full((b, 3), np.nan) if targets is None else np.asarray(targets, dtype=np.float64)
         )
@@ -91,9 +101,9 @@ class RunTimeAssistant:
             raise EvalError(f"level {self.level} needs rendered depth and target visibility")
         if self.level in ("L1", "L2"):
             down = None if depth is None else depth[:, r.DOWN]
-            h = r.reference_hint(positions, yaws, step, self._paths, self._lengths, down)
+            h = self._per_group(r.reference_hint, positions, yaws, step, down)
             if self.level == "L2":
-                dev = r.reference_deviation(positions, self._paths, self._lengths)
+                dev = self._per_group(r.reference_deviation, positions)
                 h = np.where(r.help_triggered(depth, visible, deviation_m=dev), h, r.NO_HINT)
         else:
             rel = self._targets - positions
@@ -104,6 +114,20 @@ class RunTimeAssistant:
             h = np.where(r.help_triggered(depth, visible), h, r.NO_HINT)
         h = np.asarray(h, dtype=np.int64).reshape(b)
         return np.where(active, h, -1)
+
+    def _per_group(self, fn, positions, yaws=None, step=None, down=None) -> np.ndarray:
+        """``fn`` of the reference rules evaluated group by group, back in row order."""
+        out = None
+        for rows, pts, lengths in self._groups:
+            if yaws is None:
+                v = fn(positions[rows], pts, lengths)
+            else:
+                dg = None if down is None else down[rows]
+                v = fn(positions[rows], yaws[rows], step[rows], pts, lengths, dg)
+            if out is None:
+                out = np.empty(len(positions), dtype=np.asarray(v).dtype)
+            out[rows] = v
+        return out
 
     def replay_hints(
         self, batch: Any, scenes: Any, render_config: Any, targets: np.ndarray

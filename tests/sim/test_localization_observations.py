@@ -143,3 +143,27 @@ def test_level_support():
         "L3", has_scenes=False, has_hints=True, mode="closed-loop"
     )
     assert level_support("L3", has_scenes=True, has_hints=False, mode="closed-loop") is None
+
+
+def test_grouped_reference_rules_equal_one_padded_call():
+    from nkbench.world import assistant as rules
+
+    rng = np.random.default_rng(0)
+    b = 300
+    paths = [np.cumsum(rng.normal(0, 1, (int(rng.integers(5, 400)), 3)), 0) for _ in range(b)]
+    pos = np.array([p[int(rng.integers(0, len(p)))] for p in paths]) + rng.normal(0, 3, (b, 3))
+    yaw = rng.uniform(-3, 3, b)
+    step = rng.integers(0, 30, b)
+    depth = rng.uniform(0, 60, (b, 5))
+    views = Views(None, depth, np.zeros((b, 5), dtype=bool), np.zeros(b))
+    names = list(VIEW_NAMES)
+    pts, lengths = rules.pad_paths(paths)
+    want = rules.reference_hint(pos, yaw, step, pts, lengths, depth[:, names.index("down")])
+    asst = RunTimeAssistant("L1", paths, names)
+    assert len(asst._groups) > 1
+    got = asst.hints(step, pos, yaw, views, np.ones(b, dtype=bool))
+    np.testing.assert_array_equal(got, want)
+    dev = rules.reference_deviation(pos, pts, lengths)
+    trig = rules.help_triggered(depth, views.target_visible, deviation_m=dev)
+    got2 = RunTimeAssistant("L2", paths, names).hints(step, pos, yaw, views, np.ones(b, bool))
+    np.testing.assert_array_equal(got2, np.where(trig, want, -1))
