@@ -6,6 +6,7 @@ import time
 from enum import Enum
 from pathlib import Path
 
+import pyarrow.parquet as pq
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -77,11 +78,12 @@ def register(app: typer.Typer) -> None:
                 workers=workers,
             )
         elapsed = time.perf_counter() - t0
-        from nkbench.dataset import Dataset  # noqa: PLC0415
+        from nkbench.dataset import read_info  # noqa: PLC0415
 
-        ds = Dataset(path)
-        counts = ds.episodes().groupby(["split", "difficulty"]).size().unstack(fill_value=0)
-        console.print(f"wrote [bold]{path}[/] in {elapsed:.1f} s  {ds.fingerprint}")
+        # Two columns suffice for the summary (the reference paths stay on disk).
+        eps = pq.read_table(path / "episodes.parquet", columns=["split", "difficulty"]).to_pandas()
+        counts = eps.groupby(["split", "difficulty"]).size().unstack(fill_value=0)
+        console.print(f"wrote [bold]{path}[/] in {elapsed:.1f} s  {read_info(path)['fingerprint']}")
         for split, row in counts.iterrows():
             console.print(
                 f"  {split:<20} easy {int(row.get('easy', 0)):>5}  hard {int(row.get('hard', 0)):>5}"

@@ -45,6 +45,7 @@ STEP_M = 10.0
 LOOKAHEAD_K, FLY, SPACING_M = 7, 5, 2.0
 SPEED_MPS = 3.0
 UNIT_EPISODES = 32
+PER_FIELD = 2  # starts per difficulty drawn from one wavefront (target, altitude)
 EASY_BAND = (55.0, 235.0)  # estimated reference length bands used to pick starts
 HARD_BAND = (265.0, 560.0)
 FIELD_RADIUS_M = 470.0
@@ -311,7 +312,7 @@ def generate_unit(unit: Unit, config: RenderConfig | None = None) -> list[Episod
             & (eu <= preset.max_target_m - 5)
         )
         used: list[np.ndarray] = []
-        for diff in ("easy", "hard"):
+        for diff in ("easy", "hard") * PER_FIELD:
             if need[diff] <= 0:
                 continue
             lo, hi = EASY_BAND if diff == "easy" else HARD_BAND
