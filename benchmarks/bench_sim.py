@@ -13,6 +13,7 @@ blocks, starts and targets 50-400 m apart, the default NeuroKalman (untrained we
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -165,6 +166,7 @@ def run(
         one_eps.append(measure(model, scenes, 1, steps, seed=i))
     one_rate = sum(m["env_steps"] for m in one_eps) / sum(m["wall_s"] for m in one_eps)
     two = measure_two_processes(model, scenes, batch, steps)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     t = big["timing"]
     total = sum(t.values())
     shares = {k: v / total for k, v in t.items()}
@@ -193,6 +195,9 @@ def run(
             "B = 1 is the same engine on 3 single episodes, run one after another",
             "time shares are of the single-process B run; one process uses 1 torch thread and "
             "the renderer's default threads, each of the 2 processes 1 of each",
+            f"1-minute load average at the end: {load:.1f} (other work on the machine slows "
+            "every row alike; compare rows of one run, not runs)",
+            "targets: B = 1410 at least 20x B = 1; at least 30k env-steps/s on 2 cores",
         ],
         "raw": {"big": big, "one": one_eps, "two_processes": two},
     }
