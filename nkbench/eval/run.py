@@ -98,10 +98,11 @@ def _build_model(cfg: EvalConfig, ds: Dataset) -> tuple[Any, dict[str, Any]]:
         model.to(cfg.device)
         model.eval()
         info, ck_hash = {}, None
-    if getattr(model, "feature_dim", None) not in (None, ds.feature_dim):
+    # Datasets without view features feed views=None; otherwise the widths must agree.
+    if ds.feature_dim and getattr(model, "feature_dim", None) not in (None, ds.feature_dim):
+        where = cfg.checkpoint if cfg.checkpoint is not None else f"model {cfg.model!r}"
         raise CheckpointError(
-            f"{cfg.checkpoint}: model expects {model.feature_dim}-d view features, "
-            f"{ds.root} has {ds.feature_dim}"
+            f"{where}: expects {model.feature_dim}-d view features, {ds.root} has {ds.feature_dim}"
         )
     conf = model.config_dict() if hasattr(model, "config_dict") else {}
     train_fp = None
@@ -362,7 +363,7 @@ def _run_chunk_teacher(cfg: EvalConfig, plan: _Plan, idxs: list[int]) -> tuple:
     ds = plan.dataset
     batch = ds.load_batch(idxs)
     stored = "hint" in ds.info.get("columns", {}).get("steps", [])
-    if cfg.level == "L1" and (stored or plan.scenes is None):
+    if cfg.level == "L1" and stored:
         hints = batch.hints  # the dataset's own L1 hints of the expert steps
     else:
         targets = _targets(batch)

@@ -27,9 +27,7 @@ def level_support(level: str, *, has_scenes: bool, has_hints: bool, mode: str) -
     if level not in LEVELS:
         return f"unsupported level {level!r}; use one of {', '.join(LEVELS)}"
     if level == "L1":
-        if mode == "teacher-forced" and not has_hints and not has_scenes:
-            return "level L1 teacher-forced needs the steps' hint column or scenes to compute it"
-        return None
+        return None  # the reference hint needs only the pose and the reference path
     if not has_scenes:
         return (
             f"level {level} needs scene geometry (depth and target visibility decide when help "
@@ -132,23 +130,34 @@ class RunTimeAssistant:
     def replay_hints(
         self, batch: Any, scenes: Any, render_config: Any, targets: np.ndarray
     ) -> np.ndarray:
-        """(B, T) hints of the level at the recorded (expert) poses of a dataset batch."""
+        """(B, T) hints of the level at the recorded (expert) poses of a dataset batch.
+
+        Without scenes (L1 only) the views are unknown and the down-clearance rule is skipped.
+        """
         from nkbench.sim.observations import RenderProvider
 
         meta = batch.meta
-        provider = RenderProvider(
-            scenes,
-            meta["scene_id"].astype(str).to_numpy(),
-            meta["render_seed"].to_numpy(np.int64),
-            targets,
-            render_config,
-            view_names=self.view_names,
+        provider = (
+            None
+            if scenes is None
+            else RenderProvider(
+                scenes,
+                meta["scene_id"].astype(str).to_numpy(),
+                meta["render_seed"].to_numpy(np.int64),
+                targets,
+                render_config,
+                view_names=self.view_names,
+            )
         )
         b, t = batch.mask.shape
         out = np.full((b, t), -1, dtype=np.int64)
         for s in range(t):
             steps = np.full(b, s, dtype=np.int64)
-            views = provider.observe(batch.positions[:, s], batch.yaw[:, s], steps)
+            views = (
+                None
+                if provider is None
+                else provider.observe(batch.positions[:, s], batch.yaw[:, s], steps)
+            )
             out[:, s] = self.hints(
                 steps, batch.positions[:, s], batch.yaw[:, s], views, batch.mask[:, s]
             )

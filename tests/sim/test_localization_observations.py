@@ -138,7 +138,7 @@ def test_assistant_levels_when_and_which():
 
 def test_level_support():
     assert level_support("L1", has_scenes=False, has_hints=True, mode="teacher-forced") is None
-    assert "L1" in level_support("L1", has_scenes=False, has_hints=False, mode="teacher-forced")
+    assert level_support("L1", has_scenes=False, has_hints=False, mode="teacher-forced") is None
     assert "scene geometry" in level_support(
         "L3", has_scenes=False, has_hints=True, mode="closed-loop"
     )
