@@ -164,15 +164,15 @@ def _plan(cfg: EvalConfig) -> _Plan:
         sel = meta[meta["episode_index"].isin(episodes)]
         if "render_seed" not in sel or sel["render_seed"].isna().any():
             raise EvalError(
-                f"{ds.root}: closed-loop rendering needs the episodes' render_seed column; "
-                "pass --observations log-replay to replay the recorded frames instead"
+                f"{ds.root}: rendering views needs the episodes' render_seed column; "
+                "pass --observations log-replay (closed-loop) or --level L1 instead"
             )
     if not closed and cfg.observations != "render":
         raise EvalError("--observations log-replay applies to closed-loop runs only")
     problem = level_support(
         cfg.level,
         has_scenes=ds.has_scenes and cfg.observations == "render",
-        has_hints="hint" in ds.info.get("columns", {}).get("steps", []),
+        has_hints=stored_hints,
         mode=cfg.mode,
     )
     if problem:
