@@ -53,7 +53,7 @@ class CMA(NavModule):
 
     name = "cma"
     config_class = CMAConfig
-    default_train_steps = 900
+    default_train_steps = 700
 
     def __init__(self, config: CMAConfig) -> None:
         super().__init__(config)

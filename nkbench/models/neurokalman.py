@@ -86,7 +86,7 @@ class NeuroKalman(NavModule):
 
     name = "neurokalman"
     config_class = NeuroKalmanConfig
-    default_train_steps = 900
+    default_train_steps = 700
 
     def __init__(self, config: NeuroKalmanConfig) -> None:
         super().__init__(config)

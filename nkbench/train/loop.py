@@ -64,6 +64,13 @@ class TrainConfig:
         stop_pos_weight: Weight of the rare positive stop labels in the BCE.
         aux_weight: Coefficient of the auxiliary prior/measurement L1 (paper 0.2).
         noise: Localisation noise applied to the positions the model sees while training.
+        stop_radius_m: Stop label = the dataset's stop flag OR within this distance (m) of the
+            reference path's end. The flag alone marks only the last step, whose shortened
+            final displacement is a shortcut a model learns instead of recognising arrival.
+        dagger_rounds: Rounds of DAgger (0 = pure teacher forcing; datasets without scenes
+            skip it): at evenly spaced points of the run the model flies ``dagger_episodes``
+            training episodes closed-loop and the expert-labelled states it visited join the
+            training set (see ``dagger.py``).
         threads: torch intra-op threads while training (0 = torch's default). These networks
             are small: one thread avoids synchronisation costs that dominate on shared cores.
         model_config: Overrides of the model's config.
@@ -91,6 +98,9 @@ class TrainConfig:
     noise: PositionNoise = field(default_factory=PositionNoise)
     log_every: int = 10
     threads: int = 1
+    stop_radius_m: float = 10.0
+    dagger_rounds: int = 3
+    dagger_episodes: int = 192
     model_config: dict[str, Any] = field(default_factory=dict)
 
 
@@ -149,15 +159,25 @@ def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule,
     if cfg.init is None:
         return build_model(cfg.model, cfg.model_config, ds, episodes=subset), {}
     init_cfg = read_checkpoint_config(cfg.init)
-    if init_cfg.get("model") != cfg.model:
+    init_name = init_cfg.get("model")
+    init_meta = {"path": str(cfg.init), "sha256": checkpoint_hash(cfg.init), "model": init_name}
+    cls = model_class(cfg.model)
+    wraps = "inner" in {f.name for f in dataclasses.fields(cls.config_class)}
+    if init_name != cfg.model and wraps and cfg.model_config.get("inner", init_name) == init_name:
+        # A wrapper (post-KF) around a trained model: its weights become the inner model's.
+        values = {**cfg.model_config, "inner": init_name,
+                  "inner_config": dict(init_cfg.get("config") or {})}
+        model = cls.from_config(values)
+        load_weights(model.inner, cfg.init)  # type: ignore[attr-defined]
+        return model, init_meta
+    if init_name != cfg.model:
         raise CheckpointError(
-            f"{cfg.init}: --init checkpoint is for model {init_cfg.get('model')!r}, "
-            f"not {cfg.model!r}"
+            f"{cfg.init}: --init checkpoint is for model {init_name!r}, not {cfg.model!r}"
         )
     values = {**(init_cfg.get("config") or {}), **cfg.model_config}
-    model = model_class(cfg.model).from_config(values)
+    model = cls.from_config(values)
     load_weights(model, cfg.init)
-    return model, {"path": str(cfg.init), "sha256": checkpoint_hash(cfg.init)}
+    return model, init_meta
 
 
 def total_steps(cfg: TrainConfig, model: NavModule, n_episodes: int) -> int:
@@ -221,14 +241,22 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
     history: list[dict[str, Any]] = []
     t_start = time.perf_counter()
     if model.trainable and params and n_total > 0:
-        full = sequence_batch(ds.load_batch(subset), "cpu", seed=cfg.seed)
+        full = with_stop_radius(sequence_batch(ds.load_batch(subset), "cpu", seed=cfg.seed),
+                                cfg.stop_radius_m)
         opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         order = rng.permutation(len(subset))
         cursor, epoch = 0, 0
         running: dict[str, float] = {}
+        rounds = max(int(cfg.dagger_rounds), 0) if ds.has_scenes else 0
+        collect_at = {int(n_total * (r + 1) / (rounds + 1)): r for r in range(rounds)}
+        dagger_log: list[dict[str, Any]] = []
         for step in range(1, n_total + 1):
+            if step in collect_at:
+                full, info = _dagger_round(model, ds, subset, full, cfg, collect_at[step], rng)
+                dagger_log.append({"step": step, **info})
+                order, cursor = rng.permutation(len(full.mask)), 0
             if cursor + cfg.batch_size > len(order) and cursor > 0:
-                order, cursor, epoch = rng.permutation(len(subset)), 0, epoch + 1
+                order, cursor, epoch = rng.permutation(len(full.mask)), 0, epoch + 1
             rows = order[cursor : cursor + cfg.batch_size].tolist()
             cursor += cfg.batch_size
             batch = _window(take_rows(full, rows), cfg.window, rng)
@@ -263,6 +291,8 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
                 running = {}
             if progress is not None:
                 progress(step, n_total, metrics)
+    else:
+        dagger_log = []
     model.eval()
     model.to("cpu")
     sub_eps = eps.set_index("episode_index").loc[subset]
@@ -286,10 +316,41 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
         },
         "init_checkpoint": init_meta or None,
         "train": {**_jsonable(dataclasses.asdict(cfg)), "total_steps": n_total},
+        "dagger": dagger_log or None,
         "train_seconds": round(time.perf_counter() - t_start, 3),
         "final": history[-1] if history else None,
     }
     return save_checkpoint(model, cfg.out, meta, history)
+
+
+def with_stop_radius(batch: SequenceBatch, radius_m: float) -> SequenceBatch:
+    """Stop labels widened to every real step within ``radius_m`` of the reference end."""
+    refs = batch.context.reference_paths
+    if radius_m <= 0 or not refs or batch.stop is None:
+        return batch
+    end = torch.as_tensor(np.stack([np.asarray(r)[-1] for r in refs]), dtype=torch.float32)
+    near = (batch.position - end[:, None, :].to(batch.position.device)).norm(dim=-1) <= radius_m
+    return dataclasses.replace(batch, stop=batch.stop | (near & batch.mask))
+
+
+def _dagger_round(
+    model: NavModule, ds: Dataset, subset: list[int], pool: SequenceBatch, cfg: TrainConfig,
+    round_index: int, rng: np.random.Generator,
+) -> tuple[SequenceBatch, dict[str, Any]]:
+    from nkbench.train.dagger import collect_rollouts, concat_sequence_batches, rollout_summary
+
+    n = min(cfg.dagger_episodes, len(subset))
+    pick = sorted(int(i) for i in rng.choice(subset, size=n, replace=False))
+    t0 = time.perf_counter()
+    model.to("cpu")
+    eb, observed = collect_rollouts(
+        model, ds, pick, seed=cfg.seed * 1000 + round_index, stop_radius_m=cfg.stop_radius_m
+    )
+    model.to(cfg.device)
+    new = sequence_batch(eb, "cpu", positions=observed, seed=cfg.seed)
+    info = {"round": round_index, **rollout_summary(eb),
+            "seconds": round(time.perf_counter() - t0, 3)}
+    return concat_sequence_batches(pool, new), info
 
 
 def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
