@@ -228,5 +228,7 @@ def test_landmark_fixes_relocalise():
 
 
 def test_empty_batch(walls):
-    out = render_views(walls, np.zeros(0, int), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64))
+    out = render_views(
+        walls, np.zeros(0, int), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64)
+    )
     assert out.features.shape == (0, 5, FEATURE_DIM) and out.min_depth.shape == (0, 5)
