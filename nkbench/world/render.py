@@ -236,6 +236,8 @@ def _march(
     buf += fj0[:, None, None]
     jj = buf.astype(np.int32)
     out = ~rows.inside(fi0, fj0)
+    if float(s[-1]) * float(rows.inv.max(initial=1.0)) + 1.0 >= float(rows.pad):
+        out[:] = True  # rays longer than the zero border: clip every row
     if out.any():
         # astype truncates toward zero; anything left of the grid lands in the zero border.
         o = np.nonzero(out)[0]
