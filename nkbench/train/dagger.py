@@ -58,7 +58,7 @@ def collect_rollouts(
     ds: Dataset,
     episode_indices: list[int],
     seed: int = 0,
-    stop_radius_m: float = 5.0,
+    stop_radius_m: float = 10.0,
     max_length_factor: float = 1.5,
 ) -> tuple[EpisodeBatch, np.ndarray]:
     """Fly ``model`` closed-loop (L1 assistant, gps) on the episodes; expert-labelled states.
@@ -88,8 +88,14 @@ def collect_rollouts(
     ids = meta["scene_id"].astype(str).to_numpy()
     scenes = SceneSet.from_dataset(ds, sorted(set(ids.tolist())))
     provider = _RecordingProvider(
-        RenderProvider(scenes, ids, meta["render_seed"].to_numpy(np.int64), targets,
-                       _render_config(ds), view_names=ds.view_names)
+        RenderProvider(
+            scenes,
+            ids,
+            meta["render_seed"].to_numpy(np.int64),
+            targets,
+            _render_config(ds),
+            view_names=ds.view_names,
+        )
     )
     stack = scenes.stack
     sim = KinematicSim(SimConfig(), SceneCollider(stack, stack.index_of(ids)))
@@ -97,15 +103,43 @@ def collect_rollouts(
     was_training = model.training
     model.eval()
     try:
-        res = closed_loop(model, ctx, sim, provider, targets, assistant=assistant,
-                          localization=LocalizationConfig(mode="gps"), seed=seed)
+        res = closed_loop(
+            model,
+            ctx,
+            sim,
+            provider,
+            targets,
+            assistant=assistant,
+            localization=LocalizationConfig(mode="gps"),
+            seed=seed,
+        )
     finally:
         model.train(was_training)
     return _relabel(res, batch, provider.frames, ds, stop_radius_m, max_length_factor)
 
 
-def _relabel(res: Any, batch: EpisodeBatch, frames: list, ds: Dataset, stop_radius_m: float,
-             max_length_factor: float) -> EpisodeBatch:
+def feasible_labels(labels: np.ndarray, spacing_m: float) -> np.ndarray:
+    """Cap waypoint j of each label at (j + 1) * spacing metres, keeping its direction.
+
+    Far off the path the raw label (the reference point ahead of the projection) can lie tens
+    of metres away; a single decision cannot fly there, and such labels would dominate the L1
+    loss. Capped, they say "head back towards the path at the usual pace".
+    """
+    k = labels.shape[-2]
+    cap = spacing_m * np.arange(1, k + 1, dtype=np.float64)
+    norm = np.linalg.norm(labels, axis=-1)
+    scale = np.minimum(1.0, cap / np.maximum(norm, 1e-9))
+    return (labels * scale[..., None]).astype(labels.dtype)
+
+
+def _relabel(
+    res: Any,
+    batch: EpisodeBatch,
+    frames: list,
+    ds: Dataset,
+    stop_radius_m: float,
+    max_length_factor: float,
+) -> EpisodeBatch:
     b = len(batch)
     cap = np.minimum(res.steps, (batch.lengths * max_length_factor + 5).astype(np.int64))
     lengths = np.maximum(cap, 1)
@@ -127,7 +161,9 @@ def _relabel(res: Any, batch: EpisodeBatch, frames: list, ds: Dataset, stop_radi
         p, y = res.position[:n, i], res.yaw[:n, i]
         ref = batch.reference_paths[i]
         q = quat_from_yaw(y)
-        look[i, :n] = lookahead_labels(p, q, ref, project_onto_path(p, ref), k, spacing)
+        look[i, :n] = feasible_labels(
+            lookahead_labels(p, q, ref, project_onto_path(p, ref), k, spacing), spacing
+        )
         wps[i, :n] = step_waypoints(p, q)
         stop[i, :n] = np.linalg.norm(p - ref[-1], axis=1) <= stop_radius_m
         pos[i, :n], est[i, :n], yaw[i, :n] = p, res.est_position[:n, i], y
@@ -137,9 +173,19 @@ def _relabel(res: Any, batch: EpisodeBatch, frames: list, ds: Dataset, stop_radi
     orient = np.broadcast_to(np.array([1.0, 0, 0, 0]), (b, t, 4)).copy()
     orient[mask] = quat_from_yaw(yaw[mask])
     return EpisodeBatch(
-        episode_index=batch.episode_index.copy(), lengths=lengths, mask=mask, positions=pos,
-        yaw=yaw, orientations=orient, waypoints=wps, lookahead=look, stop=stop, hints=hints,
-        features=feats, instructions=list(batch.instructions), meta=batch.meta.copy(),
+        episode_index=batch.episode_index.copy(),
+        lengths=lengths,
+        mask=mask,
+        positions=pos,
+        yaw=yaw,
+        orientations=orient,
+        waypoints=wps,
+        lookahead=look,
+        stop=stop,
+        hints=hints,
+        features=feats,
+        instructions=list(batch.instructions),
+        meta=batch.meta.copy(),
         reference_paths=list(batch.reference_paths),
     ), est
 
@@ -170,18 +216,27 @@ def concat_sequence_batches(a: SequenceBatch, b: SequenceBatch) -> SequenceBatch
         tp = torch.cat([ca.target_positions, cb.target_positions.to(ca.target_positions.dtype)])
     ctx = EpisodeContext(
         instructions=list(ca.instructions) + list(cb.instructions),
-        start_position=torch.cat([ca.start_position, cb.start_position.to(ca.start_position.dtype)]),
+        start_position=torch.cat(
+            [ca.start_position, cb.start_position.to(ca.start_position.dtype)]
+        ),
         start_yaw=torch.cat([ca.start_yaw, cb.start_yaw]),
         episode_index=torch.cat([ca.episode_index, cb.episode_index]),
-        reference_paths=refs, target_positions=tp, seed=ca.seed,
+        reference_paths=refs,
+        target_positions=tp,
+        seed=ca.seed,
     )
     hint_a = torch.nn.functional.pad(a.hint, (0, t - a.hint.shape[1]), value=-1)
     hint_b = torch.nn.functional.pad(b.hint, (0, t - b.hint.shape[1]), value=-1)
     return SequenceBatch(
-        views=cat(a.views, b.views), position=cat(a.position, b.position),
-        yaw=cat(a.yaw, b.yaw), hint=torch.cat([hint_a, hint_b]),
-        prev_waypoint=cat(a.prev_waypoint, b.prev_waypoint), mask=cat(a.mask, b.mask),
-        context=ctx, lookahead=cat(a.lookahead, b.lookahead), stop=cat(a.stop, b.stop),
+        views=cat(a.views, b.views),
+        position=cat(a.position, b.position),
+        yaw=cat(a.yaw, b.yaw),
+        hint=torch.cat([hint_a, hint_b]),
+        prev_waypoint=cat(a.prev_waypoint, b.prev_waypoint),
+        mask=cat(a.mask, b.mask),
+        context=ctx,
+        lookahead=cat(a.lookahead, b.lookahead),
+        stop=cat(a.stop, b.stop),
     )
 
 
@@ -193,6 +248,9 @@ def rollout_summary(eb: EpisodeBatch) -> dict[str, float]:
         ref = eb.reference_paths[i]
         d = np.linalg.norm(eb.positions[i, :n, None, :] - ref[None, :, :], axis=-1).min(1)
         dist.append(d.mean())
-    return {"episodes": float(len(eb)), "states": float(eb.mask.sum()),
-            "stop_states": float(eb.stop[eb.mask].sum()),
-            "mean_off_path_m": float(np.mean(dist)) if dist else 0.0}
+    return {
+        "episodes": float(len(eb)),
+        "states": float(eb.mask.sum()),
+        "stop_states": float(eb.stop[eb.mask].sum()),
+        "mean_off_path_m": float(np.mean(dist)) if dist else 0.0,
+    }

@@ -165,8 +165,11 @@ def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule,
     wraps = "inner" in {f.name for f in dataclasses.fields(cls.config_class)}
     if init_name != cfg.model and wraps and cfg.model_config.get("inner", init_name) == init_name:
         # A wrapper (post-KF) around a trained model: its weights become the inner model's.
-        values = {**cfg.model_config, "inner": init_name,
-                  "inner_config": dict(init_cfg.get("config") or {})}
+        values = {
+            **cfg.model_config,
+            "inner": init_name,
+            "inner_config": dict(init_cfg.get("config") or {}),
+        }
         model = cls.from_config(values)
         load_weights(model.inner, cfg.init)  # type: ignore[attr-defined]
         return model, init_meta
@@ -241,8 +244,9 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
     history: list[dict[str, Any]] = []
     t_start = time.perf_counter()
     if model.trainable and params and n_total > 0:
-        full = with_stop_radius(sequence_batch(ds.load_batch(subset), "cpu", seed=cfg.seed),
-                                cfg.stop_radius_m)
+        full = with_stop_radius(
+            sequence_batch(ds.load_batch(subset), "cpu", seed=cfg.seed), cfg.stop_radius_m
+        )
         opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         order = rng.permutation(len(subset))
         cursor, epoch = 0, 0
@@ -334,8 +338,13 @@ def with_stop_radius(batch: SequenceBatch, radius_m: float) -> SequenceBatch:
 
 
 def _dagger_round(
-    model: NavModule, ds: Dataset, subset: list[int], pool: SequenceBatch, cfg: TrainConfig,
-    round_index: int, rng: np.random.Generator,
+    model: NavModule,
+    ds: Dataset,
+    subset: list[int],
+    pool: SequenceBatch,
+    cfg: TrainConfig,
+    round_index: int,
+    rng: np.random.Generator,
 ) -> tuple[SequenceBatch, dict[str, Any]]:
     from nkbench.train.dagger import collect_rollouts, concat_sequence_batches, rollout_summary
 
@@ -348,8 +357,11 @@ def _dagger_round(
     )
     model.to(cfg.device)
     new = sequence_batch(eb, "cpu", positions=observed, seed=cfg.seed)
-    info = {"round": round_index, **rollout_summary(eb),
-            "seconds": round(time.perf_counter() - t0, 3)}
+    info = {
+        "round": round_index,
+        **rollout_summary(eb),
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
     return concat_sequence_batches(pool, new), info
 
 

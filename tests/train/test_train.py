@@ -108,6 +108,19 @@ def test_pretrain_then_finetune_on_a_subset(dataset_path, tmp_path):
     assert info["data"]["fraction"] == 0.25 and info["data"]["n_episodes"] == 10
     # Vocabulary and view statistics come from the pretrained model, not the subset.
     assert load_checkpoint(ft).config.vocab == load_checkpoint(pre).config.vocab
+    # A post-KF wrapper takes a trained model's weights as its inner model.
+    kf = train(
+        TrainConfig(model="postkf", data=dataset_path, out=tmp_path / "kf", init=pre, steps=0)
+    )
+    wrapped = load_checkpoint(kf)
+    assert wrapped.config.inner == "traveluav"
+    inner = load_checkpoint(pre)
+    assert all(
+        torch.equal(a, b)
+        for a, b in zip(
+            wrapped.inner.state_dict().values(), inner.state_dict().values(), strict=True
+        )
+    )
     with pytest.raises(CheckpointError, match="for model 'traveluav', not 'cma'"):
         train(TrainConfig(model="cma", data=dataset_path, out=tmp_path / "x", init=pre, steps=1))
 

@@ -1,0 +1,79 @@
+"""DAgger on a tiny synth benchmark: rollouts, expert relabelling, aggregation."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from nkbench.dataset import Dataset
+from nkbench.models import build_model
+from nkbench.train import TrainConfig, sequence_batch, train
+from nkbench.train.dagger import collect_rollouts, concat_sequence_batches, rollout_summary
+
+synth = pytest.importorskip("nkbench.synth")
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Dataset:
+    path = tmp_path_factory.mktemp("tiny") / "ds"
+    synth.generate_benchmark(path, preset="tiny", seed=0)
+    return Dataset(path)
+
+
+def test_expert_rollouts_stay_on_the_path_and_relabel_to_its_commands(tiny):
+    idx = tiny.episodes("train")["episode_index"].tolist()[:6]
+    model = build_model("expert", dataset=tiny)
+    eb, observed = collect_rollouts(model, tiny, idx, seed=0)
+    info = rollout_summary(eb)
+    assert info["episodes"] == 6 and info["mean_off_path_m"] < 3.0
+    assert info["stop_states"] >= 6  # every expert rollout ends near the reference end
+    assert eb.features.shape[2:] == (len(tiny.view_names), tiny.feature_dim)
+    assert observed.shape == eb.positions.shape
+    # Labels at the visited states are what the expert commands from there.
+    sb = sequence_batch(eb, positions=eb.positions)
+    out = model.forward_sequence(sb)
+    err = (out.waypoints - sb.lookahead).norm(dim=-1)[sb.mask]
+    assert float(err.median()) < 1.0
+
+
+def test_concat_pads_and_keeps_rows(tiny):
+    a = sequence_batch(tiny.load_batch(tiny.episodes("train")["episode_index"].tolist()[:2]))
+    b = sequence_batch(tiny.load_batch(tiny.episodes("train")["episode_index"].tolist()[2:5]))
+    c = concat_sequence_batches(a, b)
+    t = max(a.mask.shape[1], b.mask.shape[1])
+    assert c.mask.shape == (5, t) and len(c.context) == 5
+    assert int(c.mask.sum()) == int(a.mask.sum()) + int(b.mask.sum())
+    assert torch.equal(c.lookahead[2:, : b.mask.shape[1]], b.lookahead)
+    assert bool((c.hint[~c.mask] == -1).all())
+
+
+def test_training_with_dagger_records_its_rounds(tiny, tmp_path):
+    path = train(
+        TrainConfig(
+            model="traveluav",
+            data=tiny.root,
+            out=tmp_path / "ck",
+            steps=6,
+            batch_size=4,
+            dagger_rounds=2,
+            dagger_episodes=4,
+        )
+    )
+    info = json.loads((path / "config.json").read_text())
+    assert [r["round"] for r in info["dagger"]] == [0, 1]
+    assert all(r["states"] > 0 for r in info["dagger"])
+    assert np.isfinite(info["final"]["loss"])
+
+
+def test_far_labels_are_capped_to_a_feasible_move():
+    from nkbench.train.dagger import feasible_labels
+
+    far = np.tile(np.array([30.0, 40.0, 0.0]), (1, 7, 1))
+    near = np.stack([np.arange(1, 8) * 2.0, np.zeros(7), np.zeros(7)], -1)[None]
+    capped = feasible_labels(far, 2.0)
+    assert np.allclose(np.linalg.norm(capped, axis=-1), np.arange(1, 8) * 2.0)
+    assert np.allclose(capped[0, 0] / np.linalg.norm(capped[0, 0]), [0.6, 0.8, 0.0])
+    assert np.allclose(feasible_labels(near, 2.0), near)
