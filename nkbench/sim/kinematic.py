@@ -255,9 +255,10 @@ class KinematicSim:
         # Segment starts/directions and the polyline length left after each waypoint.
         prev_pt = np.concatenate([pos[:, None], world[:, :-1]], axis=1)
         seg_dir = world - prev_pt
-        seg = np.sqrt(np.einsum("bfi,bfi->bf", seg_dir[:, 1:], seg_dir[:, 1:]))
         rem_after = np.zeros((b, f))
-        rem_after[:, :-1] = np.cumsum(seg[:, ::-1], axis=1)[:, ::-1]
+        if f > 1:
+            seg = np.sqrt(np.einsum("bfi,bfi->bf", seg_dir[:, 1:], seg_dir[:, 1:]))
+            rem_after[:, :-1] = np.cumsum(seg[:, ::-1], axis=1)[:, ::-1]
         step_idx = np.minimum(s.steps, cfg.max_steps - 1)
         rows_all = np.arange(b)
         gain_dt = (1.0 + s.noise["gain"][rows_all, step_idx]) * dt
@@ -274,49 +275,56 @@ class KinematicSim:
         lim_v = cfg.max_accel * dt
         lim_y = cfg.max_yaw_rate * dt
         two_a = 2.0 * cfg.max_accel
+        vmax, vz = cfg.max_speed, cfg.max_vertical_speed
+        last_wp = np.arange(f) == f - 1
+        pass2, arrive2 = cfg.pass_radius**2, cfg.arrive_radius**2
+        two_pi = 2 * np.pi
         n_sub = 0
         # The loop works on a compacted copy of the rows still flying; rows that arrive are
         # frozen by a mask and dropped only when a quarter of the copy has arrived, so the
-        # per-row gathers happen a few times per decision rather than every sub-step.
+        # per-row gathers happen a few times per decision rather than every sub-step. Each
+        # sub-step is a fixed sequence of whole-array operations: the waypoint pointer moves
+        # by one test of every waypoint at once (see _reached), not by a loop.
         while len(idx) and n_sub < cap:
+            n = len(idx)
             p, v, y, w = pos[idx], vel[idx], yaw[idx], wi[idx]
-            wld, sdir, rem = world[idx], seg_dir[idx], rem_after[idx]
+            wld, sdir = world[idx], seg_dir[idx]
+            wld_flat, rem_flat = wld.reshape(-1, 3), rem_after[idx].reshape(-1)
+            base = np.arange(n) * f
             g_dt, w_dt = gain_dt[idx, None], wind_dt[idx]
-            r = np.arange(len(idx))
-            live = np.ones(len(idx), dtype=bool)
-            n_live = len(idx)
-            while n_live > 0.75 * len(idx) and n_sub < cap:
-                wc = np.minimum(w, f - 1)  # arrived rows point past the end
-                tgt = wld[r, wc]
-                to = tgt - p
+            live = np.ones(n, dtype=bool)
+            cnt = np.zeros(n, dtype=np.int64)
+            n_live = n
+            while n_live > 0.75 * n and n_sub < cap:
+                k = base + np.minimum(w, f - 1)  # arrived rows point past the end
+                to = wld_flat[k] - p
                 d = np.sqrt(np.einsum("ij,ij->i", to, to))
-                remaining = d + rem[r, wc]
-                speed = np.minimum(
-                    np.minimum(cfg.max_speed, np.sqrt(two_a * remaining)), remaining / dt
-                )
+                remaining = d + rem_flat[k]
+                speed = np.minimum(np.minimum(vmax, np.sqrt(two_a * remaining)), remaining / dt)
                 v_des = to * (speed / np.maximum(d, 1e-9))[:, None]
-                np.clip(v_des[:, 2], -cfg.max_vertical_speed, cfg.max_vertical_speed, v_des[:, 2])
+                np.clip(v_des[:, 2], -vz, vz, v_des[:, 2])
                 dv = v_des - v
                 dvn = np.sqrt(np.einsum("ij,ij->i", dv, dv))
                 scale = np.minimum(1.0, lim_v / np.maximum(dvn, 1e-12)) * live
                 v_new = v + dv * scale[:, None]
                 # Projection onto the speed ball never increases the velocity change.
                 sp = np.sqrt(np.einsum("ij,ij->i", v_new, v_new))
-                v_new *= np.minimum(1.0, cfg.max_speed / np.maximum(sp, 1e-12))[:, None]
+                v_new *= np.minimum(1.0, vmax / np.maximum(sp, 1e-12))[:, None]
                 p = p + (v_new * g_dt + w_dt) * live[:, None]
                 v = v_new
                 hs2 = v[:, 0] ** 2 + v[:, 1] ** 2
                 want = np.where((hs2 > 0.04) & live, np.arctan2(v[:, 1], v[:, 0]), y)
-                dyaw = (want - y + np.pi) % (2 * np.pi) - np.pi
-                y = (y + np.clip(dyaw, -lim_y, lim_y) + np.pi) % (2 * np.pi) - np.pi
+                dyaw = (want - y + np.pi) % two_pi - np.pi
+                y = (y + np.clip(dyaw, -lim_y, lim_y) + np.pi) % two_pi - np.pi
                 flown[n_sub, idx] = p
                 flown_yaw[n_sub, idx] = y
-                n_flown[idx] += live
-                w = np.where(live, self._advance(wc, p, wld, sdir), w)
+                cnt += live
+                w = np.where(live, _reached(w, p, wld, sdir, last_wp, pass2, arrive2), w)
                 live &= w < f
-                n_live = int(live.sum())
+                n_live = int(np.count_nonzero(live))
                 n_sub += 1
             pos[idx], vel[idx], yaw[idx], wi[idx] = p, v, y, w
+            n_flown[idx] += cnt
             idx = idx[live]
         flown, flown_yaw = flown[:n_sub], flown_yaw[:n_sub]
         collided = self._collide(flown, n_flown, fly_mask)
@@ -339,24 +347,16 @@ class KinematicSim:
     ) -> np.ndarray:
         """Waypoint pointers (n,) moved past the reached (or passed) waypoints of n rows."""
         cfg = self.config
-        n, f = world.shape[:2]
-        r = np.arange(n)
-        wi = wi.copy()
-        for _ in range(f):
-            live = wi < f
-            wic = np.minimum(wi, f - 1)
-            rel = pos - world[r, wic]
-            d2 = np.einsum("ij,ij->i", rel, rel)
-            last = wic == f - 1
-            passed = np.einsum("ij,ij->i", rel, seg_dir[r, wic]) >= 0.0
-            reached = np.where(
-                last, d2 <= cfg.arrive_radius**2, (d2 <= cfg.pass_radius**2) | passed
-            )
-            move = live & reached
-            if not move.any():
-                break
-            wi += move
-        return wi
+        f = world.shape[1]
+        return _reached(
+            wi,
+            pos,
+            world,
+            seg_dir,
+            np.arange(f) == f - 1,
+            cfg.pass_radius**2,
+            cfg.arrive_radius**2,
+        )
 
     def _collide(self, flown: np.ndarray, n_flown: np.ndarray, fly_mask: np.ndarray):
         """First colliding sub-step of each row, checking every flown segment."""
@@ -390,3 +390,28 @@ class KinematicSim:
         np.minimum.at(first, hr, hk)
         rows = np.nonzero(first <= n_sub)[0]
         return rows, first[rows]
+
+
+def _reached(
+    wi: np.ndarray,
+    pos: np.ndarray,
+    world: np.ndarray,
+    seg_dir: np.ndarray,
+    last_wp: np.ndarray,
+    pass2: float,
+    arrive2: float,
+) -> np.ndarray:
+    """Pointers (n,) past every reached waypoint from ``wi`` on, all waypoints tested at once.
+
+    An intermediate waypoint is reached within the pass radius or once passed (the position
+    lies beyond it along its segment), the last one within the arrive radius. The pointer
+    moves to the first waypoint at or after ``wi`` that is not reached (``f`` if none is):
+    the same as testing the current one and moving on while it is reached.
+    """
+    n, f = world.shape[:2]
+    rel = pos[:, None, :] - world
+    d2 = np.einsum("nfi,nfi->nf", rel, rel)
+    passed = np.einsum("nfi,nfi->nf", rel, seg_dir) >= 0.0
+    reached = np.where(last_wp, d2 <= arrive2, (d2 <= pass2) | passed)
+    reached |= np.arange(f) < wi[:, None]
+    return np.logical_and.accumulate(reached, axis=1).sum(axis=1)
