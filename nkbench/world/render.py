@@ -174,6 +174,8 @@ class _Rows:
         # (B * L,) per-row level offsets and widths, indexed by row * L + level.
         self.mip_off = st.mip_off[si].astype(np.int32).reshape(-1)
         self.mip_nx = st.mip_nx[si].astype(np.int32).reshape(-1)
+        self.mip_nx_top = st.mip_nx[si, -1].astype(np.int32)
+        self.local_max = st.local_max
 
     def inside(self, fi: NDArray, fj: NDArray) -> NDArray[np.bool_]:
         """Rows whose padded-grid index (fi, fj) lies inside their map (no clipping needed)."""
@@ -211,23 +213,57 @@ def _march(
     Samples are ``s`` (a geometric sequence ending at ``max_depth``) scaled per ray so a ray
     pointing down ends where it meets the ground plane. Works in float32 grid-index units;
     grids carry a zero border wider than ``max_depth``, so only rows outside their map need
-    index clipping.
+    index clipping. Level rays of a row above every height its rays can reach (the stack's
+    :meth:`~nkbench.world.scene.SceneStack.local_max` bound) cannot hit and are not marched.
     """
+    b = len(pos)
     sin_el = RAY_SIN_EL[rays].astype(np.float32)[None, :]
     cos_el = RAY_COS_EL[rays].astype(np.float32)[None, :]
     pz = pos[:, 2].astype(np.float32)[:, None]
     level = bool((sin_el > -1e-6).all())
-    if level:
-        scale = np.ones((len(pos), len(rays)), np.float32)
-    else:
-        reach_r = np.maximum(pz, 0.0) / -np.minimum(sin_el, -1e-6)
-        scale = np.minimum(np.float32(1.0), (reach_r + 1.0) / np.float32(max_depth))
-        scale = scale.astype(np.float32)
     fi0 = (pos[:, 0].astype(np.float32) - rows.ox) * rows.inv + rows.pad
     fj0 = (pos[:, 1].astype(np.float32) - rows.oy) * rows.inv + rows.pad
+    out = ~rows.inside(fi0, fj0)
+    inv_max = float(rows.inv.max(initial=0.0))
+    if float(s[-1]) * inv_max + 1.0 >= float(rows.pad):
+        out[:] = True  # rays longer than the zero border: clip every row
+    # The level of detail uses at least one cell per metre of sample gap (a floor that keeps
+    # coarse-grid maps on conservative, coarser levels).
+    gap = np.diff(s, append=s[-1] * 2 - s[-2]) * max(inv_max, 1.0)
+    if level:
+        result = np.full((b, len(rays)), np.float32(max_depth))
+        # Rows above the local height bound: no sample can be at or below the grid.
+        top = rows.mip_levels - 1
+        lm_flat, lm_off = rows.local_max(float(s[-1]))
+        ci = np.where(out, 0, fi0).astype(np.int32) >> top
+        cj = np.where(out, 0, fj0).astype(np.int32) >> top
+        bound = lm_flat[lm_off[rows.si] + cj * rows.mip_nx_top + ci]
+        todo = np.nonzero(out | (pz[:, 0] <= bound))[0]
+        if len(todo) == 0:
+            return result
+        sub = todo if len(todo) < b else slice(None)
+        lvl_s = np.minimum(np.ceil(np.log2(np.maximum(gap, 1.0))).astype(np.int32), top)
+        result[sub] = _march_level(
+            rows,
+            todo,
+            fi0[sub],
+            fj0[sub],
+            pz[sub],
+            yaw[sub],
+            rays,
+            cos_el,
+            s,
+            lvl_s,
+            out[sub],
+            max_depth,
+        )
+        return result
+    reach_r = np.maximum(pz, 0.0) / -np.minimum(sin_el, -1e-6)
+    scale = np.minimum(np.float32(1.0), (reach_r + 1.0) / np.float32(max_depth))
+    scale = scale.astype(np.float32)
     ray_yaw = (yaw[:, None] + RAY_AZ[rays][None, :]).astype(np.float32)
     step = cos_el * rows.inv[:, None] * scale
-    shape = (len(pos), len(rays), len(s))
+    shape = (b, len(rays), len(s))
     buf = np.empty(shape, np.float32)
     np.multiply((np.cos(ray_yaw) * step)[:, :, None], s, out=buf)
     buf += fi0[:, None, None]
@@ -235,24 +271,13 @@ def _march(
     np.multiply((np.sin(ray_yaw) * step)[:, :, None], s, out=buf)
     buf += fj0[:, None, None]
     jj = buf.astype(np.int32)
-    out = ~rows.inside(fi0, fj0)
-    if float(s[-1]) * float(rows.inv.max(initial=1.0)) + 1.0 >= float(rows.pad):
-        out[:] = True  # rays longer than the zero border: clip every row
     if out.any():
-        # astype truncates toward zero; anything left of the grid lands in the zero border.
         o = np.nonzero(out)[0]
-        ii[o] = np.clip(ii[o], 0, (rows.nx[o] - 1).astype(np.int32)[:, None, None])
-        jj[o] = np.clip(jj[o], 0, (rows.ny[o] - 1).astype(np.int32)[:, None, None])
-    # Each sample is looked up in the finest max-pooled level whose cells span the gap to
-    # the next sample (level 0 for the first metres), so no wall falls between samples.
-    gap = np.diff(s, append=s[-1] * 2 - s[-2]) * float(rows.inv.max(initial=1.0))
-    if level:
-        lvl = np.broadcast_to(np.ceil(np.log2(np.maximum(gap, 1.0))).astype(np.int32), shape)
-    else:
-        lg = np.log2(np.maximum(gap[None, None, :] * scale[:, :, None], 1.0))
-        lvl = np.ceil(lg).astype(np.int32)
+        _clip_rows(rows.nx[o], rows.ny[o], o, ii, jj)
+    lg = np.log2(np.maximum(gap[None, None, :] * scale[:, :, None], 1.0))
+    lvl = np.ceil(lg).astype(np.int32)
     lvl = np.minimum(lvl, rows.mip_levels - 1)
-    key = lvl + (np.arange(len(pos), dtype=np.int32) * rows.mip_levels)[:, None, None]
+    key = lvl + (np.arange(b, dtype=np.int32) * rows.mip_levels)[:, None, None]
     np.right_shift(jj, lvl, out=jj)
     jj *= np.take(rows.mip_nx, key)
     np.right_shift(ii, lvl, out=ii)
@@ -262,23 +287,68 @@ def _march(
     # The surface lies between the last free sample and the first hit: report the midpoint.
     s_mid = np.concatenate([s[:1], (s[1:] + s[:-1]) / 2]).astype(np.float32)
     # Heights are >= 0 everywhere (the border is 0), so this also catches the ground plane.
-    if level:
-        hit = h >= pz[:, :, None]
-        first = np.argmax(hit, axis=2)
-        d = s_mid[first]
-    else:
-        np.multiply(scale[:, :, None], s, out=buf)  # sample distances
-        rz = pz[:, :, None] + sin_el[:, :, None] * buf
-        hit = rz <= h
-        first = np.argmax(hit, axis=2)
-        d = s_mid[first] * scale
-        # Descending onto a flat top (ground, roof): the crossing of that plane is exact.
-        h_hit = np.take_along_axis(h, first[..., None], axis=2)[..., 0]
-        t_top = (pz - h_hit) / -sin_el
-        s_prev = np.where(first > 0, s[np.maximum(first - 1, 0)], 0.0) * scale
-        on_top = (t_top >= s_prev) & (t_top <= s[first] * scale)
-        d = np.where(on_top, t_top, d)
+    np.multiply(scale[:, :, None], s, out=buf)  # sample distances
+    rz = pz[:, :, None] + sin_el[:, :, None] * buf
+    hit = rz <= h
+    first = np.argmax(hit, axis=2)
+    d = s_mid[first] * scale
+    # Descending onto a flat top (ground, roof): the crossing of that plane is exact.
+    h_hit = np.take_along_axis(h, first[..., None], axis=2)[..., 0]
+    t_top = (pz - h_hit) / -sin_el
+    s_prev = np.where(first > 0, s[np.maximum(first - 1, 0)], 0.0) * scale
+    on_top = (t_top >= s_prev) & (t_top <= s[first] * scale)
+    d = np.where(on_top, t_top, d)
     return np.where(hit.any(axis=2), d, np.float32(max_depth))
+
+
+def _clip_rows(nx: NDArray, ny: NDArray, o: NDArray[np.int64], ii: NDArray, jj: NDArray) -> None:
+    """Clip cell indices ``ii``, ``jj`` (B, R, S) of rows ``o`` into grids of nx x ny (P,)."""
+    # astype truncates toward zero; anything left of the grid lands in the zero border.
+    ii[o] = np.clip(ii[o], 0, (nx - 1).astype(np.int32)[:, None, None])
+    jj[o] = np.clip(jj[o], 0, (ny - 1).astype(np.int32)[:, None, None])
+
+
+def _march_level(
+    rows: _Rows,
+    todo: NDArray[np.int64],
+    fi0: NDArray[np.float32],
+    fj0: NDArray[np.float32],
+    pz: NDArray[np.float32],
+    yaw: NDArray,
+    rays: NDArray[np.int64],
+    cos_el: NDArray[np.float32],
+    s: NDArray[np.float32],
+    lvl_s: NDArray[np.int32],
+    out: NDArray[np.bool_],
+    max_depth: float,
+) -> NDArray[np.float32]:
+    """:func:`_march` for level rays of rows ``todo``: the level depends on the sample only."""
+    inv = rows.inv[todo]
+    ray_yaw = (yaw[:, None] + RAY_AZ[rays][None, :]).astype(np.float32)
+    step = cos_el * inv[:, None]
+    shape = (len(todo), len(rays), len(s))
+    buf = np.empty(shape, np.float32)
+    np.multiply((np.cos(ray_yaw) * step)[:, :, None], s, out=buf)
+    buf += fi0[:, None, None]
+    ii = buf.astype(np.int32)
+    np.multiply((np.sin(ray_yaw) * step)[:, :, None], s, out=buf)
+    buf += fj0[:, None, None]
+    jj = buf.astype(np.int32)
+    if out.any():
+        o = np.nonzero(out)[0]
+        _clip_rows(rows.nx[todo[o]], rows.ny[todo[o]], o, ii, jj)
+    # Per-row, per-sample level widths and offsets (small tables broadcast over rays).
+    key = (todo.astype(np.int32) * rows.mip_levels)[:, None] + lvl_s[None, :]
+    np.right_shift(jj, lvl_s, out=jj)
+    jj *= np.take(rows.mip_nx, key)[:, None, :]
+    np.right_shift(ii, lvl_s, out=ii)
+    ii += jj
+    ii += np.take(rows.mip_off, key)[:, None, :]
+    h = np.take(rows.mip_flat, ii)
+    s_mid = np.concatenate([s[:1], (s[1:] + s[:-1]) / 2]).astype(np.float32)
+    hit = h >= pz[:, :, None]
+    first = np.argmax(hit, axis=2)
+    return np.where(hit.any(axis=2), s_mid[first], np.float32(max_depth))
 
 
 def _line_of_sight(

@@ -423,6 +423,45 @@ class SceneStack:
                 self.tex_freq[k, : len(ph)] = np.asarray(s.texture["freq"], dtype=np.float64)
                 self.tex_phase[k, : len(ph)] = ph
 
+    def local_max(self, reach_m: float) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+        """Upper bound on every height a ray of length ``reach_m`` can read (cached).
+
+        Returns ``(flat, offset (S,))``: a grid at the coarsest pyramid level (cell ``(i, j)``
+        covers padded cells ``(i << top, j << top)`` onwards, same width as ``mip_nx[:, -1]``)
+        holding the maximum of that level over a square window wide enough that any sample
+        within ``reach_m`` of a camera in the cell, looked up at any pyramid level, lies
+        inside it. A camera above this bound sees no wall along its level rays.
+        """
+        key = float(reach_m)
+        cache = self.__dict__.setdefault("_local_max", {})
+        if key in cache:
+            return cache[key]
+        top = self.mip_levels - 1
+        inv = 1.0 / float(self.res.min())
+        # Cells a sample can be from the camera cell (+1 for truncation, +1 spare), then in
+        # coarse cells (+1 because the camera need not sit at a coarse cell's corner).
+        r = int(np.ceil((reach_m * inv + 2.0) / 2**top)) + 1
+        flats, offs, o = [], [], 0
+        for k in range(len(self.scenes)):
+            nx = int(self.mip_nx[k, top])
+            size = (
+                int(self.mip_off[k + 1, top] - self.mip_off[k, top])
+                if k + 1 < len(self.scenes)
+                else len(self.mip_flat) - int(self.mip_off[k, top])
+            )
+            g = self.mip_flat[self.mip_off[k, top] : self.mip_off[k, top] + size].reshape(-1, nx)
+            e = np.zeros((g.shape[0] + 2 * r, g.shape[1] + 2 * r), np.float32)
+            e[r:-r, r:-r] = g
+            # Separable sliding max over (2r + 1) x (2r + 1) windows.
+            rowmax = np.max(np.stack([e[:, d : d + g.shape[1]] for d in range(2 * r + 1)]), axis=0)
+            win = np.max(np.stack([rowmax[d : d + g.shape[0]] for d in range(2 * r + 1)]), axis=0)
+            flats.append(win.reshape(-1))
+            offs.append(o)
+            o += win.size
+        out = (np.concatenate(flats).astype(np.float32), np.array(offs, dtype=np.int64))
+        cache[key] = out
+        return out
+
     def _build_mip(
         self, scenes: list[Scene], levels: int
     ) -> list[tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.int64]]]:
