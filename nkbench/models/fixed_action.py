@@ -3,7 +3,9 @@
 The paper's Fixed Action row maps the instruction to one fixed movement. The yaw is parsed from
 the instruction text ("a yaw angle of X degrees", positive to the right, relative to the start
 heading); without one the model flies straight ahead. Cruise height and the distance after which
-it stops are fitted from the training split (medians) when a dataset is given.
+it stops are fitted from the training split (medians) when a dataset is given. Once it has
+called stop it holds position (zero waypoints): the sim may keep an episode running after an
+early stop, and a fixed policy has nothing else to do.
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ class FixedAction(NavModule):
             "start_yaw": context.start_yaw.to(dev, torch.float64),
             "bearing": bearing.to(dev, torch.float64),
             "climbed": torch.zeros(len(context), dtype=torch.bool, device=dev),
+            "stopped": torch.zeros(len(context), dtype=torch.bool, device=dev),
         }
 
     def _act(self, position, yaw, active, state: State):
@@ -91,8 +94,15 @@ class FixedAction(NavModule):
         )
         wp = torch.where(climbed[:, None, None], cruise_wp, climb_wp)
         travelled = (pos[:, :2] - state["start_position"][:, :2]).norm(dim=-1)
-        stop = torch.where(travelled >= c.stop_distance_m, 10.0, -10.0)
+        stopped = state["stopped"] | (travelled >= c.stop_distance_m)
+        stop = torch.where(stopped, 10.0, -10.0)
+        wp = torch.where(stopped[:, None, None], torch.zeros_like(wp), wp)
         new = dict(state)
+        new["stopped"] = (
+            stopped
+            if active is None
+            else torch.where(active.to(self.device), stopped, state["stopped"])
+        )
         new["climbed"] = (
             climbed
             if active is None

@@ -56,6 +56,10 @@ def test_fixed_climbs_then_flies_the_stated_yaw():
     direction = second[-1, :2] / second[-1, :2].norm()
     assert torch.allclose(direction, torch.tensor([0.0, -1.0]), atol=1e-5)
     assert (out.stop_logit < 0).all()
+    # Past the stop distance it stops and then holds position.
+    batch.position[0, 1] = start + torch.tensor([0.0, -60.0, 10.0])
+    out = model.forward_sequence(batch)
+    assert out.stop_logit[0, 1] > 0 and torch.equal(out.waypoints[0, 1], torch.zeros(7, 3))
 
 
 def test_fixed_fits_its_constants_from_training_data(dataset):
