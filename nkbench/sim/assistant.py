@@ -62,15 +62,17 @@ class RunTimeAssistant:
         self.rules = rules
         self.view_names = list(view_names)
         b = len(reference_paths)
-        # Rows grouped by path length and padded per group: the rules scan every padded
-        # point, so one batch-wide padding to the longest path would waste most of the work.
+        # Rows grouped by path length and padded per group (one batch-wide padding to the
+        # longest path would waste most of the work); each group keeps a ReferenceIndex so a
+        # decision measures only the path chunks near the drone.
         order = np.argsort([len(p) for p in reference_paths], kind="stable")
         n_groups = max(1, min(GROUPS, b // MIN_GROUP_ROWS))
         self._groups = []
         for rows in np.array_split(order, n_groups):
             if len(rows):
                 pts, lengths = rules.pad_paths([reference_paths[i] for i in rows])
-                self._groups.append((rows, pts, lengths))
+                index = rules.ReferenceIndex(pts, lengths)
+                self._groups.append((rows, pts, lengths, index))
         self._targets = (
             np.full((b, 3), np.nan) if targets is None else np.asarray(targets, dtype=np.float64)
         )
@@ -116,12 +118,12 @@ class RunTimeAssistant:
     def _per_group(self, fn, positions, yaws=None, step=None, down=None) -> np.ndarray:
         """``fn`` of the reference rules evaluated group by group, back in row order."""
         out = None
-        for rows, pts, lengths in self._groups:
+        for rows, pts, lengths, index in self._groups:
             if yaws is None:
-                v = fn(positions[rows], pts, lengths)
+                v = fn(positions[rows], pts, lengths, index=index)
             else:
                 dg = None if down is None else down[rows]
-                v = fn(positions[rows], yaws[rows], step[rows], pts, lengths, dg)
+                v = fn(positions[rows], yaws[rows], step[rows], pts, lengths, dg, index=index)
             if out is None:
                 out = np.empty(len(positions), dtype=np.asarray(v).dtype)
             out[rows] = v

@@ -52,6 +52,7 @@ def reference_hint(
     reference_paths: ArrayLike,
     ref_lengths: ArrayLike,
     down_depth: ArrayLike | None = None,
+    index: ReferenceIndex | None = None,
 ) -> NDArray[np.int64]:
     """Stage hint from the reference path (TravelUAV ``use_gt`` rules, ENU).
 
@@ -62,6 +63,8 @@ def reference_hint(
         reference_paths: (B, N, 3) reference paths padded to N points.
         ref_lengths: (B,) valid points per row (at least 1).
         down_depth: (B,) metres of clearance below (down view); None skips that rule.
+        index: A :class:`ReferenceIndex` of exactly these paths; the same result, found
+            without scanning every point (build it once per batch of episodes).
 
     Returns:
         (B,) int64 indices into HINT_WORDS.
@@ -71,13 +74,8 @@ def reference_hint(
     ref = np.asarray(reference_paths, dtype=np.float64).reshape(b, -1, 3)
     n = ref.shape[1]
     lengths = np.clip(np.asarray(ref_lengths, dtype=np.int64).reshape(b), 1, n)
-    valid = np.arange(n)[None, :] < lengths[:, None]
-    dxy = np.hypot(ref[..., 0] - p[:, None, 0], ref[..., 1] - p[:, None, 1])
-    dxy = np.where(valid, dxy, np.inf)
-    nearest = np.argmin(dxy, axis=1)
-    ahead = (np.arange(n)[None, :] >= nearest[:, None]) & valid & (dxy > LOOK_AHEAD_M)
     last = lengths - 1
-    tgt = np.where(ahead.any(axis=1), np.argmax(ahead, axis=1), last)
+    tgt = _look_ahead_brute(p, ref, lengths) if index is None else index.look_ahead(p)
     rows = np.arange(b)
     goal = ref[rows, tgt]
     end = ref[rows, last]
@@ -100,6 +98,146 @@ def reference_hint(
     out = np.where(has_bearing & (turn < -limit), RIGHT, out)
     out = np.where(landing, LANDING, out)
     return np.where(take_off, TAKE_OFF, out).astype(np.int64)
+
+
+def _look_ahead_brute(
+    p: NDArray[np.float64], ref: NDArray[np.float64], lengths: NDArray[np.int64]
+) -> NDArray[np.int64]:
+    """Index of the first reference point at or past the nearest (xy) that is > 3 m away."""
+    n = ref.shape[1]
+    valid = np.arange(n)[None, :] < lengths[:, None]
+    dxy = np.hypot(ref[..., 0] - p[:, None, 0], ref[..., 1] - p[:, None, 1])
+    dxy = np.where(valid, dxy, np.inf)
+    nearest = np.argmin(dxy, axis=1)
+    ahead = (np.arange(n)[None, :] >= nearest[:, None]) & valid & (dxy > LOOK_AHEAD_M)
+    return np.where(ahead.any(axis=1), np.argmax(ahead, axis=1), lengths - 1)
+
+
+def _dist(pts: NDArray[np.float64], p: NDArray[np.float64], dims: int) -> NDArray[np.float64]:
+    """Distances (B, M) from p (B, 3) to pts (B, M, 3): xy (hypot) or 3-D (norm)."""
+    if dims == 2:
+        return np.hypot(pts[..., 0] - p[:, None, 0], pts[..., 1] - p[:, None, 1])
+    return np.linalg.norm(pts - p[:, None, :], axis=2)
+
+
+class ReferenceIndex:
+    """Exact nearest-point queries on padded reference paths without scanning every point.
+
+    Each path is cut into chunks of ``chunk`` consecutive points with a bounding circle (xy)
+    and sphere (3-D). A query measures the few chunks whose bound can hold the nearest point
+    and checks that every other chunk's bound is farther than the best point found; rows where
+    that check fails (far off a convoluted path) fall back to the full scan, so results are
+    identical to the brute-force definitions (same distance expressions, lowest index on ties).
+
+    Args:
+        reference_paths: (B, N, 3) padded paths (see :func:`pad_paths`).
+        ref_lengths: (B,) valid points per row.
+        chunk: Points per chunk.
+        candidates: Chunks measured per query before the check.
+    """
+
+    def __init__(
+        self,
+        reference_paths: ArrayLike,
+        ref_lengths: ArrayLike,
+        chunk: int = 16,
+        candidates: int = 3,
+    ) -> None:
+        ref = np.asarray(reference_paths, dtype=np.float64)
+        b = ref.shape[0]
+        self.ref = ref.reshape(b, -1, 3)
+        n = self.ref.shape[1]
+        self.lengths = np.clip(np.asarray(ref_lengths, dtype=np.int64).reshape(b), 1, n)
+        self.chunk = int(chunk)
+        nc = -(-n // self.chunk)
+        self.n_chunks = nc
+        self.candidates = min(int(candidates), nc)
+        j = np.arange(nc * self.chunk)
+        valid = j[None, :] < self.lengths[:, None]
+        padded = self.ref[:, np.minimum(j, n - 1)].reshape(b, nc, self.chunk, 3)
+        ok = valid.reshape(b, nc, self.chunk)
+        self.chunk_valid = ok[:, :, 0]
+        # Rounding slack so a bound never exceeds a distance computed in float64.
+        scale = 1.0 + float(np.abs(self.ref).max(initial=0.0))
+        self._bounds = {}
+        for dims in (2, 3):
+            q = padded[..., :dims]
+            lo = np.where(ok[..., None], q, np.inf).min(axis=2)
+            hi = np.where(ok[..., None], q, -np.inf).max(axis=2)
+            has = self.chunk_valid[..., None]
+            centre = (np.where(has, lo, 0.0) + np.where(has, hi, 0.0)) / 2.0
+            rad = np.sqrt(((q - centre[:, :, None, :]) ** 2).sum(-1))
+            rad = np.where(ok, rad, 0.0).max(axis=2) + 1e-9 * scale + 1e-6
+            # Coordinates split per axis: bounds are measured with broadcasting on (B, C).
+            self._bounds[dims] = (
+                tuple(np.ascontiguousarray(centre[..., a]) for a in range(dims)),
+                rad,
+            )
+        # Flat (B * N, 3) points and per-axis copies for gathers by row * N + index.
+        self._flat = np.ascontiguousarray(self.ref.reshape(-1, 3))
+        self._x = np.ascontiguousarray(self._flat[:, 0])
+        self._y = np.ascontiguousarray(self._flat[:, 1])
+        self._row0 = (np.arange(b) * n)[:, None]
+
+    def _dist_at(self, j: NDArray[np.int64], p: NDArray[np.float64], dims: int) -> NDArray:
+        """:func:`_dist` to the points at indices j (B, M) (clipped to the padded width)."""
+        flat = self._row0 + np.minimum(j, self.ref.shape[1] - 1)
+        if dims == 2:
+            return np.hypot(
+                np.take(self._x, flat) - p[:, None, 0], np.take(self._y, flat) - p[:, None, 1]
+            )
+        return _dist(np.take(self._flat, flat, axis=0), p, 3)
+
+    def nearest(
+        self, positions: ArrayLike, dims: int = 2
+    ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """Index (B,) of the nearest valid point (xy if dims == 2, else 3-D) and its distance.
+
+        Ties go to the lowest index, as ``np.argmin`` over the full path would.
+        """
+        p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        b, k, n = len(p), self.chunk, self.ref.shape[1]
+        centre, rad = self._bounds[dims]
+        sq = (centre[0] - p[:, 0:1]) ** 2
+        for a in range(1, dims):
+            sq += (centre[a] - p[:, a : a + 1]) ** 2
+        lb = np.where(self.chunk_valid, np.sqrt(sq) - rad, np.inf)
+        m = self.candidates
+        if self.n_chunks > m:
+            cand = np.argpartition(lb, m - 1, axis=1)[:, :m]
+        else:
+            cand = np.broadcast_to(np.arange(self.n_chunks), (b, self.n_chunks))
+        j = (cand[:, :, None] * k + np.arange(k)).reshape(b, -1)
+        ok = j < self.lengths[:, None]
+        d = np.where(ok, self._dist_at(j, p, dims), np.inf)
+        best = d.min(axis=1)
+        idx = np.where(d == best[:, None], j, np.iinfo(np.int64).max).min(axis=1)
+        rest = lb.copy()
+        np.put_along_axis(rest, cand, np.inf, axis=1)
+        redo = np.nonzero(~(rest.min(axis=1, initial=np.inf) > best))[0]
+        if len(redo):
+            valid = np.arange(n)[None, :] < self.lengths[redo, None]
+            full = np.where(valid, _dist(self.ref[redo], p[redo], dims), np.inf)
+            idx[redo] = np.argmin(full, axis=1)
+            best[redo] = full[np.arange(len(redo)), idx[redo]]
+        return idx.astype(np.int64), best
+
+    def look_ahead(self, positions: ArrayLike, window: int = 16) -> NDArray[np.int64]:
+        """:func:`reference_hint`'s goal index: first point at/after the nearest > 3 m away."""
+        p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        nearest, _ = self.nearest(p, 2)
+        j = nearest[:, None] + np.arange(window)
+        ok = j < self.lengths[:, None]
+        d = self._dist_at(j, p, 2)
+        ahead = ok & (d > LOOK_AHEAD_M)
+        found = ahead.any(axis=1)
+        last = self.lengths - 1
+        tgt = np.where(found, nearest + np.argmax(ahead, axis=1), last)
+        # Not found within the window and the path goes on: scan the rest.
+        redo = np.nonzero(~found & (nearest + window <= last))[0]
+        if len(redo):
+            tgt[redo] = _look_ahead_brute(p[redo], self.ref[redo], self.lengths[redo])
+        return tgt
 
 
 def rule_hint(
@@ -177,9 +315,17 @@ def help_triggered(
 
 
 def reference_deviation(
-    positions: ArrayLike, reference_paths: ArrayLike, ref_lengths: ArrayLike
+    positions: ArrayLike,
+    reference_paths: ArrayLike,
+    ref_lengths: ArrayLike,
+    index: ReferenceIndex | None = None,
 ) -> NDArray[np.float64]:
-    """3-D distance (B,) from each position to the nearest point of its padded reference."""
+    """3-D distance (B,) from each position to the nearest point of its padded reference.
+
+    ``index`` (a :class:`ReferenceIndex` of these paths) gives the same values faster.
+    """
+    if index is not None:
+        return index.nearest(positions, 3)[1]
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     ref = np.asarray(reference_paths, dtype=np.float64).reshape(len(p), -1, 3)
     valid = np.arange(ref.shape[1])[None, :] < np.asarray(ref_lengths).reshape(-1, 1)

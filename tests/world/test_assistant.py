@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as hs
 
 from nkbench.spec import HINT_WORDS
 from nkbench.world.assistant import (
+    ReferenceIndex,
     default_hint,
     help_triggered,
     pad_paths,
@@ -116,3 +119,74 @@ def test_help_triggers_and_defaults():
     ]
     ref, n = pad_paths([_line([0, 0, 0], [1, 0, 0], 10)])
     assert reference_deviation(np.array([[3.0, 4.0, 0.0]]), ref, n)[0] == 4.0
+
+
+def _random_paths(rng, b):
+    """Smooth 1 m paths, random walks, loops that come back, and tiny paths."""
+    out = []
+    for k in range(b):
+        kind = k % 4
+        n = int(rng.integers(1, 300))
+        if kind == 0:  # straight-ish dense path
+            d = rng.normal(0, 1, 3)
+            out.append(rng.normal(0, 50, 3) + np.arange(n)[:, None] * d / np.linalg.norm(d))
+        elif kind == 1:  # random walk
+            out.append(np.cumsum(rng.normal(0, 2, (n, 3)), axis=0))
+        elif kind == 2:  # a loop passing near its own start
+            t = np.linspace(0, 2 * np.pi * rng.uniform(1, 2.5), n)
+            r = rng.uniform(5, 60)
+            out.append(np.c_[r * np.cos(t), r * np.sin(t), np.linspace(5, 40, n)])
+        else:  # repeated points (ties) and very short paths
+            q = np.round(rng.normal(0, 5, (max(1, n // 30), 3)))
+            out.append(np.repeat(q, rng.integers(1, 5), axis=0))
+    return out
+
+
+def test_reference_index_matches_brute_force():
+    rng = np.random.default_rng(7)
+    paths = _random_paths(rng, 240)
+    ref, n = pad_paths(paths)
+    index = ReferenceIndex(ref, n)
+    for spread in (0.5, 5.0, 40.0, 400.0):
+        # Poses near a random path point (on-track), plus far-off drones.
+        pick = [rng.integers(0, len(q)) for q in paths]
+        base = np.array([q[i] for q, i in zip(paths, pick, strict=True)])
+        pos = base + rng.normal(0, spread, base.shape)
+        pos[::7] = np.round(pos[::7])  # exact ties with the integer-valued paths
+        yaw = rng.uniform(-np.pi, np.pi, len(pos))
+        st = rng.integers(0, 40, len(pos))
+        down = rng.uniform(0, 20, len(pos))
+        want = reference_hint(pos, yaw, st, ref, n, down)
+        got = reference_hint(pos, yaw, st, ref, n, down, index=index)
+        assert np.array_equal(want, got), spread
+        assert np.array_equal(
+            reference_deviation(pos, ref, n), reference_deviation(pos, ref, n, index=index)
+        )
+        for dims in (2, 3):
+            idx, dist = index.nearest(pos, dims)
+            valid = np.arange(ref.shape[1])[None, :] < n[:, None]
+            if dims == 2:
+                full = np.hypot(ref[..., 0] - pos[:, None, 0], ref[..., 1] - pos[:, None, 1])
+            else:
+                full = np.linalg.norm(ref - pos[:, None, :], axis=2)
+            full = np.where(valid, full, np.inf)
+            assert np.array_equal(idx, np.argmin(full, axis=1))
+            assert np.array_equal(dist, full.min(axis=1))
+
+
+@settings(max_examples=40, deadline=None)
+@given(hs.integers(0, 2**32 - 1), hs.integers(1, 6), hs.sampled_from([1, 2, 4, 16]))
+def test_reference_index_property(seed, b, chunk):
+    rng = np.random.default_rng(seed)
+    ref, n = pad_paths(_random_paths(rng, b))
+    index = ReferenceIndex(ref, n, chunk=chunk, candidates=int(rng.integers(1, 4)))
+    pos = rng.normal(0, 30, (b, 3))
+    yaw = rng.uniform(-np.pi, np.pi, b)
+    steps = rng.integers(0, 12, b)
+    assert np.array_equal(
+        reference_hint(pos, yaw, steps, ref, n),
+        reference_hint(pos, yaw, steps, ref, n, index=index),
+    )
+    assert np.array_equal(
+        reference_deviation(pos, ref, n), reference_deviation(pos, ref, n, index=index)
+    )
