@@ -7,7 +7,7 @@ SDTW = success * nDTW. nDTW is in (0, 1], 1 exactly when every aligned pair coin
 
 The DP runs row by row with the within-row dependency solved by a prefix-sum / running-min
 identity (see :func:`dtw_batch`), so each row is a few vectorised numpy operations, batched
-over many episodes at once.
+over many episodes at once, along the shorter sequence of each pair.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import torch
 from numpy.typing import ArrayLike
 
 NDTW_THRESHOLD_M = 20.0
@@ -28,20 +29,24 @@ def _points(x: ArrayLike) -> np.ndarray:
 
 
 def dtw_batch(
-    paths: Sequence[ArrayLike], references: Sequence[ArrayLike], chunk: int = 32
+    paths: Sequence[ArrayLike], references: Sequence[ArrayLike], block_cells: int = 1 << 20
 ) -> np.ndarray:
     """Exact DTW (m) of many (path, reference) pairs at once.
 
-    Row by row over the path: with ``E[j] = c[i, j] + min(D[i-1, j], D[i-1, j-1])`` the
-    within-row recurrence ``D[i, j] = min(E[j], c[i, j] + D[i, j-1])`` unrolls to
+    Row by row: with ``E[j] = c[i, j] + min(D[i-1, j], D[i-1, j-1])`` the within-row
+    recurrence ``D[i, j] = min(E[j], c[i, j] + D[i, j-1])`` unrolls to
     ``D[i, j] = S[j] + min_{k <= j} (E[k] - S[k])`` with ``S`` the row's prefix sums of
-    ``c``, i.e. one ``cumsum`` and one ``minimum.accumulate``, batched over pairs. Pairs are
-    grouped by size so padding stays small.
+    ``c``, i.e. one ``minimum.accumulate`` per row, batched over pairs. DTW is symmetric
+    in its two sequences, so each pair's rows run over its SHORTER sequence (fewest
+    sequential steps) and its columns over the longer one. Pairs are grouped by column
+    count (little padding); inside a group they are sorted by row count, longest first, so
+    the pairs still running at row ``i`` are a prefix of the group (slices, no gathers).
+    The point costs and their prefix sums are computed for blocks of rows at once.
 
     Args:
         paths: B arrays (N_b, d).
         references: B arrays (M_b, d).
-        chunk: Pairs per vectorised group.
+        block_cells: Cost-matrix cells computed per block (memory bound, not a result knob).
 
     Returns:
         (B,) DTW costs.
@@ -54,54 +59,81 @@ def dtw_batch(
         return out
     ps = [_points(p) for p in paths]
     rs = [_points(r) for r in references]
-    order = np.argsort(
-        [len(r) * 100_000 + len(p) for p, r in zip(ps, rs, strict=True)], kind="stable"
-    )
-    for lo in range(0, b, chunk):
-        sel = order[lo : lo + chunk]
-        out[sel] = _dtw_group([ps[i] for i in sel], [rs[i] for i in sel])
+    for p, r in zip(ps, rs, strict=True):
+        if p.shape[1] != r.shape[1]:
+            raise ValueError(f"path and reference dims differ: {p.shape} vs {r.shape}")
+    # rows: the shorter sequence of each pair, cols: the longer one.
+    rows_seq = [p if len(p) <= len(r) else r for p, r in zip(ps, rs, strict=True)]
+    cols_seq = [r if len(p) <= len(r) else p for p, r in zip(ps, rs, strict=True)]
+    n_cols = np.array([len(c) for c in cols_seq])
+    order = np.argsort(n_cols, kind="stable")
+    lo = 0
+    while lo < b:
+        # Greedy groups: columns within 1.5x of the group's narrowest pair.
+        hi = lo + 1
+        limit = 1.5 * n_cols[order[lo]] + 8
+        while hi < b and n_cols[order[hi]] <= limit:
+            hi += 1
+        sel = order[lo:hi]
+        out[sel] = _dtw_group([rows_seq[i] for i in sel], [cols_seq[i] for i in sel], block_cells)
+        lo = hi
     return out
 
 
-def _dtw_group(ps: list[np.ndarray], rs: list[np.ndarray]) -> np.ndarray:
-    g = len(ps)
-    dim = ps[0].shape[1]
-    n_len = np.array([len(p) for p in ps])
-    m_len = np.array([len(r) for r in rs])
-    n, m = int(n_len.max()), int(m_len.max())
+def _dtw_group(rows_seq: list[np.ndarray], cols_seq: list[np.ndarray], block_cells: int):
+    # torch (float64, CPU) rather than numpy: its fused ``cdist`` and ``cummin`` are several
+    # times faster than the equivalent chains of numpy passes, and exact just the same.
+    g = len(rows_seq)
+    dim = rows_seq[0].shape[1]
+    n_len = np.array([len(p) for p in rows_seq])
+    desc = np.argsort(-n_len, kind="stable")  # longest first: running pairs are a prefix
+    n_len = n_len[desc]
+    m_len = np.array([len(cols_seq[i]) for i in desc])
+    n, m = int(n_len[0]), int(m_len.max())
     # Padding lies beyond each pair's own (N_b-1, M_b-1) cell: below it or to its right,
     # where neither recurrence can reach back.
     pp = np.zeros((g, n, dim))
     rr = np.zeros((g, m, dim))
-    for i, (p, r) in enumerate(zip(ps, rs, strict=True)):
-        pp[i, : len(p)] = p
-        rr[i, : len(r)] = r
-    rows = np.arange(g)
+    for k, i in enumerate(desc):
+        pp[k, : n_len[k]] = rows_seq[i]
+        rr[k, : m_len[k]] = cols_seq[i]
+    pt, rt = torch.from_numpy(pp), torch.from_numpy(rr)
+    # running[i]: pairs with more than i rows (a prefix, n_len is descending).
+    running = np.searchsorted(-n_len, -np.arange(n), side="left")
+    res = np.empty(g)
+    prev = torch.empty((g, m), dtype=torch.float64)
+    d = torch.empty((g, m), dtype=torch.float64)
+    e = torch.empty((g, m), dtype=torch.float64)
+    e_min = torch.empty((g, m), dtype=torch.float64)
+    e_arg = torch.empty((g, m), dtype=torch.int64)
+    nb = max(1, block_cells // max(g * m, 1))
+    for i0 in range(0, n, nb):
+        i1 = min(n, i0 + nb)
+        kb = int(running[i0])
+        # Costs |p_i - r_j| of the block (kb, rows, m), differences taken exactly.
+        c = torch.cdist(pt[:kb, i0:i1], rt[:kb], compute_mode="donot_use_mm_for_euclid_dist")
+        csum = torch.cumsum(c, dim=2)
+        c -= csum  # c - S: the E[k] - S[k] offsets
+        for i in range(i0, i1):
+            k = int(running[i])
+            li = i - i0
+            dk = d[:k]
+            if i == 0:
+                dk.copy_(csum[:k, 0])
+            else:
+                pk, ek = prev[:k], e[:k]
+                ek[:, 0] = pk[:, 0]
+                torch.minimum(pk[:, 1:], pk[:, :-1], out=ek[:, 1:])
+                ek += c[:k, li]
+                vals, _ = torch.cummin(ek, dim=1, out=(e_min[:k], e_arg[:k]))
+                torch.add(csum[:k, li], vals, out=dk)
+            k_next = int(running[i + 1]) if i + 1 < n else 0
+            if k_next < k:  # pairs whose last row is i
+                fin = np.arange(k_next, k)
+                res[fin] = d.numpy()[fin, m_len[fin] - 1]
+            prev, d = d, prev
     out = np.empty(g)
-    prev = np.empty((g, m))
-    d = np.empty((g, m))
-    diff = np.empty((g, m, dim))
-    c = np.empty((g, m))
-    csum = np.empty((g, m))
-    e = np.empty((g, m))
-    for i in range(n):
-        np.subtract(rr, pp[:, i, None, :], out=diff)
-        np.einsum("gmd,gmd->gm", diff, diff, out=c)
-        np.sqrt(c, out=c)
-        np.cumsum(c, axis=1, out=csum)
-        if i == 0:
-            d[:] = csum
-        else:
-            e[:, 0] = prev[:, 0]
-            np.minimum(prev[:, 1:], prev[:, :-1], out=e[:, 1:])
-            e += c
-            e -= csum
-            np.minimum.accumulate(e, axis=1, out=e)
-            np.add(csum, e, out=d)
-        done = n_len - 1 == i
-        if done.any():
-            out[done] = d[rows[done], m_len[done] - 1]
-        prev, d = d, prev
+    out[desc] = res
     return out
 
 
