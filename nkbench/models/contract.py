@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from nkbench.models.base import EpisodeContext, SequenceBatch, SequenceOutput
+from nkbench.models.core import step_through
 from nkbench.spec import HINT_WORDS
 
 
@@ -92,16 +93,9 @@ def select_rows(batch: SequenceBatch, rows: list[int]) -> SequenceBatch:
     )
 
 
-def rollout_steps(model, batch: SequenceBatch) -> tuple[SequenceOutput, list[dict]]:
+def rollout_steps(model, batch: SequenceBatch) -> SequenceOutput:
     """``step`` over every t of a teacher-forced batch, stacked like ``forward_sequence``."""
-    state = model.init_state(batch.context)
-    wps, stops, diags = [], [], []
-    for t in range(batch.position.shape[1]):
-        action, state, diag = model.step(batch.observation(t), state)
-        wps.append(action.waypoints)
-        stops.append(action.stop_logit)
-        diags.append(diag)
-    return SequenceOutput(torch.stack(wps, 1), torch.stack(stops, 1)), diags
+    return step_through(model, batch)
 
 
 def _close(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor, atol: float) -> float:
@@ -144,7 +138,7 @@ def check_model(model, batch: SequenceBatch | None = None, atol: float = 1e-4) -
         for key, v in seq.diag.items():
             if tuple(v.shape) != (b, t):
                 problems.append(f"diag {key!r} shape {tuple(v.shape)}, expected {(b, t)}")
-        stepped, diags = rollout_steps(model, batch)
+        stepped = rollout_steps(model, batch)
         err = _close(stepped.waypoints, seq.waypoints, m, atol)
         err_s = _close(stepped.stop_logit, seq.stop_logit, m, atol)
         if err > atol or err_s > atol:
@@ -152,9 +146,8 @@ def check_model(model, batch: SequenceBatch | None = None, atol: float = 1e-4) -
                 f"step differs from forward_sequence (waypoints {err:.3g}, stop {err_s:.3g})"
             )
         for key in seq.diag:
-            if key in diags[0]:
-                dstep = torch.stack([d[key] for d in diags], 1)
-                e = _close(dstep, seq.diag[key], m, atol)
+            if key in stepped.diag:
+                e = _close(stepped.diag[key], seq.diag[key], m, atol)
                 if e > atol:
                     problems.append(f"diag {key!r} differs between step and sequence ({e:.3g})")
         # Reset / batch independence: each row alone equals its row in the batch.
@@ -167,7 +160,7 @@ def check_model(model, batch: SequenceBatch | None = None, atol: float = 1e-4) -
         if b > 1:
             first = select_rows(batch, [1])
             rollout_steps(model, first)
-            again, _ = rollout_steps(model, select_rows(batch, [0]))
+            again = rollout_steps(model, select_rows(batch, [0]))
             e = _close(again.waypoints[0], seq.waypoints[0], m[0], atol)
             if e > atol:
                 problems.append(f"init_state does not reset the episode ({e:.3g})")

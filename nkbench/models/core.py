@@ -27,6 +27,23 @@ def config_from_dict(cls: type, values: dict[str, Any] | None, where: str = "con
     return cls(**values)
 
 
+def step_through(model: Any, batch: SequenceBatch) -> SequenceOutput:
+    """``model.step`` over every t of a teacher-forced batch, stacked like ``forward_sequence``.
+
+    Diagnostics a model reports at every step are stacked to (B, T) in ``diag``.
+    """
+    state = model.init_state(batch.context)
+    wps, stops, diags = [], [], []
+    for t in range(batch.position.shape[1]):
+        action, state, diag = model.step(batch.observation(t), state)
+        wps.append(action.waypoints)
+        stops.append(action.stop_logit)
+        diags.append(diag)
+    keys = [k for k in (diags[0] if diags else {}) if all(k in d for d in diags)]
+    diag = {k: torch.stack([d[k] for d in diags], 1) for k in keys}
+    return SequenceOutput(torch.stack(wps, 1), torch.stack(stops, 1), diag=diag)
+
+
 class NavModule(nn.Module):
     """Base of every nkbench model (an ``nn.Module`` implementing ``NavModel``).
 
@@ -91,15 +108,7 @@ class NavModule(nn.Module):
 
     def forward_by_steps(self, batch: SequenceBatch) -> SequenceOutput:
         """``forward_sequence`` as ``step`` over every t (for models without a parallel form)."""
-        state = self.init_state(batch.context)
-        wps, stops, diags = [], [], []
-        for t in range(batch.position.shape[1]):
-            action, state, diag = self.step(batch.observation(t), state)
-            wps.append(action.waypoints)
-            stops.append(action.stop_logit)
-            diags.append(diag)
-        diag = {k: torch.stack([d[k] for d in diags], 1) for k in (diags[0] if diags else {})}
-        return SequenceOutput(torch.stack(wps, 1), torch.stack(stops, 1), diag=diag)
+        return step_through(self, batch)
 
     def _check_batch(self, batch: SequenceBatch) -> None:
         if batch.views is not None and tuple(batch.views.shape[-2:]) != (

@@ -48,7 +48,7 @@ def test_step_shapes_and_same_seed_same_model(name, dataset, data_batch):
         torch.manual_seed(3)
         model = build_model(name, dataset=dataset).eval()
         with torch.no_grad():
-            seq, _ = rollout_steps(model, data_batch)
+            seq = rollout_steps(model, data_batch)
         outs.append(seq)
     b, t = data_batch.mask.shape
     assert outs[0].waypoints.shape == (b, t, dataset.k, 3)

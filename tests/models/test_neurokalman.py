@@ -103,13 +103,12 @@ def test_insertion_only_when_sigma_exceeds_threshold():
         always = _nk(memory_threshold=-1.0, memory_size=10).forward_sequence(batch)
         never = _nk(memory_threshold=1.0, memory_size=10).forward_sequence(batch)
         model = _nk(memory_threshold=0.5, memory_size=4)
-        seq, diags = rollout_steps(model, batch)
+        seq = rollout_steps(model, batch)
     t = torch.arange(14, dtype=torch.float32)
     assert torch.equal(always.diag["memory_size"][0], torch.clamp(t + 1, max=10))
     assert float(never.diag["memory_size"].abs().max()) == 0.0
     # The bank grows exactly on the steps where sigma > threshold, capped at M = 4.
-    sig = torch.stack([d["sigma"] for d in diags], 1)
-    size = torch.stack([d["memory_size"] for d in diags], 1)
+    sig, size = seq.diag["sigma"], seq.diag["memory_size"]
     expect = torch.clamp(torch.cumsum((sig > 0.5).float(), 1), max=4)
     m = batch.mask
     assert torch.equal(size[m], expect[m])
