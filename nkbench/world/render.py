@@ -230,15 +230,16 @@ def _march(
     # The level of detail uses at least one cell per metre of sample gap (a floor that keeps
     # coarse-grid maps on conservative, coarser levels).
     gap = np.diff(s, append=s[-1] * 2 - s[-2]) * max(inv_max, 1.0)
+    # Upper bound on every height a sample of the row can read (+inf where rows need
+    # clipping): a sample above it cannot hit, so it is not looked up.
+    top = rows.mip_levels - 1
+    lm_flat, lm_off = rows.local_max(float(s[-1]))
+    ci = np.where(out, 0, fi0).astype(np.int32) >> top
+    cj = np.where(out, 0, fj0).astype(np.int32) >> top
+    bound = np.where(out, np.inf, lm_flat[lm_off[rows.si] + cj * rows.mip_nx_top + ci])
     if level:
         result = np.full((b, len(rays)), np.float32(max_depth))
-        # Rows above the local height bound: no sample can be at or below the grid.
-        top = rows.mip_levels - 1
-        lm_flat, lm_off = rows.local_max(float(s[-1]))
-        ci = np.where(out, 0, fi0).astype(np.int32) >> top
-        cj = np.where(out, 0, fj0).astype(np.int32) >> top
-        bound = lm_flat[lm_off[rows.si] + cj * rows.mip_nx_top + ci]
-        todo = np.nonzero(out | (pz[:, 0] <= bound))[0]
+        todo = np.nonzero(pz[:, 0] <= bound)[0]
         if len(todo) == 0:
             return result
         sub = todo if len(todo) < b else slice(None)
@@ -261,35 +262,64 @@ def _march(
     reach_r = np.maximum(pz, 0.0) / -np.minimum(sin_el, -1e-6)
     scale = np.minimum(np.float32(1.0), (reach_r + 1.0) / np.float32(max_depth))
     scale = scale.astype(np.float32)
+    nr, ns = len(rays), len(s)
+    dist = scale[:, :, None] * s  # sample distances (B, R, S)
+    rz = pz[:, :, None] + sin_el[:, :, None] * dist
+    # Rays descend, so the samples that can hit (at or below the row's bound) are a suffix.
+    cand = rz <= bound.astype(np.float32)[:, None, None]
     ray_yaw = (yaw[:, None] + RAY_AZ[rays][None, :]).astype(np.float32)
     step = cos_el * rows.inv[:, None] * scale
-    shape = (b, len(rays), len(s))
-    buf = np.empty(shape, np.float32)
-    np.multiply((np.cos(ray_yaw) * step)[:, :, None], s, out=buf)
-    buf += fi0[:, None, None]
-    ii = buf.astype(np.int32)
-    np.multiply((np.sin(ray_yaw) * step)[:, :, None], s, out=buf)
-    buf += fj0[:, None, None]
-    jj = buf.astype(np.int32)
-    if out.any():
-        o = np.nonzero(out)[0]
-        _clip_rows(rows.nx[o], rows.ny[o], o, ii, jj)
-    lg = np.log2(np.maximum(gap[None, None, :] * scale[:, :, None], 1.0))
-    lvl = np.ceil(lg).astype(np.int32)
+    cx, cy = np.cos(ray_yaw) * step, np.sin(ray_yaw) * step
+    n_cand = int(np.count_nonzero(cand))
+    rk = (np.arange(b, dtype=np.int32) * rows.mip_levels)[:, None, None]
+    if n_cand > COMPACT_MAX_FRACTION * cand.size:
+        # Most samples can hit: march densely, (B, R, S), with the same float32 operations.
+        fi = cx[:, :, None] * s
+        fi += fi0[:, None, None]
+        fj = cy[:, :, None] * s
+        fj += fj0[:, None, None]
+        lg_arg = gap[None, None, :] * scale[:, :, None]
+        clip_at = np.nonzero(out)[0]
+        flat = None
+    else:
+        cb, cr, ck = np.nonzero(cand)
+        br = cb * nr + cr
+        sk = s[ck]
+        fi = cx.reshape(-1)[br] * sk
+        fi += fi0[cb]
+        fj = cy.reshape(-1)[br] * sk
+        fj += fj0[cb]
+        lg_arg = gap[ck] * scale.reshape(-1)[br]
+        rk = rk.reshape(-1)[cb]
+        clip_at = np.nonzero(out[cb])[0]
+        flat = br * ns + ck
+    ii = fi.astype(np.int32)
+    jj = fj.astype(np.int32)
+    if len(clip_at):
+        q = clip_at if flat is None else cb[clip_at]
+        lim_i = (rows.nx[q] - 1).astype(np.int32)
+        lim_j = (rows.ny[q] - 1).astype(np.int32)
+        if flat is None:
+            lim_i, lim_j = lim_i[:, None, None], lim_j[:, None, None]
+        ii[clip_at] = np.clip(ii[clip_at], 0, lim_i)
+        jj[clip_at] = np.clip(jj[clip_at], 0, lim_j)
+    lvl = np.ceil(np.log2(np.maximum(lg_arg, 1.0))).astype(np.int32)
     lvl = np.minimum(lvl, rows.mip_levels - 1)
-    key = lvl + (np.arange(b, dtype=np.int32) * rows.mip_levels)[:, None, None]
+    key = lvl + rk
     np.right_shift(jj, lvl, out=jj)
     jj *= np.take(rows.mip_nx, key)
     np.right_shift(ii, lvl, out=ii)
     ii += jj
     ii += np.take(rows.mip_off, key)
-    h = np.take(rows.mip_flat, ii)
+    if flat is None:
+        h = np.take(rows.mip_flat, ii)
+    else:
+        h = np.zeros((b, nr, ns), np.float32)
+        h.reshape(-1)[flat] = np.take(rows.mip_flat, ii)
     # The surface lies between the last free sample and the first hit: report the midpoint.
     s_mid = np.concatenate([s[:1], (s[1:] + s[:-1]) / 2]).astype(np.float32)
     # Heights are >= 0 everywhere (the border is 0), so this also catches the ground plane.
-    np.multiply(scale[:, :, None], s, out=buf)  # sample distances
-    rz = pz[:, :, None] + sin_el[:, :, None] * buf
-    hit = rz <= h
+    hit = (rz <= h) & cand
     first = np.argmax(hit, axis=2)
     d = s_mid[first] * scale
     # Descending onto a flat top (ground, roof): the crossing of that plane is exact.
@@ -385,6 +415,9 @@ def _assign_view(rel: NDArray, yaw: NDArray) -> tuple[NDArray[np.int64], NDArray
     return view.astype(np.int64), np.where(view == 4, down_b, inview)
 
 
+# Down rays: above this fraction of samples that can hit, skipping the rest is not worth
+# compacting the work.
+COMPACT_MAX_FRACTION = 0.6
 _POOL: list[ThreadPoolExecutor] = []
 PARALLEL_MIN_ROWS = 256
 
