@@ -213,14 +213,13 @@ def _march(
     Samples are ``s`` (a geometric sequence ending at ``max_depth``) scaled per ray so a ray
     pointing down ends where it meets the ground plane. Works in float32 grid-index units;
     grids carry a zero border wider than ``max_depth``, so only rows outside their map need
-    index clipping. Level rays of a row above every height its rays can reach (the stack's
-    :meth:`~nkbench.world.scene.SceneStack.local_max` bound) cannot hit and are not marched.
+    index clipping. Rays of equal elevation share their sample distances, heights above
+    ground and pyramid levels, so those are computed per (row, sample) and broadcast over
+    the rays; samples above every height the row can reach (the stack's
+    :meth:`~nkbench.world.scene.SceneStack.local_max` bound) cannot hit and are skipped.
     """
     b = len(pos)
-    sin_el = RAY_SIN_EL[rays].astype(np.float32)[None, :]
-    cos_el = RAY_COS_EL[rays].astype(np.float32)[None, :]
-    pz = pos[:, 2].astype(np.float32)[:, None]
-    level = bool((sin_el > -1e-6).all())
+    pz = pos[:, 2].astype(np.float32)
     fi0 = (pos[:, 0].astype(np.float32) - rows.ox) * rows.inv + rows.pad
     fj0 = (pos[:, 1].astype(np.float32) - rows.oy) * rows.inv + rows.pad
     out = ~rows.inside(fi0, fj0)
@@ -237,148 +236,96 @@ def _march(
     ci = np.where(out, 0, fi0).astype(np.int32) >> top
     cj = np.where(out, 0, fj0).astype(np.int32) >> top
     bound = np.where(out, np.inf, lm_flat[lm_off[rows.si] + cj * rows.mip_nx_top + ci])
-    if level:
-        result = np.full((b, len(rays)), np.float32(max_depth))
-        todo = np.nonzero(pz[:, 0] <= bound)[0]
-        if len(todo) == 0:
-            return result
-        sub = todo if len(todo) < b else slice(None)
-        lvl_s = np.minimum(np.ceil(np.log2(np.maximum(gap, 1.0))).astype(np.int32), top)
-        result[sub] = _march_level(
-            rows,
-            todo,
-            fi0[sub],
-            fj0[sub],
-            pz[sub],
-            yaw[sub],
-            rays,
-            cos_el,
-            s,
-            lvl_s,
-            out[sub],
-            max_depth,
+    bound = bound.astype(np.float32)
+    result = np.empty((b, len(rays)), np.float32)
+    sin_all = RAY_SIN_EL[rays].astype(np.float32)
+    for el in np.unique(sin_all):
+        cols = np.nonzero(sin_all == el)[0]
+        result[:, cols] = _march_group(
+            rows, fi0, fj0, pz, yaw, rays[cols], s, gap, bound, out, max_depth
         )
-        return result
-    reach_r = np.maximum(pz, 0.0) / -np.minimum(sin_el, -1e-6)
-    scale = np.minimum(np.float32(1.0), (reach_r + 1.0) / np.float32(max_depth))
-    scale = scale.astype(np.float32)
-    nr, ns = len(rays), len(s)
-    dist = scale[:, :, None] * s  # sample distances (B, R, S)
-    rz = pz[:, :, None] + sin_el[:, :, None] * dist
-    # Rays descend, so the samples that can hit (at or below the row's bound) are a suffix.
-    cand = rz <= bound.astype(np.float32)[:, None, None]
-    ray_yaw = (yaw[:, None] + RAY_AZ[rays][None, :]).astype(np.float32)
-    step = cos_el * rows.inv[:, None] * scale
-    cx, cy = np.cos(ray_yaw) * step, np.sin(ray_yaw) * step
-    n_cand = int(np.count_nonzero(cand))
-    rk = (np.arange(b, dtype=np.int32) * rows.mip_levels)[:, None, None]
-    if n_cand > COMPACT_MAX_FRACTION * cand.size:
-        # Most samples can hit: march densely, (B, R, S), with the same float32 operations.
-        fi = cx[:, :, None] * s
-        fi += fi0[:, None, None]
-        fj = cy[:, :, None] * s
-        fj += fj0[:, None, None]
-        lg_arg = gap[None, None, :] * scale[:, :, None]
-        clip_at = np.nonzero(out)[0]
-        flat = None
-    else:
-        cb, cr, ck = np.nonzero(cand)
-        br = cb * nr + cr
-        sk = s[ck]
-        fi = cx.reshape(-1)[br] * sk
-        fi += fi0[cb]
-        fj = cy.reshape(-1)[br] * sk
-        fj += fj0[cb]
-        lg_arg = gap[ck] * scale.reshape(-1)[br]
-        rk = rk.reshape(-1)[cb]
-        clip_at = np.nonzero(out[cb])[0]
-        flat = br * ns + ck
-    ii = fi.astype(np.int32)
-    jj = fj.astype(np.int32)
-    if len(clip_at):
-        q = clip_at if flat is None else cb[clip_at]
-        lim_i = (rows.nx[q] - 1).astype(np.int32)
-        lim_j = (rows.ny[q] - 1).astype(np.int32)
-        if flat is None:
-            lim_i, lim_j = lim_i[:, None, None], lim_j[:, None, None]
-        ii[clip_at] = np.clip(ii[clip_at], 0, lim_i)
-        jj[clip_at] = np.clip(jj[clip_at], 0, lim_j)
-    lvl = np.ceil(np.log2(np.maximum(lg_arg, 1.0))).astype(np.int32)
-    lvl = np.minimum(lvl, rows.mip_levels - 1)
-    key = lvl + rk
-    np.right_shift(jj, lvl, out=jj)
-    jj *= np.take(rows.mip_nx, key)
-    np.right_shift(ii, lvl, out=ii)
-    ii += jj
-    ii += np.take(rows.mip_off, key)
-    if flat is None:
-        h = np.take(rows.mip_flat, ii)
-    else:
-        h = np.zeros((b, nr, ns), np.float32)
-        h.reshape(-1)[flat] = np.take(rows.mip_flat, ii)
-    # The surface lies between the last free sample and the first hit: report the midpoint.
-    s_mid = np.concatenate([s[:1], (s[1:] + s[:-1]) / 2]).astype(np.float32)
-    # Heights are >= 0 everywhere (the border is 0), so this also catches the ground plane.
-    hit = (rz <= h) & cand
-    first = np.argmax(hit, axis=2)
-    d = s_mid[first] * scale
-    # Descending onto a flat top (ground, roof): the crossing of that plane is exact.
-    h_hit = np.take_along_axis(h, first[..., None], axis=2)[..., 0]
-    t_top = (pz - h_hit) / -sin_el
-    s_prev = np.where(first > 0, s[np.maximum(first - 1, 0)], 0.0) * scale
-    on_top = (t_top >= s_prev) & (t_top <= s[first] * scale)
-    d = np.where(on_top, t_top, d)
-    return np.where(hit.any(axis=2), d, np.float32(max_depth))
+    return result
 
 
-def _clip_rows(nx: NDArray, ny: NDArray, o: NDArray[np.int64], ii: NDArray, jj: NDArray) -> None:
-    """Clip cell indices ``ii``, ``jj`` (B, R, S) of rows ``o`` into grids of nx x ny (P,)."""
-    # astype truncates toward zero; anything left of the grid lands in the zero border.
-    ii[o] = np.clip(ii[o], 0, (nx - 1).astype(np.int32)[:, None, None])
-    jj[o] = np.clip(jj[o], 0, (ny - 1).astype(np.int32)[:, None, None])
-
-
-def _march_level(
+def _march_group(
     rows: _Rows,
-    todo: NDArray[np.int64],
     fi0: NDArray[np.float32],
     fj0: NDArray[np.float32],
     pz: NDArray[np.float32],
     yaw: NDArray,
     rays: NDArray[np.int64],
-    cos_el: NDArray[np.float32],
     s: NDArray[np.float32],
-    lvl_s: NDArray[np.int32],
+    gap: NDArray[np.float32],
+    bound: NDArray[np.float32],
     out: NDArray[np.bool_],
     max_depth: float,
 ) -> NDArray[np.float32]:
-    """:func:`_march` for level rays of rows ``todo``: the level depends on the sample only."""
-    inv = rows.inv[todo]
+    """:func:`_march` for rays of one elevation: (B, R) depths."""
+    b, nr, ns = len(pz), len(rays), len(s)
+    sin_el = np.float32(RAY_SIN_EL[rays[0]])
+    cos_el = np.float32(RAY_COS_EL[rays[0]])
+    level = bool(sin_el > -1e-6)
+    if level:
+        scale = np.ones(b, np.float32)
+    else:
+        reach_r = np.maximum(pz, 0.0) / -np.minimum(sin_el, np.float32(-1e-6))
+        scale = np.minimum(np.float32(1.0), (reach_r + 1.0) / np.float32(max_depth))
+        scale = scale.astype(np.float32)
+    dist = scale[:, None] * s  # (B, S) sample distances
+    rz = pz[:, None] + sin_el * dist  # height of each sample
+    # Rays descend (or stay level), so the samples that can hit are a suffix per row.
+    pb, pk = np.nonzero(rz <= bound[:, None])
+    result = np.full((b, nr), np.float32(max_depth))
+    if len(pb) == 0:
+        return result
+    lvl = np.ceil(np.log2(np.maximum(gap[pk] * scale[pb], 1.0))).astype(np.int32)
+    lvl = np.minimum(lvl, rows.mip_levels - 1)
+    key = lvl + pb.astype(np.int32) * rows.mip_levels
+    nxl = np.take(rows.mip_nx, key)[:, None]
+    offl = np.take(rows.mip_off, key)[:, None]
     ray_yaw = (yaw[:, None] + RAY_AZ[rays][None, :]).astype(np.float32)
-    step = cos_el * inv[:, None]
-    shape = (len(todo), len(rays), len(s))
-    buf = np.empty(shape, np.float32)
-    np.multiply((np.cos(ray_yaw) * step)[:, :, None], s, out=buf)
-    buf += fi0[:, None, None]
-    ii = buf.astype(np.int32)
-    np.multiply((np.sin(ray_yaw) * step)[:, :, None], s, out=buf)
-    buf += fj0[:, None, None]
-    jj = buf.astype(np.int32)
-    if out.any():
-        o = np.nonzero(out)[0]
-        _clip_rows(rows.nx[todo[o]], rows.ny[todo[o]], o, ii, jj)
-    # Per-row, per-sample level widths and offsets (small tables broadcast over rays).
-    key = (todo.astype(np.int32) * rows.mip_levels)[:, None] + lvl_s[None, :]
-    np.right_shift(jj, lvl_s, out=jj)
-    jj *= np.take(rows.mip_nx, key)[:, None, :]
-    np.right_shift(ii, lvl_s, out=ii)
+    step = cos_el * rows.inv * scale  # (B,)
+    cx = np.cos(ray_yaw) * step[:, None]
+    cy = np.sin(ray_yaw) * step[:, None]
+    sk = s[pk][:, None]
+    fi = cx[pb] * sk
+    fi += fi0[pb][:, None]
+    ii = fi.astype(np.int32)
+    fj = cy[pb] * sk
+    fj += fj0[pb][:, None]
+    jj = fj.astype(np.int32)
+    o = np.nonzero(out[pb])[0]
+    if len(o):
+        # astype truncates toward zero; anything left of the grid lands in the zero border.
+        q = pb[o]
+        ii[o] = np.clip(ii[o], 0, (rows.nx[q] - 1).astype(np.int32)[:, None])
+        jj[o] = np.clip(jj[o], 0, (rows.ny[q] - 1).astype(np.int32)[:, None])
+    lv = lvl[:, None]
+    np.right_shift(jj, lv, out=jj)
+    jj *= nxl
+    np.right_shift(ii, lv, out=ii)
     ii += jj
-    ii += np.take(rows.mip_off, key)[:, None, :]
-    h = np.take(rows.mip_flat, ii)
+    ii += offl
+    hp = np.take(rows.mip_flat, ii)  # (P, R)
+    # Heights are >= 0 everywhere (the border is 0), so this also catches the ground plane.
+    hit = np.zeros((b, ns, nr), bool)
+    hit[pb, pk] = rz[pb, pk][:, None] <= hp
+    first = np.argmax(hit, axis=1)  # (B, R)
+    any_hit = hit.any(axis=1)
+    # The surface lies between the last free sample and the first hit: report the midpoint.
     s_mid = np.concatenate([s[:1], (s[1:] + s[:-1]) / 2]).astype(np.float32)
-    hit = h >= pz[:, :, None]
-    first = np.argmax(hit, axis=2)
-    return np.where(hit.any(axis=2), s_mid[first], np.float32(max_depth))
+    d = s_mid[first] * scale[:, None]
+    if not level:
+        # Descending onto a flat top (ground, roof): the crossing of that plane is exact.
+        h = np.zeros((b, ns, nr), np.float32)
+        h[pb, pk] = hp
+        h_hit = np.take_along_axis(h, first[:, None, :], axis=1)[:, 0, :]
+        t_top = (pz[:, None] - h_hit) / -sin_el
+        sc = scale[:, None]
+        s_prev = np.where(first > 0, s[np.maximum(first - 1, 0)], 0.0) * sc
+        on_top = (t_top >= s_prev) & (t_top <= s[first] * sc)
+        d = np.where(on_top, t_top, d)
+    return np.where(any_hit, d, result)
 
 
 def _line_of_sight(
@@ -415,9 +362,6 @@ def _assign_view(rel: NDArray, yaw: NDArray) -> tuple[NDArray[np.int64], NDArray
     return view.astype(np.int64), np.where(view == 4, down_b, inview)
 
 
-# Down rays: above this fraction of samples that can hit, skipping the rest is not worth
-# compacting the work.
-COMPACT_MAX_FRACTION = 0.6
 _POOL: list[ThreadPoolExecutor] = []
 PARALLEL_MIN_ROWS = 256
 
