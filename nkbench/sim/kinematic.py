@@ -323,6 +323,10 @@ class KinematicSim:
             g_dt, w_dt = gain_dt[idx, None], wind_dt[idx]
             live = np.ones(n, dtype=bool)
             cnt = np.zeros(n, dtype=np.int64)
+            # This round's points go to a contiguous buffer, scattered once at its end.
+            s_round = n_sub
+            buf_p = np.empty((cap - n_sub, n, 3))
+            buf_y = np.empty((cap - n_sub, n))
             n_live = n
             while n_live > max(0.75 * n, _SCALAR_ROWS) and n_sub < cap:
                 k = base + np.minimum(w, f - 1)  # arrived rows point past the end
@@ -345,14 +349,16 @@ class KinematicSim:
                 want = np.where((hs2 > 0.04) & live, np.arctan2(v[:, 1], v[:, 0]), y)
                 dyaw = (want - y + np.pi) % two_pi - np.pi
                 y = (y + np.clip(dyaw, -lim_y, lim_y) + np.pi) % two_pi - np.pi
-                flown[n_sub, idx] = p
-                flown_yaw[n_sub, idx] = y
+                buf_p[n_sub - s_round] = p
+                buf_y[n_sub - s_round] = y
                 cnt += live
                 w = np.where(live, _reached(w, p, wld, sdir, last_wp, pass2, arrive2), w)
                 live &= w < f
                 n_live = int(np.count_nonzero(live))
                 n_sub += 1
             pos[idx], vel[idx], yaw[idx], wi[idx] = p, v, y, w
+            flown[s_round:n_sub, idx] = buf_p[: n_sub - s_round]
+            flown_yaw[s_round:n_sub, idx] = buf_y[: n_sub - s_round]
             n_flown[idx] += cnt
             idx = idx[live]
         flown, flown_yaw = flown[:n_sub], flown_yaw[:n_sub]
