@@ -165,6 +165,8 @@ class _Rows:
         self.nx = st.nx[si]
         self.ny = st.ny[si]
         self.off = st.offset[si]
+        self.nx_min = float(st.nx.min())
+        self.ny_min = float(st.ny.min())
         self.nx32 = self.nx.astype(np.int32)
         self.off32 = self.off.astype(np.int32)
         self.pad = np.float32(st.pad)
@@ -192,8 +194,15 @@ class _Rows:
         fi = (x - self.ox[rows][:, None]) * inv + self.pad
         fj = (y - self.oy[rows][:, None]) * inv + self.pad
         # astype truncates toward zero; anything left of the grid lands in the zero border.
-        i = np.clip(fi, 0.0, (self.nx[rows] - 1).astype(np.float32)[:, None]).astype(np.int32)
-        j = np.clip(fj, 0.0, (self.ny[rows] - 1).astype(np.float32)[:, None]).astype(np.int32)
+        # Points inside every grid (the usual case) need no clipping.
+        if fi.size and fi.min() >= 0 and fi.max() <= self.nx_min - 1:
+            i = fi.astype(np.int32)
+        else:
+            i = np.clip(fi, 0.0, (self.nx[rows] - 1).astype(np.float32)[:, None]).astype(np.int32)
+        if fj.size and fj.min() >= 0 and fj.max() <= self.ny_min - 1:
+            j = fj.astype(np.int32)
+        else:
+            j = np.clip(fj, 0.0, (self.ny[rows] - 1).astype(np.float32)[:, None]).astype(np.int32)
         j *= self.nx32[rows][:, None]
         i += j
         i += self.off32[rows][:, None]
@@ -274,10 +283,12 @@ def _march_group(
     dist = scale[:, None] * s  # (B, S) sample distances
     rz = pz[:, None] + sin_el * dist  # height of each sample
     # Rays descend (or stay level), so the samples that can hit are a suffix per row.
-    pb, pk = np.nonzero(rz <= bound[:, None])
+    cand = rz <= bound[:, None]
+    pb, pk = np.nonzero(cand)
     result = np.full((b, nr), np.float32(max_depth))
     if len(pb) == 0:
         return result
+    counts = np.bincount(pb, minlength=b)  # pairs come row by row: repeat beats gathers
     lvl = np.ceil(np.log2(np.maximum(gap[pk] * scale[pb], 1.0))).astype(np.int32)
     lvl = np.minimum(lvl, rows.mip_levels - 1)
     key = lvl + pb.astype(np.int32) * rows.mip_levels
@@ -288,11 +299,13 @@ def _march_group(
     cx = np.cos(ray_yaw) * step[:, None]
     cy = np.sin(ray_yaw) * step[:, None]
     sk = s[pk][:, None]
-    fi = cx[pb] * sk
-    fi += fi0[pb][:, None]
+    fi = np.repeat(cx, counts, axis=0)
+    fi *= sk
+    fi += np.repeat(fi0, counts)[:, None]
     ii = fi.astype(np.int32)
-    fj = cy[pb] * sk
-    fj += fj0[pb][:, None]
+    fj = np.repeat(cy, counts, axis=0)
+    fj *= sk
+    fj += np.repeat(fj0, counts)[:, None]
     jj = fj.astype(np.int32)
     o = np.nonzero(out[pb])[0]
     if len(o):
@@ -308,18 +321,25 @@ def _march_group(
     ii += offl
     hp = np.take(rows.mip_flat, ii)  # (P, R)
     # Heights are >= 0 everywhere (the border is 0), so this also catches the ground plane.
-    hit = np.zeros((b, ns, nr), bool)
-    hit[pb, pk] = rz[pb, pk][:, None] <= hp
-    first = np.argmax(hit, axis=1)  # (B, R)
-    any_hit = hit.any(axis=1)
+    hit = rz[cand][:, None] <= hp  # (P, R)
+    # Pairs come row by row, each row's candidates a suffix k0..S-1 of its samples: the
+    # first hit of a ray is the smallest hit sample index within its row's segment.
+    has = np.nonzero(counts)[0]
+    starts = np.zeros(b, np.int64)
+    starts[has] = np.concatenate([[0], np.cumsum(counts[has])[:-1]])
+    kk = np.where(hit, pk.astype(np.int32)[:, None], np.int32(ns))
+    first = np.full((b, nr), ns, np.int64)
+    first[has] = np.minimum.reduceat(kk, starts[has], axis=0)
+    any_hit = first < ns
+    first = np.where(any_hit, first, 0)
     # The surface lies between the last free sample and the first hit: report the midpoint.
     s_mid = np.concatenate([s[:1], (s[1:] + s[:-1]) / 2]).astype(np.float32)
     d = s_mid[first] * scale[:, None]
     if not level:
         # Descending onto a flat top (ground, roof): the crossing of that plane is exact.
-        h = np.zeros((b, ns, nr), np.float32)
-        h[pb, pk] = hp
-        h_hit = np.take_along_axis(h, first[:, None, :], axis=1)[:, 0, :]
+        p_first = starts[:, None] + first - (ns - counts)[:, None]
+        p_first = np.where(any_hit, p_first, 0)
+        h_hit = np.take(hp, p_first * nr + np.arange(nr))
         t_top = (pz[:, None] - h_hit) / -sin_el
         sc = scale[:, None]
         s_prev = np.where(first > 0, s[np.maximum(first - 1, 0)], 0.0) * sc
