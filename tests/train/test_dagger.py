@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from nkbench.dataset import Dataset
-from nkbench.models import build_model
+from nkbench.models import build_model, checkpoint_hash
 from nkbench.train import TrainConfig, sequence_batch, train
 from nkbench.train.dagger import collect_rollouts, concat_sequence_batches, rollout_summary
 
@@ -50,18 +50,21 @@ def test_concat_pads_and_keeps_rows(tiny):
     assert bool((c.hint[~c.mask] == -1).all())
 
 
-def test_training_with_dagger_records_its_rounds(tiny, tmp_path):
-    path = train(
-        TrainConfig(
+def test_training_with_dagger_records_its_rounds_and_is_deterministic(tiny, tmp_path):
+    def run(name):
+        cfg = TrainConfig(
             model="traveluav",
             data=tiny.root,
-            out=tmp_path / "ck",
+            out=tmp_path / name,
             steps=6,
             batch_size=4,
             dagger_rounds=2,
             dagger_episodes=4,
         )
-    )
+        return train(cfg)
+
+    path = run("a")
+    assert checkpoint_hash(path) == checkpoint_hash(run("b"))
     info = json.loads((path / "config.json").read_text())
     assert [r["round"] for r in info["dagger"]] == [0, 1]
     assert all(r["states"] > 0 for r in info["dagger"])
