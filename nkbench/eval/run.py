@@ -16,6 +16,7 @@ import json
 import os
 import platform
 import shutil
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
@@ -41,6 +42,11 @@ from nkbench.sim.observations import LogReplayProvider, RenderProvider
 from nkbench.spec import METRICS_VERSION, RESULTS_SPEC_VERSION
 
 PARTIAL = ".partial"
+# Scenes (with their packed stack) and loaded episode batches are kept between evaluate()
+# calls of one process: a leaderboard evaluates many models and levels on the same split,
+# and loading and stacking the scenes is a large part of a small run. Keys include the
+# dataset's fingerprint, so a rewritten dataset is never served from the cache.
+_CACHE_BYTES = 1 << 30
 # progress(episodes_done, episodes_total, env_steps_done)
 Progress = Callable[[int, int, int], None]
 
@@ -55,6 +61,62 @@ class _Plan:
     scenes: Any
     render_config: Any
     sim: SimConfig
+
+
+class _Cache:
+    """Least-recently-used values under a byte budget (the newest entry is always kept)."""
+
+    def __init__(self, budget: int) -> None:
+        self.budget = budget
+        self._items: OrderedDict[Any, tuple[Any, int]] = OrderedDict()
+
+    def get(self, key: Any, make: Callable[[], Any], size: Callable[[Any], int]) -> Any:
+        if key in self._items:
+            self._items.move_to_end(key)
+            return self._items[key][0]
+        value = make()
+        self._items[key] = (value, int(size(value)))
+        while len(self._items) > 1 and sum(s for _, s in self._items.values()) > self.budget:
+            self._items.popitem(last=False)
+        return value
+
+    def clear(self) -> None:
+        self._items.clear()
+
+
+_SCENES = _Cache(_CACHE_BYTES)
+_BATCHES = _Cache(_CACHE_BYTES)
+
+
+def _nbytes(obj: Any) -> int:
+    """Bytes held by the numpy arrays of an object's attributes (one level deep)."""
+    total = 0
+    for v in vars(obj).values():
+        if isinstance(v, np.ndarray):
+            total += v.nbytes
+        elif isinstance(v, list | tuple):
+            total += sum(x.nbytes for x in v if isinstance(x, np.ndarray))
+    return total
+
+
+def _load_batch(ds: Dataset, idxs: list[int]) -> Any:
+    key = (str(Path(ds.root).resolve()), ds.fingerprint, tuple(idxs))
+    return _BATCHES.get(key, lambda: ds.load_batch(idxs), _nbytes)
+
+
+def _scene_set(ds: Dataset, ids: list[str]) -> Any:
+    from nkbench.world import SceneSet
+
+    def make() -> Any:
+        scenes = SceneSet.from_dataset(ds, ids)
+        scenes.stack  # noqa: B018  (build the packed stack once, cached with the scenes)
+        return scenes
+
+    def size(scenes: Any) -> int:
+        return sum(_nbytes(s) for s in scenes.values()) + _nbytes(scenes.stack)
+
+    key = (str(Path(ds.root).resolve()), ds.fingerprint, tuple(ids))
+    return _SCENES.get(key, make, size)
 
 
 def _packages() -> dict[str, str]:
@@ -186,11 +248,9 @@ def _plan(cfg: EvalConfig) -> _Plan:
         raise EvalError(f"sim flies {sim.fly} waypoints but {ds.root} has K = {ds.k}")
     scenes = render_config = None
     if renders:
-        from nkbench.world import SceneSet
-
         meta = ds.episodes(cfg.split)
         ids = sorted({str(s) for s in meta[meta["episode_index"].isin(episodes)]["scene_id"]})
-        scenes = SceneSet.from_dataset(ds, ids)
+        scenes = _scene_set(ds, ids)
         render_config = _render_config(ds)
     try:
         model, model_info = _build_model(cfg, ds)
@@ -259,8 +319,22 @@ def _run_json(cfg: EvalConfig, plan: _Plan, complete: bool) -> dict[str, Any]:
 
 
 def _atomic_parquet(table: pa.Table, path: Path) -> None:
+    # Chunk files are scratch for --resume: written plain (no compression, no dictionaries,
+    # which cost more time than they save space on float columns).
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    pq.write_table(table, tmp, compression="zstd")
+    # Arrow's own list field names, so a chunk read back equals the table written
+    # (the final files must not depend on which chunks a --resume read back).
+    pq.write_table(
+        table, tmp, compression="none", use_dictionary=False, use_compliant_nested_type=False
+    )
+    os.replace(tmp, path)
+
+
+def _write_final(table: pa.Table, path: Path, **kw: Any) -> None:
+    # Dictionary encoding only where it pays: the string columns (hints, ids, labels).
+    strings = [f.name for f in table.schema if pa.types.is_string(f.type)]
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    pq.write_table(table, tmp, compression="zstd", use_dictionary=strings, **kw)
     os.replace(tmp, path)
 
 
@@ -316,7 +390,7 @@ def _targets(batch: Any) -> np.ndarray:
 
 def _run_chunk_closed(cfg: EvalConfig, plan: _Plan, idxs: list[int], on_step) -> tuple:
     ds = plan.dataset
-    batch = ds.load_batch(idxs)
+    batch = _load_batch(ds, idxs)
     ctx = context_of(batch, cfg.seed)
     targets = _targets(batch)
     meta = batch.meta
@@ -361,7 +435,7 @@ def _run_chunk_closed(cfg: EvalConfig, plan: _Plan, idxs: list[int], on_step) ->
 
 def _run_chunk_teacher(cfg: EvalConfig, plan: _Plan, idxs: list[int]) -> tuple:
     ds = plan.dataset
-    batch = ds.load_batch(idxs)
+    batch = _load_batch(ds, idxs)
     stored = "hint" in ds.info.get("columns", {}).get("steps", [])
     if cfg.level == "L1" and stored:
         hints = batch.hints  # the dataset's own L1 hints of the expert steps
@@ -403,6 +477,7 @@ def _evaluate(config: EvalConfig, progress: Progress | None) -> Path:
     total = len(plan.episodes)
     done_eps = 0
     env_steps = 0
+    fresh: dict[int, tuple[pa.Table, pa.Table]] = {}  # chunks committed by this call
     for ci, idxs in enumerate(plan.chunks):
         ep_path = partial / f"episodes-{ci:05d}.parquet"
         st_path = partial / f"steps-{ci:05d}.parquet"
@@ -428,10 +503,11 @@ def _evaluate(config: EvalConfig, progress: Progress | None) -> Path:
         # Steps first: a chunk counts as committed only once its episodes file exists.
         _atomic_parquet(steps, st_path)
         _atomic_parquet(eps, ep_path)
+        fresh[ci] = (eps, steps)
         done_eps += len(idxs)
         if progress is not None:
             progress(done_eps, total, env_steps)
-    _finalize(cfg, plan, partial)
+    _finalize(cfg, plan, partial, fresh)
     return cfg.out
 
 
@@ -441,11 +517,25 @@ def _hash_list(values: list[int]) -> str:
     return "sha256:" + hashlib.sha256(np.asarray(values, dtype=np.int64).tobytes()).hexdigest()
 
 
-def _finalize(cfg: EvalConfig, plan: _Plan, partial: Path) -> None:
+def _finalize(
+    cfg: EvalConfig,
+    plan: _Plan,
+    partial: Path,
+    fresh: dict[int, tuple[pa.Table, pa.Table]] | None = None,
+) -> None:
     out = cfg.out
     n = len(plan.chunks)
-    eps = [pq.read_table(partial / f"episodes-{i:05d}.parquet") for i in range(n)]
-    steps = [pq.read_table(partial / f"steps-{i:05d}.parquet") for i in range(n)]
+    fresh = fresh or {}
+    # Chunks of this call are still in memory; only earlier ones (--resume) are read back.
+    eps, steps = [], []
+    for i in range(n):
+        if i in fresh:
+            e, s = fresh[i]
+        else:
+            e = pq.read_table(partial / f"episodes-{i:05d}.parquet")
+            s = pq.read_table(partial / f"steps-{i:05d}.parquet")
+        eps.append(e)
+        steps.append(s)
     try:
         ep_t = pa.concat_tables(eps)
         st_t = pa.concat_tables(steps, promote_options="permissive")
@@ -454,12 +544,8 @@ def _finalize(cfg: EvalConfig, plan: _Plan, partial: Path) -> None:
     ep_t = ep_t.combine_chunks()
     st_t = st_t.combine_chunks()
     # Row groups of a fixed size, independent of how the chunks were split.
-    tmp = out / f".episodes.parquet.tmp-{os.getpid()}"
-    pq.write_table(ep_t, tmp, compression="zstd")
-    os.replace(tmp, out / "episodes.parquet")
-    tmp = out / f".steps.parquet.tmp-{os.getpid()}"
-    pq.write_table(st_t, tmp, compression="zstd", row_group_size=65536)
-    os.replace(tmp, out / "steps.parquet")
+    _write_final(ep_t, out / "episodes.parquet")
+    _write_final(st_t, out / "steps.parquet", row_group_size=65536)
     run = _run_json(cfg, plan, complete=True)
     _atomic_text(json.dumps(run, indent=2, sort_keys=False) + "\n", out / "run.json")
     shutil.rmtree(partial, ignore_errors=True)
