@@ -78,6 +78,18 @@ class _Kill(Exception):
     pass
 
 
+def test_scene_and_batch_caches_do_not_change_results(scene_ds, tmp_path):
+    from nkbench.eval import run as run_mod
+
+    run_mod._SCENES.clear()
+    run_mod._BATCHES.clear()
+    cold = _files(evaluate(_cfg(scene_ds, tmp_path / "cold", level="L2")))
+    assert run_mod._SCENES._items and run_mod._BATCHES._items  # filled by the first run
+    evaluate(_cfg(scene_ds, tmp_path / "tf", mode="teacher-forced", level="L3"))
+    warm = _files(evaluate(_cfg(scene_ds, tmp_path / "warm", level="L2")))
+    assert warm == cold
+
+
 def test_resume_after_kill_equals_uninterrupted(scene_ds, tmp_path):
     full = _files(evaluate(_cfg(scene_ds, tmp_path / "full", chunk_size=2)))
 

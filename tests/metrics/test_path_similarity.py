@@ -62,3 +62,43 @@ def test_ndtw_range_and_identity(p, r):
     v = ndtw(p, r)
     assert 0.0 < v <= 1.0
     assert ndtw(r, r) == 1.0
+
+
+def test_batch_exact_across_groups_blocks_and_orientation():
+    # Lengths spread over several column groups, both orientations (path longer or shorter
+    # than the reference) and tiny cost blocks, so every bookkeeping path of dtw_batch runs.
+    rng = np.random.default_rng(11)
+    sizes = [(1, 1), (1, 40), (40, 1), (3, 70), (70, 3), (12, 12), (55, 9), (9, 55), (30, 31)]
+    sizes += [(int(a), int(b)) for a, b in rng.integers(1, 60, (15, 2))]
+    ps = [np.cumsum(rng.normal(size=(n, 3)), 0) * 5 for n, _ in sizes]
+    rs = [np.cumsum(rng.normal(size=(m, 3)), 0) * 5 for _, m in sizes]
+    want = np.array([_naive_dtw(p, r) for p, r in zip(ps, rs, strict=True)])
+    for cells in (7, 500, 1 << 20):
+        got = dtw_batch(ps, rs, block_cells=cells)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    # DTW is symmetric; the batch may swap each pair's roles without changing the value.
+    np.testing.assert_allclose(dtw_batch(rs, ps), want, rtol=1e-12, atol=1e-12)
+    # A pair's value does not depend on the other pairs of its batch.
+    alone = np.array([dtw(p, r) for p, r in zip(ps, rs, strict=True)])
+    np.testing.assert_allclose(alone, want, rtol=1e-12, atol=1e-12)
+
+
+def test_episode_ndtw_uses_the_executed_path_resampled_at_1m():
+    # The points that enter DTW (data_specs/metrics.md): the sim-rate executed path (start +
+    # every flown point), resampled by arc length at <= 1 m, against the 1 m reference.
+    from nkbench.geometry import resample_path
+    from nkbench.metrics import EpisodeTrace, episode_metrics
+
+    ref = np.column_stack([np.arange(11.0), np.zeros(11), np.full(11, 5.0)])  # 10 m, 1 m
+    executed = np.column_stack([np.arange(21) * 0.5, np.zeros(21), np.full(21, 5.0)])  # 0.5 m
+    decisions = executed[::10]  # one decision per 5 m
+
+    def run(path):
+        tr = EpisodeTrace(path, decisions, decisions, path[-1], False)
+        return episode_metrics([tr], [ref], [ref[-1]], [10.0], [decisions])["ndtw"][0]
+
+    assert run(executed) == 1.0  # resampled onto the reference's own points
+    assert ndtw(executed, ref) < 1.0  # raw sim-rate points would not match
+    assert ndtw(decisions, ref) < 1.0  # nor decision-rate points
+    bent = executed + np.column_stack([np.zeros(21), np.sin(np.arange(21) / 3.0), np.zeros(21)])
+    assert run(bent) == pytest.approx(ndtw(resample_path(bent, 1.0), ref), rel=1e-12)
