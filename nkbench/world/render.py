@@ -191,8 +191,13 @@ class _Rows:
     def heights(self, rows: NDArray[np.int64], x: NDArray, y: NDArray) -> NDArray[np.float32]:
         """Heights at world x, y (P, n) of rows ``rows`` (P,) (clipped into the padded grid)."""
         inv = self.inv[rows][:, None]
-        fi = (x - self.ox[rows][:, None]) * inv + self.pad
-        fj = (y - self.oy[rows][:, None]) * inv + self.pad
+        # In place, the same float32 operations as (x - ox) * inv + pad.
+        fi = np.subtract(x, self.ox[rows][:, None])
+        fi *= inv
+        fi += self.pad
+        fj = np.subtract(y, self.oy[rows][:, None])
+        fj *= inv
+        fj += self.pad
         # astype truncates toward zero; anything left of the grid lands in the zero border.
         # Points inside every grid (the usual case) need no clipping.
         if fi.size and fi.min() >= 0 and fi.max() <= self.nx_min - 1:
@@ -359,8 +364,14 @@ def _line_of_sight(
     d = np.sqrt((dq * dq).sum(axis=1))
     fmax = np.clip(1.0 - keep_out / np.maximum(d, 1e-6), 0.0, 1.0).astype(np.float32)
     f = ((np.arange(n, dtype=np.float32) + 0.5) / n)[None, :] * fmax[:, None]  # (P, n)
-    h = rows.heights(b, p[:, 0:1] + dq[:, 0:1] * f, p[:, 1:2] + dq[:, 1:2] * f)
-    return ~(p[:, 2:3] + dq[:, 2:3] * f <= h).any(axis=1)
+    x = dq[:, 0:1] * f
+    x += p[:, 0:1]
+    y = dq[:, 1:2] * f
+    y += p[:, 1:2]
+    h = rows.heights(b, x, y)
+    z = np.multiply(dq[:, 2:3], f, out=x)
+    z += p[:, 2:3]
+    return ~(z <= h).any(axis=1)
 
 
 def _assign_view(rel: NDArray, yaw: NDArray) -> tuple[NDArray[np.int64], NDArray]:
