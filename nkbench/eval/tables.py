@@ -39,7 +39,10 @@ def _table(cols: dict[str, pa.Array | np.ndarray | list], schema: pa.Schema) -> 
     arrays = []
     for f in schema:
         v = cols[f.name]
-        arrays.append(v if isinstance(v, pa.Array | pa.ChunkedArray) else pa.array(v, f.type))
+        if isinstance(v, pa.Array | pa.ChunkedArray):
+            arrays.append(v if v.type == f.type else v.cast(f.type))
+        else:
+            arrays.append(pa.array(v, f.type))
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
@@ -62,8 +65,10 @@ def _diag_column(name: str, v: np.ndarray) -> list:
     return _nan_to_none(v)
 
 
-def _nan_to_none(a: np.ndarray) -> list:
-    return [None if not np.isfinite(x) else float(x) for x in np.asarray(a, dtype=np.float64)]
+def _nan_to_none(a: np.ndarray) -> pa.Array:
+    # Non-finite values are nulls; one vectorised conversion, no per-value Python objects.
+    v = np.asarray(a, dtype=np.float64)
+    return pa.array(v, type=pa.float64(), mask=~np.isfinite(v))
 
 
 def closed_loop_tables(
@@ -79,12 +84,16 @@ def closed_loop_tables(
     """(episodes, steps) tables of one closed-loop chunk."""
     b = len(res.episode_index)
     traces = []
+    bounds = res.row_bounds()
     for i in range(b):
         n = int(res.steps[i])
         fs = res.first_stop[i]
+        executed = np.concatenate(
+            [res.position[:1, i], res.flown_points[bounds[i] : bounds[i + 1]]]
+        )
         traces.append(
             EpisodeTrace(
-                executed=res.executed_path(i),
+                executed=executed,
                 decisions=res.position[:n, i],
                 commanded=res.commanded[i],
                 stop_position=fs if np.all(np.isfinite(fs)) else None,
@@ -122,11 +131,9 @@ def closed_loop_tables(
         else np.zeros(0)
     )
     diag = tuple(d for d in DIAG_COLUMNS if d in res.diag)
-    flown_lists = [res.flown[r][t] for r, t in zip(rows, ts, strict=True)]
-    yaw_lists = [res.flown_yaw[r][t] for r, t in zip(rows, ts, strict=True)]
-    offsets = np.concatenate([[0], np.cumsum([len(f) for f in flown_lists])]).astype(np.int32)
-    flat = np.concatenate(flown_lists) if flown_lists else np.zeros((0, 3))
-    flat_yaw = np.concatenate(yaw_lists) if yaw_lists else np.zeros(0)
+    # The result's flat points are already in (episode, step) order.
+    offsets = np.concatenate([[0], np.cumsum(res.flown_counts[rows, ts])]).astype(np.int32)
+    flat, flat_yaw = res.flown_points, res.flown_yaw_points
     scols: dict = {
         "episode_index": res.episode_index[rows].astype(np.int64),
         "step": ts.astype(np.int32),

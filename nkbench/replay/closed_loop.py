@@ -32,8 +32,9 @@ class ClosedLoopResult:
 
     Per decision t < steps[b]: ``position``/``est_position``/``yaw`` at the decision,
     ``waypoints`` (K, 3) predicted, ``stop_prob``, ``hint`` (-1 none), ``diag`` values.
-    ``flown_points`` holds every row's sim-rate flown positions, grouped by (row, step) via
-    ``flown_offsets`` (B, T+1 offsets into the row's slice ``flown_row_start``).
+    ``flown_points`` (P, 3) / ``flown_yaw_points`` (P,) hold every sim-rate flown point of
+    every row, ordered by (row, step, sub-step); ``flown_counts`` (B, T) says how many belong
+    to each (row, step). ``flown`` / ``flown_yaw`` give the same per row and step as lists.
     """
 
     episode_index: np.ndarray
@@ -47,8 +48,9 @@ class ClosedLoopResult:
     stop_prob: np.ndarray  # (T, B)
     hint: np.ndarray  # (T, B) int64
     commanded: list[np.ndarray]  # per row (C, 3)
-    flown: list[list[np.ndarray]]  # per row, per step (n, 3)
-    flown_yaw: list[list[np.ndarray]]
+    flown_points: np.ndarray  # (P, 3) ordered by (row, step, sub-step)
+    flown_yaw_points: np.ndarray  # (P,)
+    flown_counts: np.ndarray  # (B, T) points per (row, step)
     final_position: np.ndarray  # (B, 3)
     diag: dict[str, np.ndarray] = field(default_factory=dict)  # (T, B)
     timing: dict[str, float] = field(default_factory=dict)  # seconds in sim/render/model/...
@@ -57,10 +59,31 @@ class ClosedLoopResult:
     def stop_reasons(self) -> list[str]:
         return [STOP_REASONS[int(r)] for r in self.reason]
 
+    def row_bounds(self) -> np.ndarray:
+        """(B+1,) offsets of each row's points in ``flown_points``."""
+        per_row = self.flown_counts.sum(axis=1)
+        return np.concatenate([[0], np.cumsum(per_row)]).astype(np.int64)
+
     def executed_path(self, row: int) -> np.ndarray:
         """Start position followed by every flown point of the row (N, 3)."""
-        parts = [self.position[:1, row]] + [f for f in self.flown[row] if len(f)]
-        return np.concatenate(parts, axis=0)
+        b = self.row_bounds()
+        return np.concatenate([self.position[:1, row], self.flown_points[b[row] : b[row + 1]]])
+
+    def _per_step(self, flat: np.ndarray) -> list[list[np.ndarray]]:
+        cuts = np.cumsum(self.flown_counts.reshape(-1))[:-1]
+        parts = np.split(flat, cuts)
+        t = self.flown_counts.shape[1]
+        return [parts[i * t : i * t + int(n)] for i, n in enumerate(self.steps)]
+
+    @property
+    def flown(self) -> list[list[np.ndarray]]:
+        """Per row, per step: the (n, 3) flown sub-step positions."""
+        return self._per_step(self.flown_points)
+
+    @property
+    def flown_yaw(self) -> list[list[np.ndarray]]:
+        """Per row, per step: the (n,) flown sub-step yaws."""
+        return self._per_step(self.flown_yaw_points)
 
 
 def _hints_none(step, positions, yaws, views, active):
@@ -199,27 +222,17 @@ def closed_loop(
 
     t_used = max(t, 1)
     steps = st.steps.copy()
-    # Group flown points per (row, step): one stable sort, then split.
-    flown: list[list[np.ndarray]] = [[np.zeros((0, 3))] * int(steps[i]) for i in range(b)]
-    flown_yaw: list[list[np.ndarray]] = [[np.zeros(0)] * int(steps[i]) for i in range(b)]
+    # Flown points ordered by (row, step): one stable sort; counts per (row, step).
+    counts = np.zeros((b, t_used), dtype=np.int64)
     if flown_chunks:
         rr = np.concatenate([c[0] for c in flown_chunks])
         tt = np.concatenate([c[1] for c in flown_chunks])
-        pts = np.concatenate([c[2] for c in flown_chunks])
-        yy = np.concatenate([c[3] for c in flown_chunks])
-        order = np.lexsort((tt, rr))
-        rr, tt, pts, yy = rr[order], tt[order], pts[order], yy[order]
-        key = rr * (t_max + 1) + tt
-        cuts = np.nonzero(np.diff(key))[0] + 1
-        for seg_p, seg_y, r0, s0 in zip(
-            np.split(pts, cuts),
-            np.split(yy, cuts),
-            rr[np.r_[0, cuts]],
-            tt[np.r_[0, cuts]],
-            strict=True,
-        ):
-            flown[int(r0)][int(s0)] = seg_p
-            flown_yaw[int(r0)][int(s0)] = seg_y
+        order = np.lexsort((tt, rr))  # stable: sub-steps keep their order
+        pts = np.concatenate([c[2] for c in flown_chunks])[order]
+        yy = np.concatenate([c[3] for c in flown_chunks])[order]
+        counts = np.bincount(rr * t_used + tt, minlength=b * t_used).reshape(b, t_used)
+    else:
+        pts, yy = np.zeros((0, 3)), np.zeros(0)
     com = np.stack(commanded_chunks, axis=0) if commanded_chunks else np.zeros((0, b, 1, 3))
     commanded = []
     for i in range(b):
@@ -237,8 +250,9 @@ def closed_loop(
         stop_prob=rec_stop[:t_used],
         hint=rec_hint[:t_used],
         commanded=commanded,
-        flown=flown,
-        flown_yaw=flown_yaw,
+        flown_points=pts,
+        flown_yaw_points=yy,
+        flown_counts=counts,
         final_position=st.position.copy(),
         diag={n: v[:t_used] for n, v in rec_diag.items()},
         timing=timing,
