@@ -222,7 +222,7 @@ class ReferenceIndex:
             best[redo] = full[np.arange(len(redo)), idx[redo]]
         return idx.astype(np.int64), best
 
-    def look_ahead(self, positions: ArrayLike, window: int = 16) -> NDArray[np.int64]:
+    def look_ahead(self, positions: ArrayLike, window: int = 8) -> NDArray[np.int64]:
         """:func:`reference_hint`'s goal index: first point at/after the nearest > 3 m away."""
         p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
         nearest, _ = self.nearest(p, 2)
