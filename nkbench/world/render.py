@@ -524,13 +524,19 @@ def _render(
     gx, gy = st.gx[si][:, None], st.gy[si][:, None]
     okb = (ci >= 0) & (ci < gx) & (cj >= 0) & (cj < gy)
     bucket = st.bucket_offset[si][:, None] + np.clip(cj, 0, gy - 1) * gx + np.clip(ci, 0, gx - 1)
-    cand = np.where(okb[..., None], st.buckets[bucket], -1).reshape(b, -1)  # (B, C)
-    cb, cc = np.nonzero(cand >= 0)
-    oi = cand[cb, cc]
+    # Range test on the buckets' coordinate tables (NaN marks empty slots), then gather the
+    # objects in range only.
+    bx, by = st.bucket_xy()
+    dx = bx[bucket] - pos[:, 0, None, None]
+    dy = by[bucket] - pos[:, 1, None, None]
+    dx *= dx
+    dy *= dy
+    dx += dy
+    near = (dx <= cfg.semantic_range_m**2) & okb[..., None]  # (B, 9, cap)
+    cb, cn, cs = np.nonzero(near)
+    oi = st.buckets[bucket[cb, cn], cs]
     osi = si[cb]
     centre = st.obj_pos[osi, oi]
-    near = ((centre[:, :2] - pos[cb, :2]) ** 2).sum(1) <= cfg.semantic_range_m**2
-    cb, oi, osi, centre = cb[near], oi[near], osi[near], centre[near]
     top = centre.copy()
     top[:, 2] += st.obj_height[osi, oi] / 2.0
     rel = top - pos[cb]

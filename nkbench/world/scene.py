@@ -423,6 +423,16 @@ class SceneStack:
                 self.tex_freq[k, : len(ph)] = np.asarray(s.texture["freq"], dtype=np.float64)
                 self.tex_phase[k, : len(ph)] = ph
 
+    def bucket_xy(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """x and y (total buckets, cap) of the objects in :attr:`buckets` (NaN: empty slot)."""
+        cache = self.__dict__.setdefault("_bucket_xy", [])
+        if not cache:
+            scene = np.repeat(np.arange(len(self.scenes)), self.gx * self.gy)[:, None]
+            obj = np.maximum(self.buckets, 0)
+            empty = self.buckets < 0
+            cache.extend(np.where(empty, np.nan, self.obj_pos[scene, obj, a]) for a in (0, 1))
+        return cache[0], cache[1]
+
     def local_max(self, reach_m: float) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
         """Upper bound on every height a ray of length ``reach_m`` can read (cached).
 
