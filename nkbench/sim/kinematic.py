@@ -279,7 +279,6 @@ class KinematicSim:
         lim_y = cfg.max_yaw_rate * dt
         two_a = 2.0 * cfg.max_accel
         vmax, vz = cfg.max_speed, cfg.max_vertical_speed
-        last_wp = np.arange(f) == f - 1
         pass2, arrive2 = cfg.pass_radius**2, cfg.arrive_radius**2
         two_pi = 2 * np.pi
         n_sub = 0
@@ -335,7 +334,8 @@ class KinematicSim:
                 remaining = d + rem_flat[k]
                 speed = np.minimum(np.minimum(vmax, np.sqrt(two_a * remaining)), remaining / dt)
                 v_des = to * (speed / np.maximum(d, 1e-9))[:, None]
-                np.clip(v_des[:, 2], -vz, vz, v_des[:, 2])
+                vd_z = v_des[:, 2]
+                np.minimum(np.maximum(vd_z, -vz, out=vd_z), vz, out=vd_z)
                 dv = v_des - v
                 dvn = np.sqrt(_sq3(dv))
                 scale = np.minimum(1.0, lim_v / np.maximum(dvn, 1e-12)) * live
@@ -352,7 +352,7 @@ class KinematicSim:
                 buf_p[n_sub - s_round] = p
                 buf_y[n_sub - s_round] = y
                 cnt += live
-                w = np.where(live, _reached(w, p, wld, sdir, last_wp, pass2, arrive2), w)
+                w = np.where(live, _reached(w, p, wld, sdir, pass2, arrive2), w)
                 live &= w < f
                 n_live = int(np.count_nonzero(live))
                 n_sub += 1
@@ -466,13 +466,11 @@ class KinematicSim:
     ) -> np.ndarray:
         """Waypoint pointers (n,) moved past the reached (or passed) waypoints of n rows."""
         cfg = self.config
-        f = world.shape[1]
         return _reached(
             wi,
             pos,
             world,
             seg_dir,
-            np.arange(f) == f - 1,
             cfg.pass_radius**2,
             cfg.arrive_radius**2,
         )
@@ -516,7 +514,6 @@ def _reached(
     pos: np.ndarray,
     world: np.ndarray,
     seg_dir: np.ndarray,
-    last_wp: np.ndarray,
     pass2: float,
     arrive2: float,
 ) -> np.ndarray:
@@ -531,7 +528,9 @@ def _reached(
     rel = pos[:, None, :] - world
     d2 = _sq3(rel)
     passed = _dot3(rel, seg_dir) >= 0.0
-    reached = np.where(last_wp, d2 <= arrive2, (d2 <= pass2) | passed)
+    reached = d2 <= pass2
+    reached |= passed
+    reached[:, -1] = d2[:, -1] <= arrive2  # the last waypoint: arrive radius only
     reached |= np.arange(f) < wi[:, None]
     return np.logical_and.accumulate(reached, axis=1).sum(axis=1)
 
