@@ -176,8 +176,9 @@ class _Rows:
         # (B * L,) per-row level offsets and widths, indexed by row * L + level.
         self.mip_off = st.mip_off[si].astype(np.int32).reshape(-1)
         self.mip_nx = st.mip_nx[si].astype(np.int32).reshape(-1)
-        self.mip_nx_top = st.mip_nx[si, -1].astype(np.int32)
-        self.local_max = st.local_max
+        self.mip_nx_at = st.mip_nx[si].astype(np.int32)  # (B, L)
+        self.stack = st
+        self.inv_stack = 1.0 / float(st.res.min())
 
     def inside(self, fi: NDArray, fj: NDArray) -> NDArray[np.bool_]:
         """Rows whose padded-grid index (fi, fj) lies inside their map (no clipping needed)."""
@@ -229,8 +230,8 @@ def _march(
     grids carry a zero border wider than ``max_depth``, so only rows outside their map need
     index clipping. Rays of equal elevation share their sample distances, heights above
     ground and pyramid levels, so those are computed per (row, sample) and broadcast over
-    the rays; samples above every height the row can reach (the stack's
-    :meth:`~nkbench.world.scene.SceneStack.local_max` bound) cannot hit and are skipped.
+    the rays; samples above every height they can read (bounds from the stack's
+    :meth:`~nkbench.world.scene.SceneStack.window_max` tables) cannot hit and are skipped.
     """
     b = len(pos)
     pz = pos[:, 2].astype(np.float32)
@@ -243,20 +244,31 @@ def _march(
     # The level of detail uses at least one cell per metre of sample gap (a floor that keeps
     # coarse-grid maps on conservative, coarser levels).
     gap = np.diff(s, append=s[-1] * 2 - s[-2]) * max(inv_max, 1.0)
-    # Upper bound on every height a sample of the row can read (+inf where rows need
-    # clipping): a sample above it cannot hit, so it is not looked up.
+    # Upper bounds on every height a sample can read, from max-filtered pyramid levels of
+    # growing reach (+inf where rows need clipping): a sample above its bound cannot hit, so
+    # it is not looked up. Tier t covers samples whose cells (and pyramid block) lie within
+    # reach[t] grid cells of the camera cell.
     top = rows.mip_levels - 1
-    lm_flat, lm_off = rows.local_max(float(s[-1]))
-    ci = np.where(out, 0, fi0).astype(np.int32) >> top
-    cj = np.where(out, 0, fj0).astype(np.int32) >> top
-    bound = np.where(out, np.inf, lm_flat[lm_off[rows.si] + cj * rows.mip_nx_top + ci])
-    bound = bound.astype(np.float32)
+    inv_cells = float(rows.inv_stack)
+    far = float(s[-1]) * inv_cells + 2.0**top + 1.0  # widest reach any sample needs
+    tiers = [(g, 3) for g in range(2, top + 1)]
+    tiers.append((top, int(far // 2**top) + 2))
+    ii0 = np.where(out, 0, fi0).astype(np.int32)
+    jj0 = np.where(out, 0, fj0).astype(np.int32)
+    bounds = np.empty((b, len(tiers)), np.float32)
+    for t, (g, r) in enumerate(tiers):
+        flat, off = rows.stack.window_max(g, r)
+        cell = off[rows.si] + (jj0 >> g) * rows.mip_nx_at[:, g] + (ii0 >> g)
+        bounds[:, t] = flat[cell]
+    bounds[out] = np.inf
+    reach = np.array([r * 2.0**g for g, r in tiers])
+    reach[-1] = np.inf
     result = np.empty((b, len(rays)), np.float32)
     sin_all = RAY_SIN_EL[rays].astype(np.float32)
     for el in np.unique(sin_all):
         cols = np.nonzero(sin_all == el)[0]
         result[:, cols] = _march_group(
-            rows, fi0, fj0, pz, yaw, rays[cols], s, gap, bound, out, max_depth
+            rows, fi0, fj0, pz, yaw, rays[cols], s, gap, (bounds, reach), out, max_depth
         )
     return result
 
@@ -270,7 +282,7 @@ def _march_group(
     rays: NDArray[np.int64],
     s: NDArray[np.float32],
     gap: NDArray[np.float32],
-    bound: NDArray[np.float32],
+    bounds: tuple[NDArray[np.float32], NDArray[np.float64]],
     out: NDArray[np.bool_],
     max_depth: float,
 ) -> NDArray[np.float32]:
@@ -287,15 +299,23 @@ def _march_group(
         scale = scale.astype(np.float32)
     dist = scale[:, None] * s  # (B, S) sample distances
     rz = pz[:, None] + sin_el * dist  # height of each sample
-    # Rays descend (or stay level), so the samples that can hit are a suffix per row.
-    cand = rz <= bound[:, None]
+    lvl_all = np.ceil(np.log2(np.maximum(gap[None, :] * scale[:, None], 1.0))).astype(np.int32)
+    lvl_all = np.minimum(lvl_all, rows.mip_levels - 1)
+    # Each sample's bound: the tier reaching past its cell and pyramid block (+0.5 for
+    # float32 rounding of the index), made non-decreasing along the ray.
+    bnd, reach = bounds
+    extent = dist * np.float32(rows.inv_stack) + np.left_shift(1, lvl_all) + np.float32(1.5)
+    tier = np.searchsorted(reach, extent.reshape(-1), side="right").reshape(extent.shape)
+    bound = np.maximum.accumulate(np.take_along_axis(bnd, tier, axis=1), axis=1)
+    # Rays descend (or stay level) and bounds only grow, so the samples that can hit are a
+    # suffix per row.
+    cand = rz <= bound
     pb, pk = np.nonzero(cand)
     result = np.full((b, nr), np.float32(max_depth))
     if len(pb) == 0:
         return result
     counts = np.bincount(pb, minlength=b)  # pairs come row by row: repeat beats gathers
-    lvl = np.ceil(np.log2(np.maximum(gap[pk] * scale[pb], 1.0))).astype(np.int32)
-    lvl = np.minimum(lvl, rows.mip_levels - 1)
+    lvl = lvl_all[cand]
     key = lvl + pb.astype(np.int32) * rows.mip_levels
     nxl = np.take(rows.mip_nx, key)[:, None]
     offl = np.take(rows.mip_off, key)[:, None]

@@ -433,38 +433,34 @@ class SceneStack:
             cache.extend(np.where(empty, np.nan, self.obj_pos[scene, obj, a]) for a in (0, 1))
         return cache[0], cache[1]
 
-    def local_max(self, reach_m: float) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
-        """Upper bound on every height a ray of length ``reach_m`` can read (cached).
+    def window_max(self, level: int, radius: int) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+        """Pyramid ``level`` max-filtered over (2 radius + 1)^2 windows of its cells (cached).
 
-        Returns ``(flat, offset (S,))``: a grid at the coarsest pyramid level (cell ``(i, j)``
-        covers padded cells ``(i << top, j << top)`` onwards, same width as ``mip_nx[:, -1]``)
-        holding the maximum of that level over a square window wide enough that any sample
-        within ``reach_m`` of a camera in the cell, looked up at any pyramid level, lies
-        inside it. A camera above this bound sees no wall along its level rays.
+        Returns ``(flat, offset (S,))``, laid out like that level (width ``mip_nx[:, level]``):
+        cell ``(i, j)`` bounds every padded-grid cell whose level cell is within ``radius``
+        of ``(i, j)`` in both axes. The renderer uses it to skip samples that cannot hit.
         """
-        key = float(reach_m)
-        cache = self.__dict__.setdefault("_local_max", {})
+        key = (int(level), int(radius))
+        cache = self.__dict__.setdefault("_window_max", {})
         if key in cache:
             return cache[key]
-        top = self.mip_levels - 1
-        inv = 1.0 / float(self.res.min())
-        # Cells a sample can be from the camera cell (+1 for truncation, +1 spare), then in
-        # coarse cells (+1 because the camera need not sit at a coarse cell's corner).
-        r = int(np.ceil((reach_m * inv + 2.0) / 2**top)) + 1
+        lv, r = key
         flats, offs, o = [], [], 0
         for k in range(len(self.scenes)):
-            nx = int(self.mip_nx[k, top])
-            size = (
-                int(self.mip_off[k + 1, top] - self.mip_off[k, top])
-                if k + 1 < len(self.scenes)
-                else len(self.mip_flat) - int(self.mip_off[k, top])
-            )
-            g = self.mip_flat[self.mip_off[k, top] : self.mip_off[k, top] + size].reshape(-1, nx)
+            nx = int(self.mip_nx[k, lv])
+            nxt = self.mip_off[k + 1, lv] if k + 1 < len(self.scenes) else None
+            if nxt is None:
+                nxt = self.mip_off[0, lv + 1] if lv + 1 < self.mip_levels else len(self.mip_flat)
+            g = self.mip_flat[self.mip_off[k, lv] : nxt].reshape(-1, nx)
             e = np.zeros((g.shape[0] + 2 * r, g.shape[1] + 2 * r), np.float32)
-            e[r:-r, r:-r] = g
+            e[r : e.shape[0] - r, r : e.shape[1] - r] = g
             # Separable sliding max over (2r + 1) x (2r + 1) windows.
-            rowmax = np.max(np.stack([e[:, d : d + g.shape[1]] for d in range(2 * r + 1)]), axis=0)
-            win = np.max(np.stack([rowmax[d : d + g.shape[0]] for d in range(2 * r + 1)]), axis=0)
+            rowmax = e[:, : g.shape[1]].copy()
+            for d in range(1, 2 * r + 1):
+                np.maximum(rowmax, e[:, d : d + g.shape[1]], out=rowmax)
+            win = rowmax[: g.shape[0]].copy()
+            for d in range(1, 2 * r + 1):
+                np.maximum(win, rowmax[d : d + g.shape[0]], out=win)
             flats.append(win.reshape(-1))
             offs.append(o)
             o += win.size

@@ -3,7 +3,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nkbench.world import FEATURE_DIM, VIEW_NAMES, RenderConfig, render_views, view_layout
+from nkbench.world import (
+    FEATURE_DIM,
+    VIEW_NAMES,
+    RenderConfig,
+    SceneSet,
+    render_views,
+    view_layout,
+)
 from nkbench.world.embedding import category_embedding, color_rgb
 from nkbench.world.noise import frame_noise_keys
 from nkbench.world.render import _OFF
@@ -232,3 +239,50 @@ def test_empty_batch(walls):
         walls, np.zeros(0, int), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64)
     )
     assert out.features.shape == (0, 5, FEATURE_DIM) and out.min_depth.shape == (0, 5)
+
+
+@pytest.mark.parametrize("max_depth", [100.0, 140.0])
+def test_skipping_samples_above_bounds_changes_nothing(many, monkeypatch, max_depth):
+    """Samples skipped by the window-max bounds are exactly those that cannot hit."""
+    from nkbench.world.scene import SceneStack
+
+    rng = np.random.default_rng(3)
+    b = 600
+    st = many.stack
+    rows = rng.integers(0, len(st.ids), b)
+    # Low among blocks, at block height, high above, and some outside their map.
+    pos = np.c_[rng.uniform(-40, 240, (b, 2)), rng.choice([2.0, 8.0, 20.0, 35.0, 80.0], b)]
+    pos[:, 2] += rng.uniform(0, 3, b)
+    yaw = rng.uniform(-np.pi, np.pi, b)
+    keys = rng.integers(0, 2**40, b)
+    cfg = RenderConfig(max_depth_m=max_depth)
+    fast = render_views(many, rows, pos, yaw, keys, pos + 30.0, cfg, workers=1)
+
+    real = SceneStack.window_max
+
+    def no_bound(self, level, radius):
+        flat, off = real(self, level, radius)
+        return np.full_like(flat, np.inf), off
+
+    monkeypatch.setattr(SceneStack, "window_max", no_bound)
+    slow = render_views(SceneSet(list(st.scenes)), rows, pos, yaw, keys, pos + 30.0, cfg, workers=1)
+    for f in ("features", "min_depth", "target_visible", "glitched"):
+        assert np.array_equal(getattr(fast, f), getattr(slow, f)), f
+    monkeypatch.undo()
+    flat, _ = st.window_max(2, 3)
+    assert np.isfinite(flat).all() and (flat >= 0).all()
+
+
+def test_window_max_bounds_its_window(many):
+    st = many.stack
+    for level, radius in ((2, 3), (5, 4)):
+        flat, off = st.window_max(level, radius)
+        k = 0
+        nx = int(st.mip_nx[k, level])
+        lo = st.mip_off[k, level]
+        grid = st.mip_flat[lo : lo + flat[off[k] : off[k + 1]].size].reshape(-1, nx)
+        win = flat[off[k] : off[k + 1]].reshape(-1, nx)
+        rng = np.random.default_rng(level)
+        for j, i in zip(rng.integers(0, grid.shape[0], 50), rng.integers(0, nx, 50), strict=True):
+            block = grid[max(0, j - radius) : j + radius + 1, max(0, i - radius) : i + radius + 1]
+            assert win[j, i] == block.max()
