@@ -16,7 +16,6 @@ from rich.progress import (
 )
 
 from nkbench.cli.common import console, handle_errors
-from nkbench.train.subsets import TrainError
 
 
 def parse_sets(items: list[str] | None) -> dict[str, object]:
@@ -24,6 +23,8 @@ def parse_sets(items: list[str] | None) -> dict[str, object]:
     out: dict[str, object] = {}
     for item in items or []:
         if "=" not in item:
+            from nkbench.train.subsets import TrainError  # lazy: keeps `--help` free of torch
+
             raise TrainError(f"--set {item!r}: expected key=value")
         key, raw = item.split("=", 1)
         try:
