@@ -49,6 +49,8 @@ class DemoPlan:
     levels: tuple[str, ...] = ("L1", "L2", "L3")
     unseen_splits: tuple[str, ...] = ("test_unseen_map", "test_unseen_object")
     baselines: tuple[str, ...] = ("random", "fixed", "expert")
+    # The paper reports Random/Fixed Action at L1 only; hints do not change what they do.
+    hint_blind: tuple[str, ...] = ("random", "fixed")
 
 
 PLANS = {
@@ -185,7 +187,7 @@ def run_demo(
     jobs: list[dict[str, Any]] = []
     models = [(m, ckpts[m]) for m in plan.train_steps] + [(m, None) for m in plan.baselines]
     for model, ckpt in models:
-        for level in plan.levels:
+        for level in plan.levels if model not in plan.hint_blind else plan.levels[:1]:
             jobs.append(
                 dict(
                     model=model, checkpoint=ckpt, split="test_seen", level=level, mode="closed-loop"
