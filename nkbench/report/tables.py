@@ -201,6 +201,11 @@ def merge_runs(runs: list[Run]) -> tuple[list[Entry], list[dict[str, Any]], list
 
 
 # --------------------------------------------------------------------------- tables
+# Models that see privileged information (the reference path); like TravelUAV's human row they
+# are an upper bound, so they take no part in bolding.
+PRIVILEGED_MODELS = frozenset({"expert"})
+
+
 @dataclass
 class Row:
     """A table row: measured (``entries``) or a published paper row (``paper``)."""
@@ -214,6 +219,11 @@ class Row:
     counts: dict[str, int] = field(default_factory=dict)
     paper: bool = False
     entries: list[Entry] = field(default_factory=list)
+
+    @property
+    def privileged(self) -> bool:
+        """A privileged upper bound (the expert reads the reference path): shown, never ranked."""
+        return any(r.model_name in PRIVILEGED_MODELS for e in self.entries for r in e.runs)
 
 
 @dataclass
@@ -241,7 +251,7 @@ class Table:
         """Best displayed (rounded) value per (group, subset, metric) among measured rows."""
         out: dict[tuple[str, str, str], float] = {}
         for g in self.groups():
-            rows = [r for r in self.rows if r.group == g and not r.paper]
+            rows = [r for r in self.rows if r.group == g and not r.paper and not r.privileged]
             if len(rows) < 2:
                 continue  # a single row is not a ranking
             for s in self.subsets:
@@ -414,7 +424,7 @@ def _closed_loop_tables(
                 tid,
                 f"Main results: {name}",
                 f"Closed-loop results on {name}, grouped by assistant "
-                "level. Bold: best among measured methods within each level.",
+                "level. Bold: best among measured methods within each level (the privileged Expert is an upper bound, not ranked).",
                 SUBSETS,
                 NAV_METRICS,
                 rows,
@@ -443,7 +453,7 @@ def _closed_loop_tables(
                 tid,
                 "Unseen splits",
                 "Closed-loop results on the unseen-object and unseen-map "
-                "splits. Bold: best among measured methods within each block.",
+                "splits. Bold: best among measured methods within each block (the privileged Expert is not ranked).",
                 SUBSETS,
                 NAV_METRICS,
                 rows,
@@ -681,6 +691,18 @@ def _counts(row: Row) -> str:
     return "/".join(str(row.counts.get(s, 0)) for s in SUBSETS)
 
 
+def is_bold(
+    row: Row, subset: str, metric: str, cell: Cell, best: dict[tuple[str, str, str], float]
+) -> bool:
+    """Whether a cell carries the best value of its group (paper and privileged rows never)."""
+    return (
+        not row.paper
+        and not row.privileged
+        and not cell.missing
+        and best.get((row.group, subset, metric)) == round(cell.value, 2)
+    )
+
+
 def display_rows(
     table: Table, md_ci: bool = False, subsets: Sequence[str] | None = None
 ) -> tuple[list[str], list[list[tuple[str, bool]]]]:
@@ -707,12 +729,7 @@ def display_rows(
         for s in shown:
             for m in table.metrics:
                 c = r.cells.get((s, m.name), MISSING)
-                bold = (
-                    not r.paper
-                    and not c.missing
-                    and best.get((r.group, s, m.name)) == round(c.value, 2)
-                )
-                line.append((_fmt(c, md_ci), bold))
+                line.append((_fmt(c, md_ci), is_bold(r, s, m.name, c, best)))
         rows.append(line)
     return header, rows
 
@@ -808,11 +825,7 @@ def render_latex(tables: list[Table]) -> str:
                 for m in t.metrics:
                     c = r.cells.get((s, m.name), MISSING)
                     txt = "--" if c.missing else _tex(_fmt(c))
-                    if (
-                        not r.paper
-                        and not c.missing
-                        and best.get((r.group, s, m.name)) == round(c.value, 2)
-                    ):
+                    if is_bold(r, s, m.name, c, best):
                         txt = rf"\textbf{{{txt}}}"
                     if r.paper and not c.missing:
                         txt = rf"\textit{{{txt}}}"

@@ -221,3 +221,24 @@ def test_ci_options(golden, tmp_path):
     res = build_report(runs[2:4], tmp_path / "b", figures=False, ci=False)
     rows = list(csv.DictReader(res.files["csv"].read_text().splitlines()))
     assert rows and all(r["ci_low"] == "" and r["ci_high"] == "" for r in rows)
+
+
+def test_privileged_expert_is_shown_but_never_bold(golden, tmp_path):
+    from nkbench.report import build_report
+    from tests.report.factory import RunSpec, write_run
+
+    dataset, runs = golden
+    # A near-perfect expert run beside the golden L1 runs: it must not take the bold.
+    expert = write_run(tmp_path / "expert", dataset, RunSpec("expert", "expert", drift=0.0))
+    res = build_report([*runs, expert], tmp_path / "rep", formats=("md",), figures=False)
+    main = _table(res, "main_test_seen")
+    header, rows = display_rows(main)
+    l1 = [(r, line) for r, line in zip(main.rows, rows, strict=True) if r.group == "L1"]
+    exp = [(r, line) for r, line in l1 if r.privileged]
+    assert len(exp) == 1 and not any(cell[1] for cell in exp[0][1])
+    others = [(r, line) for r, line in l1 if not r.privileged and not r.paper]
+    col = header.index("Full NE ↓")
+    assert any(line[col][1] for _, line in others)
+    assert exp[0][0].cells[("Full", "NE")].value < min(
+        r.cells[("Full", "NE")].value for r, _ in others
+    )
