@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import resource
+import os
 import subprocess
 import sys
 import tempfile
@@ -14,15 +14,19 @@ def run(preset: str = "small") -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "demo"
         t0 = time.perf_counter()
-        proc = subprocess.run(
-            [sys.executable, "-m", "nkbench", "demo", "--preset", preset, "--out", str(out)],
-            capture_output=True,
-            text=True,
-        )
+        log = Path(tmp) / "demo.log"
+        with open(log, "w") as f:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "nkbench", "demo", "--preset", preset, "--out", str(out)],
+                stdout=f,
+                stderr=subprocess.STDOUT,
+            )
+            # wait4 gives this child's own peak RSS (RUSAGE_CHILDREN would mix in other children).
+            _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - t0
-        peak_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-        if proc.returncode != 0:
-            raise RuntimeError(f"demo failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
+        peak_kib = usage.ru_maxrss
+        if os.waitstatus_to_exitcode(status) != 0:
+            raise RuntimeError(f"demo failed:\n{log.read_text()[-3000:]}")
     return {
         "title": f"Demo (`nkbench demo --preset {preset}`)",
         "rows": [

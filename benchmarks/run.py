@@ -48,8 +48,7 @@ def machine() -> str:
         pass
     return (
         f"{platform.system()} {platform.machine()}, {cpu}, {os.cpu_count()} cores{mem}; "
-        f"Python {platform.python_version()}, numpy {numpy.__version__}, torch {torch.__version__} "
-        f"({torch.get_num_threads()} threads)"
+        f"Python {platform.python_version()}, numpy {numpy.__version__}, torch {torch.__version__}"
     )
 
 
