@@ -64,6 +64,18 @@ def _parse_row(path: Path, lineno: int, toks: list[str], n: int, what: str) -> l
     return out
 
 
+def _numeric_rows(path: Path, n: int, layout: str) -> np.ndarray:
+    """(rows, n) floats of a whitespace-separated text file ('#' comments and blanks skipped)."""
+    rows = []
+    for lineno, s in _read_lines(path):
+        if not s or s.startswith("#"):
+            continue
+        rows.append(_parse_row(path, lineno, s.split(), n, layout))
+    if not rows:
+        raise ConvertError(f"{path}: no poses (empty episode)")
+    return np.asarray(rows)
+
+
 def _seconds_to_ns(t: np.ndarray) -> np.ndarray:
     return np.round(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64)
 
@@ -80,14 +92,7 @@ class TumSource:
 
     @staticmethod
     def read(path: Path, opts: SourceOptions) -> LogTrack:
-        rows = []
-        for lineno, s in _read_lines(path):
-            if not s or s.startswith("#"):
-                continue
-            rows.append(_parse_row(path, lineno, s.split(), 8, "timestamp tx ty tz qx qy qz qw"))
-        if not rows:
-            raise ConvertError(f"{path}: no poses (empty episode)")
-        a = np.asarray(rows)
+        a = _numeric_rows(path, 8, "timestamp tx ty tz qx qy qz qw")
         q = a[:, [7, 4, 5, 6]]
         return LogTrack(path, _seconds_to_ns(a[:, 0]), a[:, 1:4], q, meta={"frame": "as given"})
 
@@ -191,14 +196,7 @@ class KittiSource:
 
     @staticmethod
     def read(path: Path, opts: SourceOptions) -> LogTrack:
-        rows = []
-        for lineno, s in _read_lines(path):
-            if not s or s.startswith("#"):
-                continue
-            rows.append(_parse_row(path, lineno, s.split(), 12, "a 3x4 row-major [R|t]"))
-        if not rows:
-            raise ConvertError(f"{path}: no poses (empty episode)")
-        mats = np.asarray(rows).reshape(-1, 3, 4)
+        mats = _numeric_rows(path, 12, "a 3x4 row-major [R|t]").reshape(-1, 3, 4)
         warnings: list[str] = []
         t = _kitti_times(path, opts, len(mats), warnings)
         pos, q = kitti_to_enu(mats)
