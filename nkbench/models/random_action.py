@@ -24,6 +24,7 @@ from nkbench.models.base import (
     State,
 )
 from nkbench.models.core import NavModule
+from nkbench.world.noise import mix64
 
 _MASK64 = np.uint64(0xFFFFFFFFFFFFFFFF)
 
@@ -40,9 +41,7 @@ def hashed_uniform(seed: int, episode: np.ndarray, step: np.ndarray, n: int) -> 
             + s * np.uint64(0x94D049BB133111EB)
             + j * np.uint64(0xD6E8FEB86659FD93)
         ) & _MASK64
-        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        x = x ^ (x >> np.uint64(31))
+        x = mix64(x)
     return (x >> np.uint64(11)).astype(np.float64) / float(1 << 53)
 
 

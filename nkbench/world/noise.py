@@ -18,17 +18,22 @@ _S30, _S27, _S31, _S32 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(
 _TWO32 = float(2**32)
 
 
-def splitmix64(x: ArrayLike) -> NDArray[np.uint64]:
-    """The splitmix64 finaliser applied elementwise (wrapping uint64 arithmetic)."""
+def mix64(x: ArrayLike) -> NDArray[np.uint64]:
+    """The splitmix64 mixing function (no increment), elementwise with wrapping uint64."""
     z = np.asarray(x).astype(np.uint64, copy=True)
     with np.errstate(over="ignore"):
-        z += _GOLDEN
         z ^= z >> _S30
         z *= _M1
         z ^= z >> _S27
         z *= _M2
         z ^= z >> _S31
     return z
+
+
+def splitmix64(x: ArrayLike) -> NDArray[np.uint64]:
+    """The splitmix64 finaliser applied elementwise (wrapping uint64 arithmetic)."""
+    with np.errstate(over="ignore"):
+        return mix64(np.asarray(x).astype(np.uint64) + _GOLDEN)
 
 
 def uniform01(h: ArrayLike) -> NDArray[np.float64]:
