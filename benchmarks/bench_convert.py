@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nkbench.convert.msgdefs import msgdef
-from nkbench.convert.sources.mcap import McapSource
+from nkbench.convert.sources.mcap.msgdefs import msgdef
+from nkbench.convert.sources.mcap.reader import McapSource
 from nkbench.convert.track import SourceOptions
 
 TOPIC = "/mavros/local_position/pose"

@@ -28,7 +28,7 @@ from nkbench.synth import generate_benchmark, get_preset, plan_units, scene_spec
 from nkbench.synth.generate import generate_unit
 from nkbench.synth.scenes import generate_scene
 from nkbench.world import SceneSet, render_views
-from nkbench.world.noise import frame_noise_keys
+from nkbench.world.counter_rng import frame_noise_keys
 
 BATCH = 1410
 

@@ -1,7 +1,7 @@
 """Flight logs (MCAP, PX4 ULog, TUM/EuRoC/KITTI, TravelUAV folders) into episode datasets."""
 
 from nkbench.convert.api import ConvertResult, FileOutcome, convert_logs, detect_format
-from nkbench.convert.inspect import inspect_log
+from nkbench.convert.log_inspect import inspect_log
 from nkbench.convert.sources import SOURCES, load_all
 
 load_all()

@@ -21,15 +21,15 @@ from typing import Any
 
 import numpy as np
 
-from nkbench.convert.episodes import (
+from nkbench.convert.sources import SOURCES, load_all
+from nkbench.convert.sources.traveluav_folder import is_episode_dir
+from nkbench.convert.track import LogTrack, SourceOptions
+from nkbench.convert.track_to_episodes import (
     build_episodes,
     clean_track,
     median_step_m,
     parse_resample,
 )
-from nkbench.convert.sources import SOURCES, load_all
-from nkbench.convert.sources.traveluav import is_episode_dir
-from nkbench.convert.track import LogTrack, SourceOptions
 from nkbench.dataset import DatasetWriter, file_sha256
 from nkbench.errors import ConvertError, NkbenchError
 

@@ -11,7 +11,8 @@ from pathlib import Path
 from typing import Any
 
 from nkbench.convert.api import detect_format, read_track, track_summary
-from nkbench.convert.mcap_records import (
+from nkbench.convert.sources.mcap.poses import FAST_KINDS, SCHEMA_TO_KIND
+from nkbench.convert.sources.mcap.records import (
     OP_CHANNEL,
     OP_CHUNK,
     OP_HEADER,
@@ -29,7 +30,6 @@ from nkbench.convert.mcap_records import (
     read_summary,
     walk_chunk,
 )
-from nkbench.convert.poses import FAST_KINDS, SCHEMA_TO_KIND
 from nkbench.convert.track import SourceOptions
 from nkbench.errors import ConvertError
 

@@ -20,7 +20,7 @@ import numpy as np
 from nkbench.convert.frames import slerp_many, yaw_from_motion
 from nkbench.convert.track import LogTrack
 from nkbench.dataset import EpisodeRecord
-from nkbench.dataset.episode import REFERENCE_SPACING_M
+from nkbench.dataset.episode_record import REFERENCE_SPACING_M
 from nkbench.errors import ConvertError
 from nkbench.geometry import cumulative_arclength, interpolate_along, resample_path
 

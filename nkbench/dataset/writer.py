@@ -20,7 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nkbench import __version__
-from nkbench.dataset.episode import EpisodeRecord, difficulty_of
+from nkbench.dataset.episode_record import EpisodeRecord, difficulty_of
 from nkbench.dataset.fingerprint import ASSET_DIRS, dataset_fingerprint
 from nkbench.errors import DatasetError
 from nkbench.spec import HINT_WORDS, SPEC_VERSION, schema_for

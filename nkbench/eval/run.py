@@ -32,9 +32,9 @@ from nkbench import __version__
 from nkbench.dataset import Dataset
 from nkbench.errors import CheckpointError, DatasetError, EvalError, NkbenchError
 from nkbench.eval.config import EvalConfig
-from nkbench.eval.tables import closed_loop_tables, teacher_forced_tables
+from nkbench.eval.run_tables import closed_loop_tables, teacher_forced_tables
 from nkbench.replay import closed_loop, context_of, teacher_forced
-from nkbench.sim.assistant import RunTimeAssistant, level_support
+from nkbench.sim.assistant_levels import RunTimeAssistant, level_support
 from nkbench.sim.collision import SceneCollider
 from nkbench.sim.kinematic import SIM_NAME, KinematicSim, SimConfig
 from nkbench.sim.localization import LocalizationConfig

@@ -7,7 +7,7 @@ import pandas as pd
 import pyarrow as pa
 
 from nkbench.metrics import EpisodeTrace, episode_metrics, step_errors
-from nkbench.metrics.episode import FLOAT_COLUMNS
+from nkbench.metrics.per_episode import FLOAT_COLUMNS
 from nkbench.replay import ClosedLoopResult, TeacherForcedResult
 from nkbench.spec import HINT_WORDS, RESULTS_SPEC_VERSION, schema_for
 

@@ -6,8 +6,8 @@ Navigation (TravelUAV conventions): :func:`navigation_error`, :func:`success`,
 every per-episode column a run writes.
 """
 
+from nkbench.metrics.catalog import METRICS, MetricInfo
 from nkbench.metrics.drift import AteResult, ate, step_errors, umeyama
-from nkbench.metrics.episode import EpisodeTrace, episode_metrics
 from nkbench.metrics.navigation import (
     SUCCESS_RADIUS_M,
     navigation_error,
@@ -25,7 +25,7 @@ from nkbench.metrics.path_similarity import (
     ndtw_batch,
     sdtw,
 )
-from nkbench.metrics.registry import METRICS, MetricInfo
+from nkbench.metrics.per_episode import EpisodeTrace, episode_metrics
 from nkbench.spec import METRICS_VERSION
 
 __all__ = [

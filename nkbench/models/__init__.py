@@ -14,7 +14,7 @@ from nkbench.models import (  # noqa: F401  (importing registers the models)
     neurokalman,
     postkf,
     random_action,
-    traveluav,
+    traveluav_baseline,
 )
 from nkbench.models.base import (
     MODELS,

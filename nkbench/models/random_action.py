@@ -24,7 +24,7 @@ from nkbench.models.base import (
     State,
 )
 from nkbench.models.core import NavModule
-from nkbench.world.noise import mix64
+from nkbench.world.counter_rng import mix64
 
 _MASK64 = np.uint64(0xFFFFFFFFFFFFFFFF)
 

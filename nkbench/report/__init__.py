@@ -5,9 +5,9 @@ never recomputes them; figures and exporters read the per-step traces.
 """
 
 from nkbench.report.build import FORMATS, ReportResult, build_report
+from nkbench.report.export_traveluav import EXPORT_FORMATS, ExportResult, export_run
+from nkbench.report.leaderboard.paper_tables import Table, display_rows
 from nkbench.report.runs import Run, load_run
-from nkbench.report.tables import Table, display_rows
-from nkbench.report.traveluav import EXPORT_FORMATS, ExportResult, export_run
 
 __all__ = [
     "EXPORT_FORMATS",

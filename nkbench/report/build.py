@@ -12,8 +12,7 @@ from typing import Any
 from nkbench import __version__
 from nkbench.errors import ReportError
 from nkbench.report.aggregate import CI_LEVEL, N_BOOT
-from nkbench.report.runs import Run, load_run
-from nkbench.report.tables import (
+from nkbench.report.leaderboard.paper_tables import (
     PAPER_LABEL,
     Table,
     add_paper_rows,
@@ -25,6 +24,7 @@ from nkbench.report.tables import (
     render_markdown,
     table_json,
 )
+from nkbench.report.runs import Run, load_run
 from nkbench.spec import RESULTS_SPEC_VERSION
 
 FORMATS = ("md", "csv", "tex")

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from nkbench import __version__
-from nkbench.dataset.episode import EASY_MAX_M
+from nkbench.dataset.episode_record import EASY_MAX_M
 from nkbench.errors import ReportError
 from nkbench.geometry import enu_to_ned, path_length, quat_enu_flu_to_ned_frd, quat_from_yaw
 from nkbench.report.runs import Run, load_run, resolve_dataset

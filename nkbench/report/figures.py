@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from nkbench.report.leaderboard.paper_tables import SPLIT_NAMES, Entry, Table
 from nkbench.report.runs import resolve_dataset
-from nkbench.report.tables import SPLIT_NAMES, Entry, Table
 
 Z_95 = 1.959963984540054
 

@@ -1,7 +1,7 @@
 """The batched kinematic UAV sim (``kinematic-v1``), localisation, observation providers,
 run-time assistant levels and stop policies."""
 
-from nkbench.sim.assistant import LEVELS, RunTimeAssistant, level_support
+from nkbench.sim.assistant_levels import LEVELS, RunTimeAssistant, level_support
 from nkbench.sim.collision import Collider, SceneCollider
 from nkbench.sim.kinematic import (
     SIM_NAME,

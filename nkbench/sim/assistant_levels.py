@@ -1,6 +1,6 @@
 """Run-time assistant: which hint (if any) the model gets at each decision, per level.
 
-The hint rules themselves live in ``nkbench.world.assistant`` (shared with the generator,
+The hint rules themselves live in ``nkbench.world.assistant_hints`` (shared with the generator,
 which stores the L1 hint of every expert step). This module only decides WHEN and WHICH:
 
 - L1: the reference hint every step (TravelUAV ``always_help`` with the reference).
@@ -37,7 +37,7 @@ def level_support(level: str, *, has_scenes: bool, has_hints: bool, mode: str) -
 
 
 class RunTimeAssistant:
-    """Hints for B episodes at run time, using the shared rules of ``nkbench.world.assistant``.
+    """Hints for B episodes at run time, using the shared rules of ``nkbench.world.assistant_hints``.
 
     Args:
         level: "L1", "L2" or "L3".
@@ -53,7 +53,7 @@ class RunTimeAssistant:
         view_names: list[str],
         targets: np.ndarray | None = None,
     ) -> None:
-        from nkbench.world import assistant as rules
+        from nkbench.world import assistant_hints as rules
         from nkbench.world.render import VIEW_NAMES
 
         if level not in LEVELS:

@@ -72,7 +72,7 @@ class RenderProvider:
         workers: int | None = None,
     ) -> None:
         from nkbench.world import render as _render
-        from nkbench.world.noise import frame_noise_keys
+        from nkbench.world.counter_rng import frame_noise_keys
 
         self._render = _render.render_views
         self._keys = frame_noise_keys

@@ -35,8 +35,8 @@ from nkbench.synth.planner import PlanningMaps, distance_field, flight_path
 from nkbench.synth.presets import SEEN_STYLES, SPLITS, UNSEEN_MAP_STYLES, Preset, get_preset
 from nkbench.synth.scenes import SceneBundle, SceneSpec, generate_scene
 from nkbench.synth.vocabulary import SEEN_CATEGORIES, UNSEEN_CATEGORIES
-from nkbench.world.assistant import pad_paths, reference_hint
-from nkbench.world.noise import splitmix64
+from nkbench.world.assistant_hints import pad_paths, reference_hint
+from nkbench.world.counter_rng import splitmix64
 from nkbench.world.render import RenderConfig, render_views, view_layout
 from nkbench.world.scene import SceneSet, save_scene
 
@@ -344,7 +344,7 @@ def generate_unit(unit: Unit, config: RenderConfig | None = None) -> list[Episod
 
 def _observe(recs: list[EpisodeRecord], sset: SceneSet, cfg: RenderConfig) -> None:
     """Render every step of the unit in one call and compute the L1 hints."""
-    from nkbench.world.noise import frame_noise_keys  # noqa: PLC0415
+    from nkbench.world.counter_rng import frame_noise_keys  # noqa: PLC0415
 
     n = [r.n_steps for r in recs]
     pos = np.concatenate([r.positions for r in recs])

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from nkbench.convert.msgdefs import msgdef
+from nkbench.convert.sources.mcap.msgdefs import msgdef
 from nkbench.geometry import (
     WGS84_A,
     WGS84_E2,

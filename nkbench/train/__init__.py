@@ -8,6 +8,7 @@ from nkbench.train.batching import (
     trim_steps,
     with_observed_pose,
 )
+from nkbench.train.localization_noise import NOISE_MODES, PositionNoise, perturb_positions
 from nkbench.train.loop import (
     TrainConfig,
     sequence_loss,
@@ -15,7 +16,6 @@ from nkbench.train.loop import (
     train,
     train_config_from_sets,
 )
-from nkbench.train.noise import NOISE_MODES, PositionNoise, perturb_positions
 from nkbench.train.subsets import TrainError, select_subset, subset_digest
 
 __all__ = [

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from nkbench.dataset import Dataset
-from nkbench.dataset.episode import lookahead_labels, project_onto_path, step_waypoints
+from nkbench.dataset.episode_record import lookahead_labels, project_onto_path, step_waypoints
 from nkbench.dataset.reader import EpisodeBatch
 from nkbench.geometry import quat_from_yaw
 from nkbench.models.base import EpisodeContext, SequenceBatch
@@ -70,7 +70,7 @@ def collect_rollouts(
         hovering failures do not dominate the aggregate.
     """
     from nkbench.replay import closed_loop, context_of
-    from nkbench.sim.assistant import RunTimeAssistant
+    from nkbench.sim.assistant_levels import RunTimeAssistant
     from nkbench.sim.collision import SceneCollider
     from nkbench.sim.kinematic import KinematicSim, SimConfig
     from nkbench.sim.localization import LocalizationConfig

@@ -39,7 +39,7 @@ from nkbench.models import (
 from nkbench.models.checkpoint import checkpoint_hash
 from nkbench.models.core import config_from_dict
 from nkbench.train.batching import sequence_batch, take_rows, to_device, with_observed_pose
-from nkbench.train.noise import NOISE_MODES, PositionNoise, perturb_positions
+from nkbench.train.localization_noise import NOISE_MODES, PositionNoise, perturb_positions
 from nkbench.train.subsets import TrainError, select_subset, subset_digest
 
 AUX_WAYPOINT_KEYS = ("prior_waypoints", "measurement_waypoints")

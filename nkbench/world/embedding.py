@@ -14,7 +14,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from nkbench.world.noise import splitmix64, uniform01
+from nkbench.world.counter_rng import splitmix64, uniform01
 
 EMBED_DIM = 8
 

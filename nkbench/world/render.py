@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from nkbench.world.counter_rng import counter_hash, gaussian_pair, splitmix64, uniform01
 from nkbench.world.embedding import EMBED_DIM
-from nkbench.world.noise import counter_hash, gaussian_pair, splitmix64, uniform01
 from nkbench.world.scene import SceneSet, SceneStack
 
 VIEW_NAMES: tuple[str, ...] = ("front", "rear", "left", "right", "down")
@@ -448,7 +448,7 @@ def render_views(
         scene_ids: (B,) scene ids (str) or stack row indices (int).
         positions: (B, 3) world ENU positions.
         yaws: (B,) ENU headings (views are level; roll and pitch are ignored).
-        noise_keys: (B,) int64 counter keys (see :func:`nkbench.world.noise.frame_noise_keys`).
+        noise_keys: (B,) int64 counter keys (see :func:`nkbench.world.counter_rng.frame_noise_keys`).
         targets: Optional (B, 3) target positions for ``target_visible``/``target_distance``.
         config: Renderer knobs.
         workers: Threads to split large batches over (default :func:`default_workers`).

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from nkbench.cli.app import app
 from nkbench.convert import convert_logs
-from nkbench.convert.msgdefs import msgdef
+from nkbench.convert.sources.mcap.msgdefs import msgdef
 from nkbench.dataset import Dataset
 from nkbench.errors import ConvertError
 from nkbench.synth.logs import write_pose_mcap, write_tum
@@ -46,7 +46,7 @@ def test_truncated_mcap_fails_then_salvages(tmp_path, traj):
 
 
 def _flip_in_chunk(src, dst):
-    from nkbench.convert.mcap_records import OP_CHUNK, ReadReport, iter_records
+    from nkbench.convert.sources.mcap.records import OP_CHUNK, ReadReport, iter_records
 
     data = bytearray(src.read_bytes())
     with open(src, "rb") as f:

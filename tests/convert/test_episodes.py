@@ -10,8 +10,8 @@ from typer.testing import CliRunner
 
 from nkbench.cli.app import app
 from nkbench.convert import convert_logs
-from nkbench.convert.episodes import ResampleRule, parse_resample, resample_segment
-from nkbench.convert.msgdefs import msgdef
+from nkbench.convert.sources.mcap.msgdefs import msgdef
+from nkbench.convert.track_to_episodes import ResampleRule, parse_resample, resample_segment
 from nkbench.dataset import Dataset
 from nkbench.errors import ConvertError
 from nkbench.geometry import quat_from_yaw

@@ -50,7 +50,7 @@ def test_px4_vehicle_odometry_is_ned(tmp_path, traj):
     """The file holds NED (x north, z down); the dataset ENU (x east, z up)."""
     t, pos, q = traj
     src = write_pose_mcap(tmp_path / "px4.mcap", t, pos, q, message="px4_odometry")
-    from nkbench.convert.sources.mcap import McapSource
+    from nkbench.convert.sources.mcap.reader import McapSource
     from nkbench.convert.track import SourceOptions
 
     track = McapSource.read(src, SourceOptions(fast=False))

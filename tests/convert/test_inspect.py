@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from nkbench.cli.app import app
 from nkbench.convert import inspect_log
-from nkbench.convert.msgdefs import msgdef
+from nkbench.convert.sources.mcap.msgdefs import msgdef
 from nkbench.synth.logs import write_pose_mcap, write_tum
 
 

@@ -7,7 +7,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from nkbench.eval import EvalConfig, evaluate
-from nkbench.eval.tables import episodes_schema, steps_schema
+from nkbench.eval.run_tables import episodes_schema, steps_schema
 from nkbench.sim import SimConfig
 from nkbench.spec.schema import spec_dir
 

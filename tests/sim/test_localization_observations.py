@@ -146,7 +146,7 @@ def test_level_support():
 
 
 def test_grouped_reference_rules_equal_one_padded_call():
-    from nkbench.world import assistant as rules
+    from nkbench.world import assistant_hints as rules
 
     rng = np.random.default_rng(0)
     b = 300

@@ -13,8 +13,8 @@ from nkbench.synth import SPLITS, generate_benchmark, get_preset
 from nkbench.synth.instructions import relative_yaw_deg
 from nkbench.synth.vocabulary import CATEGORIES, UNSEEN_CATEGORIES
 from nkbench.world import RenderConfig, SceneSet, render_views
-from nkbench.world.assistant import pad_paths, reference_hint
-from nkbench.world.noise import frame_noise_keys
+from nkbench.world.assistant_hints import pad_paths, reference_hint
+from nkbench.world.counter_rng import frame_noise_keys
 
 
 def test_valid_and_complete(tiny, tiny_path):

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as hs
 
 from nkbench.spec import HINT_WORDS
-from nkbench.world.assistant import (
+from nkbench.world.assistant_hints import (
     ReferenceIndex,
     default_hint,
     help_triggered,

@@ -11,8 +11,8 @@ from nkbench.world import (
     render_views,
     view_layout,
 )
+from nkbench.world.counter_rng import frame_noise_keys
 from nkbench.world.embedding import category_embedding, color_rgb
-from nkbench.world.noise import frame_noise_keys
 from nkbench.world.render import _OFF
 
 CLEAN = RenderConfig(noise_std=0.0, depth_noise_rel=0.0, glitch_rate=0.0)

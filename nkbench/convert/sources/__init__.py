@@ -14,7 +14,7 @@ SOURCES: Registry = Registry("source")
 
 def load_all() -> Registry:
     """Import every source module so that each registers itself; returns the registry."""
-    from nkbench.convert.sources import mcap, text, traveluav, ulog  # noqa: F401
+    from nkbench.convert.sources import mcap, text, traveluav_folder, ulog  # noqa: F401
 
     return SOURCES
 

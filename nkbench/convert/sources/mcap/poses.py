@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from nkbench.convert.cdr import strings_equal
+from nkbench.convert.sources.mcap.cdr import strings_equal
 from nkbench.geometry import quat_from_yaw
 
 NAN3 = (np.nan, np.nan, np.nan)
@@ -178,7 +178,7 @@ def fast_extract(kind: PoseKind, f: dict, buf, log_ns: np.ndarray, child: str | 
             off, ln = f[f"{key}.child_frame_id"], f[f"{key}.child_frame_id#len"]
             has = count > i
             if child is None:
-                from nkbench.convert.cdr import string_values
+                from nkbench.convert.sources.mcap.cdr import string_values
 
                 seen.update(string_values(buf, off[has], ln[has]))
                 continue

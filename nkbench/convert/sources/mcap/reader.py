@@ -1,6 +1,6 @@
 """MCAP logs (ROS 2 CDR, JSON and protobuf message encodings).
 
-One linear pass over the file (:mod:`nkbench.convert.mcap_records`): chunks are decompressed
+One linear pass over the file (:mod:`nkbench.convert.sources.mcap.records`): chunks are decompressed
 one at a time, the messages of the channels we need are located by offset and handed in
 batches to per-channel handlers. Pose channels of the common fixed-layout types decode with
 the vectorised CDR walker; everything else goes through the generic decoders
@@ -17,9 +17,19 @@ from typing import Any
 
 import numpy as np
 
-from nkbench.convert.cdr import CdrBatch, CdrLayoutError, CdrWalker, parse_ros2msg
 from nkbench.convert.frames import geodetic_track, to_enu
-from nkbench.convert.mcap_records import (
+from nkbench.convert.sources import SOURCES
+from nkbench.convert.sources.mcap.cdr import CdrBatch, CdrLayoutError, CdrWalker, parse_ros2msg
+from nkbench.convert.sources.mcap.poses import (
+    FAST_KINDS,
+    KINDS,
+    SCHEMA_TO_KIND,
+    PoseKind,
+    attr,
+    fast_extract,
+    generic_extract,
+)
+from nkbench.convert.sources.mcap.records import (
     OP_CHANNEL,
     OP_CHUNK,
     OP_MESSAGE,
@@ -37,16 +47,6 @@ from nkbench.convert.mcap_records import (
     read_summary,
     walk_chunk,
 )
-from nkbench.convert.poses import (
-    FAST_KINDS,
-    KINDS,
-    SCHEMA_TO_KIND,
-    PoseKind,
-    attr,
-    fast_extract,
-    generic_extract,
-)
-from nkbench.convert.sources import SOURCES
 from nkbench.convert.track import LogTrack, SourceOptions
 from nkbench.errors import ConvertError
 
@@ -571,7 +571,7 @@ class McapSource:
 
     @staticmethod
     def detect(path: Path, head: bytes) -> bool:
-        from nkbench.convert.mcap_records import MAGIC
+        from nkbench.convert.sources.mcap.records import MAGIC
 
         return head.startswith(MAGIC)
 
