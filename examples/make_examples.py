@@ -3,12 +3,12 @@
     python examples/make_examples.py            # rewrite examples/logs/
     nkbench convert examples/logs --out /tmp/examples_ds --keep-going --topic-map examples/topic_map.json
 
-Every file is written by nkbench's own log writers (nkbench/synth/logs.py), which follow the
-formats' definitions: rosbag2-style MCAP (ROS 2 CDR with ros2msg schemas, zstd chunks,
+Every file is written by nkbench's own log writers (each beside its reader in
+nkbench/convert/sources/), which follow the formats' definitions: rosbag2-style MCAP (ROS 2 CDR with ros2msg schemas, zstd chunks,
 summary section), foxglove JSON and protobuf channels, a PX4 ULog written byte by byte from
 the ULog spec (pyulog only reads), TUM, EuRoC and KITTI text files and TravelUAV episode
-folders. The trajectory is a smooth climbing curve (deterministic); when the synthetic
-benchmark generator is available, ``logs/synth/`` also holds logs of its tiny preset.
+folders. The trajectory is a smooth climbing curve (deterministic); ``logs/synth/`` also
+holds logs of the synthetic benchmark's tiny preset.
 """
 
 from __future__ import annotations
@@ -19,15 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+from nkbench.convert.sources.mcap.writer import write_pose_mcap
+from nkbench.convert.sources.text import write_euroc, write_kitti, write_tum
+from nkbench.convert.sources.traveluav_folder import write_traveluav_episode
+from nkbench.convert.sources.ulog import write_ulog
 from nkbench.geometry import quat_from_euler
-from nkbench.synth.logs import (
-    write_euroc,
-    write_kitti,
-    write_pose_mcap,
-    write_traveluav_episode,
-    write_tum,
-    write_ulog,
-)
 
 HERE = Path(__file__).resolve().parent
 N = 150  # poses per log, 10 Hz
@@ -115,12 +111,9 @@ def main() -> None:
 
 
 def _synth_samples(out: Path) -> None:
-    """Logs of the synthetic benchmark's tiny preset, when the generator is installed."""
-    try:
-        from nkbench.synth import generate_benchmark
-    except ImportError:
-        return
+    """Logs of the synthetic benchmark's tiny preset."""
     from nkbench.dataset import Dataset
+    from nkbench.synth import generate_benchmark
     from nkbench.synth.logs import write_logs
 
     with tempfile.TemporaryDirectory() as tmp:

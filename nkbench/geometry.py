@@ -228,3 +228,27 @@ def resample_path(points: ArrayLike, spacing: float = 1.0) -> F64:
     n = max(int(np.ceil(total / spacing)), 1)
     s = np.linspace(0.0, total, n + 1)
     return interpolate_along(p, s, s_all)
+
+
+def enu_to_geodetic(enu: np.ndarray, lat0: float, lon0: float, alt0: float) -> np.ndarray:
+    """Inverse of :func:`nkbench.geometry.geodetic_to_enu`: (N, 3) ENU -> lat, lon, alt."""
+    la, lo = np.radians(lat0), np.radians(lon0)
+    r = np.array(
+        [
+            [-np.sin(lo), np.cos(lo), 0.0],
+            [-np.sin(la) * np.cos(lo), -np.sin(la) * np.sin(lo), np.cos(la)],
+            [np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)],
+        ]
+    )
+    ecef = np.asarray(enu, dtype=np.float64) @ r + geodetic_to_ecef(lat0, lon0, alt0)
+    x, y, z = ecef[:, 0], ecef[:, 1], ecef[:, 2]
+    lon = np.arctan2(y, x)
+    p = np.hypot(x, y)
+    lat = np.arctan2(z, p * (1.0 - WGS84_E2))
+    for _ in range(10):  # fixed-point iteration; converges far below a micrometre
+        n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * np.sin(lat) ** 2)
+        alt = p / np.cos(lat) - n
+        lat = np.arctan2(z, p * (1.0 - WGS84_E2 * n / (n + alt)))
+    n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * np.sin(lat) ** 2)
+    alt = p / np.cos(lat) - n
+    return np.stack([np.degrees(lat), np.degrees(lon), alt], axis=1)

@@ -1,6 +1,5 @@
 """The pure core (sim, models, metrics, spec, world, replay, geometry) imports no I/O front ends."""
 
-import importlib.util
 import subprocess
 import sys
 
@@ -21,8 +20,6 @@ FORBIDDEN = ["typer", "rich", "mcap", "matplotlib"]
 
 @pytest.mark.parametrize("module", CORE)
 def test_core_imports_no_frontends(module):
-    if importlib.util.find_spec(module) is None:
-        pytest.skip(f"{module} does not exist yet")
     code = (
         f"import sys, {module}\n"
         f"bad = [m for m in {FORBIDDEN!r} if m in sys.modules]\n"

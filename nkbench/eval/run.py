@@ -13,7 +13,6 @@ Bad input is rejected before anything is created.
 from __future__ import annotations
 
 import json
-import os
 import platform
 import shutil
 from collections import OrderedDict
@@ -29,6 +28,7 @@ import pyarrow.parquet as pq
 import torch
 
 from nkbench import __version__
+from nkbench.atomic import write_parquet, write_text
 from nkbench.dataset import Dataset
 from nkbench.errors import CheckpointError, DatasetError, EvalError, NkbenchError
 from nkbench.eval.config import EvalConfig
@@ -321,27 +321,17 @@ def _run_json(cfg: EvalConfig, plan: _Plan, complete: bool) -> dict[str, Any]:
 def _atomic_parquet(table: pa.Table, path: Path) -> None:
     # Chunk files are scratch for --resume: written plain (no compression, no dictionaries,
     # which cost more time than they save space on float columns).
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     # Arrow's own list field names, so a chunk read back equals the table written
     # (the final files must not depend on which chunks a --resume read back).
-    pq.write_table(
-        table, tmp, compression="none", use_dictionary=False, use_compliant_nested_type=False
+    write_parquet(
+        table, path, compression="none", use_dictionary=False, use_compliant_nested_type=False
     )
-    os.replace(tmp, path)
 
 
 def _write_final(table: pa.Table, path: Path, **kw: Any) -> None:
     # Dictionary encoding only where it pays: the string columns (hints, ids, labels).
     strings = [f.name for f in table.schema if pa.types.is_string(f.type)]
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    pq.write_table(table, tmp, compression="zstd", use_dictionary=strings, **kw)
-    os.replace(tmp, path)
-
-
-def _atomic_text(text: str, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_parquet(table, path, compression="zstd", use_dictionary=strings, **kw)
 
 
 def _prepare_out(cfg: EvalConfig, identity: dict[str, Any]) -> tuple[Path, bool]:
@@ -370,7 +360,7 @@ def _prepare_out(cfg: EvalConfig, identity: dict[str, Any]) -> tuple[Path, bool]
             raise EvalError(f"{out}: already holds a run (pass {hint})")
         shutil.rmtree(out)
     partial.mkdir(parents=True, exist_ok=True)
-    _atomic_text(json.dumps(identity, indent=1, sort_keys=True) + "\n", partial / "identity.json")
+    write_text(partial / "identity.json", json.dumps(identity, indent=1, sort_keys=True) + "\n")
     return partial, False
 
 
@@ -547,7 +537,7 @@ def _finalize(
     _write_final(ep_t, out / "episodes.parquet")
     _write_final(st_t, out / "steps.parquet", row_group_size=65536)
     run = _run_json(cfg, plan, complete=True)
-    _atomic_text(json.dumps(run, indent=2, sort_keys=False) + "\n", out / "run.json")
+    write_text(out / "run.json", json.dumps(run, indent=2, sort_keys=False) + "\n")
     shutil.rmtree(partial, ignore_errors=True)
 
 

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from nkbench import __version__
+from nkbench.atomic import write_text
 from nkbench.errors import ReportError
 from nkbench.report.aggregate import CI_LEVEL, N_BOOT
 from nkbench.report.leaderboard.paper_tables import (
@@ -41,13 +41,6 @@ class ReportResult:
     runs: list[Run]
     duplicates: list[dict[str, Any]] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
-
-
-def _write_atomic(path: Path, text: str) -> Path:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
 
 
 def _run_record(r: Run) -> dict[str, Any]:
@@ -140,11 +133,11 @@ def build_report(
     notes += [f"Warning: {w}" for w in warnings]
     files: dict[str, Path] = {}
     if "md" in formats:
-        files["md"] = _write_atomic(out / "leaderboard.md", render_markdown(tables, notes, md_ci))
+        files["md"] = write_text(out / "leaderboard.md", render_markdown(tables, notes, md_ci))
     if "csv" in formats:
-        files["csv"] = _write_atomic(out / "leaderboard.csv", render_csv(tables))
+        files["csv"] = write_text(out / "leaderboard.csv", render_csv(tables))
     if "tex" in formats:
-        files["tex"] = _write_atomic(out / "leaderboard.tex", render_latex(tables))
+        files["tex"] = write_text(out / "leaderboard.tex", render_latex(tables))
     figs = make_figures_safe(tables, out, warnings) if figures else []
     report = {
         "nkbench_version": __version__,
@@ -170,7 +163,7 @@ def build_report(
         "files": {k: v.name for k, v in files.items()},
         "figures": [str(p.relative_to(out)) for p in figs],
     }
-    files["json"] = _write_atomic(
+    files["json"] = write_text(
         out / "report.json", json.dumps(report, indent=2, default=str) + "\n"
     )
     return ReportResult(out, files, figs, tables, loaded, duplicates, warnings)

@@ -7,7 +7,6 @@ Every figure is written with the CSV of the data it plots beside it. Figures rea
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,8 +15,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from nkbench.atomic import atomic_path
 from nkbench.report.leaderboard.paper_tables import SPLIT_NAMES, Entry, Table
 from nkbench.report.runs import resolve_dataset
+from nkbench.world.scene import load_scene
 
 Z_95 = 1.959963984540054
 
@@ -37,27 +38,18 @@ class SceneGrid:
         return (x0, x0 + nx * self.resolution_m, y0, y0 + ny * self.resolution_m)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
 def _write_csv(path: Path, columns: list[str], rows: list[list[Any]]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(columns)
         for r in rows:
             w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in r])
-    tmp.replace(path)
 
 
 def _save(fig: Any, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp.png")
     # A fixed metadata set keeps PNG bytes free of the matplotlib version / date.
-    fig.savefig(tmp, dpi=110, metadata={"Software": None})
-    tmp.replace(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=110, metadata={"Software": None})
 
 
 def _pyplot() -> Any:
@@ -134,23 +126,14 @@ def drift_figure(entries: list[Entry], title: str, png: Path, csv_path: Path) ->
 
 def load_scene_grid(dataset_root: Path, scene_id: str) -> SceneGrid | None:
     """The scene's height grid, or None when the dataset has no such scene."""
-    try:  # the world package's loader when present; the spec's plain files otherwise
-        from nkbench.world.scene import load_scene  # type: ignore[import-not-found]
-
-        scene = load_scene(dataset_root / "scenes" / scene_id)
-        height = getattr(scene, "height", None)
-        origin = getattr(scene, "origin", None)
-        res = getattr(scene, "resolution_m", None)
-        if height is not None and origin is not None and res is not None:
-            return SceneGrid(np.asarray(height), (float(origin[0]), float(origin[1])), float(res))
-    except Exception:  # noqa: BLE001 - any failure of the optional loader falls back
-        pass
     d = dataset_root / "scenes" / scene_id
     if not (d / "height.npy").is_file() or not (d / "scene.json").is_file():
         return None
-    meta = json.loads((d / "scene.json").read_text())
+    scene = load_scene(d)
     return SceneGrid(
-        np.load(d / "height.npy"), tuple(meta["origin"][:2]), float(meta["resolution_m"])
+        np.asarray(scene.height),
+        (float(scene.origin[0]), float(scene.origin[1])),
+        float(scene.resolution_m),
     )
 
 

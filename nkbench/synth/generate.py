@@ -484,15 +484,8 @@ def write_synth_logs(
     dataset: str | Path, kind: str, logs_out: str | Path | None = None
 ) -> list[Path]:
     """Write a generated dataset's episodes as raw flight logs (``mcap`` or ``traveluav``)."""
-    try:
-        from nkbench.synth.logs import write_logs  # noqa: PLC0415
-    except ModuleNotFoundError as e:
-        if e.name != "nkbench.synth.logs":
-            raise
-        raise NkbenchError(
-            "raw-log writers are not available (nkbench.synth.logs is missing)"
-        ) from None
     from nkbench.dataset import Dataset  # noqa: PLC0415
+    from nkbench.synth.logs import write_logs  # noqa: PLC0415
 
     ds_path = Path(dataset)
     target = Path(logs_out) if logs_out else ds_path.parent / f"{ds_path.name}_logs_{kind}"

@@ -10,7 +10,6 @@ free all the way up.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from numpy.typing import ArrayLike, NDArray
 
+from nkbench.atomic import atomic_path, write_bytes, write_parquet
 from nkbench.errors import DatasetError
 
 SCENE_FORMAT = "scenes/<scene_id>/{scene.json,height.npy,objects.parquet}"
@@ -185,12 +185,6 @@ def segment_hits(
 # -- on-disk layout -------------------------------------------------------------------------
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def save_scene(scene: Scene, directory: str | Path) -> Path:
     """Write ``scene.json``, ``height.npy`` and ``objects.parquet`` into ``directory``."""
     d = Path(directory)
@@ -207,14 +201,11 @@ def save_scene(scene: Scene, directory: str | Path) -> Path:
         "texture": scene.texture,
         "seed": int(scene.seed),
     }
-    _atomic_write_bytes(d / "scene.json", (json.dumps(meta, indent=1) + "\n").encode())
-    tmp = d / f".height.npy.tmp-{os.getpid()}.npy"
-    np.save(tmp, scene.height, allow_pickle=False)
-    os.replace(tmp, d / "height.npy")
-    tmp = d / f".objects.parquet.tmp-{os.getpid()}"
+    write_bytes(d / "scene.json", (json.dumps(meta, indent=1) + "\n").encode())
+    with atomic_path(d / "height.npy", suffix=".npy") as tmp:  # np.save appends .npy
+        np.save(tmp, scene.height, allow_pickle=False)
     # No statistics/timestamps that vary between runs: the bytes are part of the fingerprint.
-    pq.write_table(scene.object_table(), tmp, compression="zstd")
-    os.replace(tmp, d / "objects.parquet")
+    write_parquet(scene.object_table(), d / "objects.parquet", compression="zstd")
     return d
 
 

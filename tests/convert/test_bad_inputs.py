@@ -12,9 +12,10 @@ from typer.testing import CliRunner
 from nkbench.cli.app import app
 from nkbench.convert import convert_logs
 from nkbench.convert.sources.mcap.msgdefs import msgdef
+from nkbench.convert.sources.mcap.writer import write_pose_mcap
+from nkbench.convert.sources.text import write_tum
 from nkbench.dataset import Dataset
 from nkbench.errors import ConvertError
-from nkbench.synth.logs import write_pose_mcap, write_tum
 from tests.convert.conftest import assert_valid
 
 

@@ -11,11 +11,11 @@ from typer.testing import CliRunner
 from nkbench.cli.app import app
 from nkbench.convert import convert_logs
 from nkbench.convert.sources.mcap.msgdefs import msgdef
+from nkbench.convert.sources.mcap.writer import write_pose_mcap
 from nkbench.convert.track_to_episodes import ResampleRule, parse_resample, resample_segment
 from nkbench.dataset import Dataset
 from nkbench.errors import ConvertError
 from nkbench.geometry import quat_from_yaw
-from nkbench.synth.logs import write_pose_mcap
 from tests.convert.conftest import assert_valid
 
 
@@ -127,7 +127,7 @@ def test_library_imports_no_cli_packages():
 
 
 def test_globs_and_progress_callback(tmp_path, traj):
-    from nkbench.synth.logs import write_tum
+    from nkbench.convert.sources.text import write_tum
 
     t, pos, q = traj
     for i in range(3):

@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from nkbench.convert.sources.mcap.cdr import CdrBatch, CdrWalker, parse_ros2msg, string_values
 from nkbench.convert.sources.mcap.msgdefs import msgdef
 from nkbench.convert.sources.mcap.reader import McapSource
+from nkbench.convert.sources.mcap.writer import write_pose_mcap
 from nkbench.convert.track import SourceOptions
-from nkbench.synth.logs import write_pose_mcap
 
 
 @pytest.mark.parametrize(

@@ -6,18 +6,12 @@ import numpy as np
 import pytest
 
 from nkbench.convert import convert_logs, detect_format
+from nkbench.convert.sources.mcap.writer import ORIGIN_LLA, write_pose_mcap
+from nkbench.convert.sources.text import write_euroc, write_kitti, write_tum
+from nkbench.convert.sources.traveluav_folder import write_traveluav_episode
+from nkbench.convert.sources.ulog import write_ulog
 from nkbench.dataset import Dataset
-from nkbench.geometry import geodetic_to_enu
-from nkbench.synth.logs import (
-    ORIGIN_LLA,
-    enu_to_geodetic,
-    write_euroc,
-    write_kitti,
-    write_pose_mcap,
-    write_traveluav_episode,
-    write_tum,
-    write_ulog,
-)
+from nkbench.geometry import enu_to_geodetic, geodetic_to_enu
 from tests.convert.conftest import assert_valid, same_rotation
 
 MCAP_CASES = [

@@ -9,7 +9,8 @@ from typer.testing import CliRunner
 from nkbench.cli.app import app
 from nkbench.convert import inspect_log
 from nkbench.convert.sources.mcap.msgdefs import msgdef
-from nkbench.synth.logs import write_pose_mcap, write_tum
+from nkbench.convert.sources.mcap.writer import write_pose_mcap
+from nkbench.convert.sources.text import write_tum
 
 
 def test_inspect_from_summary(tmp_path, traj):

@@ -7,6 +7,7 @@ import pytest
 
 from nkbench.convert import convert_logs
 from nkbench.dataset import Dataset, DatasetWriter, EpisodeRecord
+from nkbench.synth import generate_benchmark
 from nkbench.synth.logs import write_logs
 from tests.convert.conftest import assert_valid, flight, same_rotation
 
@@ -95,7 +96,7 @@ def test_ids_are_stable_and_resampling_keeps_full_rate_length(tmp_path, source_d
 
 
 def test_split_on_gap_and_marker(tmp_path, traj):
-    from nkbench.synth.logs import write_tum
+    from nkbench.convert.sources.text import write_tum
 
     t, pos, q = traj
     t2 = t.copy()
@@ -110,10 +111,7 @@ def test_split_on_gap_and_marker(tmp_path, traj):
 
 def test_roundtrip_synth_benchmark(tmp_path):
     """The synthetic benchmark's episodes survive dataset -> MCAP/TravelUAV -> convert."""
-    synth = pytest.importorskip("nkbench.synth")
-    if not hasattr(synth, "generate_benchmark"):
-        pytest.skip("synthetic benchmark generator not available")
-    synth.generate_benchmark(tmp_path / "tiny", preset="tiny")
+    generate_benchmark(tmp_path / "tiny", preset="tiny")
     ds = Dataset(tmp_path / "tiny")
     for kind in ("mcap", "traveluav"):
         write_logs(ds, tmp_path / kind, kind, limit=3)

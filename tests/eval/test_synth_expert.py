@@ -8,9 +8,8 @@ does not, the sim, a stop rule or a metric is wrong.
 import pyarrow.parquet as pq
 import pytest
 
+from nkbench import synth
 from nkbench.eval import EvalConfig, evaluate
-
-synth = pytest.importorskip("nkbench.synth")
 
 
 @pytest.fixture(scope="session")

@@ -6,10 +6,9 @@ import json
 
 import pytest
 
+import nkbench.eval as eval_mod
 from nkbench.report import build_report, export_run
 from tests.report import traveluav_metrics
-
-eval_mod = pytest.importorskip("nkbench.eval")
 
 
 @pytest.fixture(scope="module")

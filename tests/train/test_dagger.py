@@ -8,12 +8,11 @@ import numpy as np
 import pytest
 import torch
 
+from nkbench import synth
 from nkbench.dataset import Dataset
 from nkbench.models import build_model, checkpoint_hash
 from nkbench.train import TrainConfig, sequence_batch, train
 from nkbench.train.dagger import collect_rollouts, concat_sequence_batches, rollout_summary
-
-synth = pytest.importorskip("nkbench.synth")
 
 
 @pytest.fixture(scope="module")

@@ -12,10 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from nkbench.convert.frames import kitti_to_enu
+from nkbench.atomic import write_text
+from nkbench.convert.frames import KITTI_CAM_TO_FLU, kitti_to_enu
 from nkbench.convert.sources import SOURCES
 from nkbench.convert.track import LogTrack, SourceOptions
 from nkbench.errors import ConvertError
+from nkbench.geometry import quat_to_matrix
 
 _NUM = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^[-+]?(nan|inf)$", re.IGNORECASE)
 KITTI_PERIOD_S = 0.1  # KITTI odometry sequences are recorded at 10 Hz
@@ -201,3 +203,55 @@ class KittiSource:
         t = _kitti_times(path, opts, len(mats), warnings)
         pos, q = kitti_to_enu(mats)
         return LogTrack(path, t, pos, q, warnings=warnings, meta={"frame": "KITTI camera -> ENU"})
+
+
+# -- writers --------------------------------------------------------------------------------
+
+
+def write_tum(path: str | Path, t_ns, positions, orientations) -> Path:
+    """TUM: ``timestamp tx ty tz qx qy qz qw`` per line (seconds)."""
+    lines = ["# timestamp tx ty tz qx qy qz qw"]
+    for t, p, q in zip(np.asarray(t_ns), positions, orientations, strict=True):
+        lines.append(
+            f"{int(t) // 10**9}.{int(t) % 10**9:09d} "
+            + " ".join(repr(float(v)) for v in (*p, q[1], q[2], q[3], q[0]))
+        )
+    write_text(Path(path), "\n".join(lines) + "\n")
+    return Path(path)
+
+
+def write_euroc(path: str | Path, t_ns, positions, orientations) -> Path:
+    """EuRoC ground-truth CSV (ns timestamps; velocity and bias columns zero)."""
+    head = (
+        "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], "
+        "q_RS_y [], q_RS_z [], v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], "
+        "b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], "
+        "b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]"
+    )
+    lines = [head]
+    for t, p, q in zip(np.asarray(t_ns), positions, orientations, strict=True):
+        vals = [repr(float(v)) for v in (*p, *q)] + ["0.0"] * 9
+        lines.append(f"{int(t)}," + ",".join(vals))
+    write_text(Path(path), "\n".join(lines) + "\n")
+    return Path(path)
+
+
+def write_kitti(path: str | Path, t_ns, positions, orientations, times: bool = True) -> Path:
+    """KITTI poses (camera frame 3x4 [R|t] per line) and, optionally, ``<stem>_times.txt``."""
+    c = KITTI_CAM_TO_FLU
+    r = quat_to_matrix(np.asarray(orientations, dtype=np.float64))
+    rc = np.einsum("ji,njk,kl->nil", c, r, c)  # C^T R C
+    tc = np.asarray(positions, dtype=np.float64) @ c  # C^T t
+    lines = [
+        " ".join(repr(float(v)) for v in np.concatenate([rc[i], tc[i][:, None]], 1).ravel())
+        for i in range(len(tc))
+    ]
+    path = Path(path)
+    write_text(path, "\n".join(lines) + "\n")
+    if times:
+        t0 = int(np.asarray(t_ns)[0])
+        write_text(
+            path.with_name(f"{path.stem}_times.txt"),
+            "\n".join(f"{(int(t) - t0) / 1e9:.9f}" for t in np.asarray(t_ns)) + "\n",
+        )
+    return path

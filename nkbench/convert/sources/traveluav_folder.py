@@ -17,13 +17,22 @@ from typing import Any
 
 import numpy as np
 
+from nkbench.atomic import write_text
 from nkbench.convert.frames import to_enu
 from nkbench.convert.sources import SOURCES
 from nkbench.convert.track import LogTrack, SourceOptions
 from nkbench.errors import ConvertError
-from nkbench.geometry import ned_to_enu, quat_from_euler
+from nkbench.geometry import (
+    enu_to_ned,
+    ned_to_enu,
+    path_length,
+    quat_enu_flu_to_ned_frd,
+    quat_from_euler,
+    yaw_from_quat,
+)
 
 FRAME_PERIOD_NS = 1_000_000_000
+IMAGE_EVERY = 5  # TravelUAV logs images about every 5th frame
 
 
 def is_episode_dir(path: Path) -> bool:
@@ -149,3 +158,85 @@ class TravelUavSource:
             track.feature_t_ns = track.t_ns.copy()
             track.views = views
         return track
+
+
+# -- writer ---------------------------------------------------------------------------------
+
+
+def write_traveluav_episode(
+    folder: str | Path,
+    t_ns: np.ndarray,
+    positions: np.ndarray,
+    orientations: np.ndarray,
+    *,
+    instruction: str = "",
+    target_category: str | None = None,
+    target_description: str | None = None,
+    target_position: np.ndarray | None = None,
+    features: np.ndarray | None = None,
+    views: dict[str, Any] | None = None,
+) -> Path:
+    """Write one TravelUAV episode folder (AirSim NED; quaternions stored x, y, z, w).
+
+    View features, which TravelUAV does not log, go into an ``nkbench`` key of each log
+    frame (TravelUAV's own readers ignore unknown keys).
+    """
+    folder = Path(folder)
+    ned = enu_to_ned(np.asarray(positions, dtype=np.float64))
+    q = quat_enu_flu_to_ned_frd(np.asarray(orientations, dtype=np.float64))
+    q_xyzw = q[:, [1, 2, 3, 0]]
+    for i in range(len(ned)):
+        frame = {
+            "timestamp": int(t_ns[i]),
+            "sensors": {"state": {"position": ned[i].tolist(), "orientation": q_xyzw[i].tolist()}},
+        }
+        if features is not None:
+            frame["nkbench"] = {"features": np.asarray(features[i], np.float64).ravel().tolist()}
+        write_text(folder / "log" / f"{i:06d}.json", json.dumps(frame))
+    mark = {
+        "object_name": target_category or "",
+        "target": {
+            "position": None
+            if target_position is None
+            else enu_to_ned(np.asarray(target_position, np.float64)).tolist()
+        },
+    }
+    write_text(folder / "mark.json", json.dumps(mark))
+    write_text(
+        folder / "object_description.json",
+        json.dumps([target_description] if target_description else []),
+    )
+    idx = list(range(0, len(ned), IMAGE_EVERY))
+    if idx[-1] != len(ned) - 1:
+        idx.append(len(ned) - 1)
+    yaw0 = float(yaw_from_quat(q[0]))
+    c, s = np.cos(yaw0), np.sin(yaw0)
+    rel = []
+    for i in idx:
+        d = ned[i] - ned[0]
+        rel.append(
+            [
+                c * d[0] + s * d[1],
+                -s * d[0] + c * d[1],
+                d[2],
+                0.0,
+                0.0,
+                float(yaw_from_quat(q[i])) - yaw0,
+            ]
+        )
+    raw = [[*ned[i].tolist(), *q_xyzw[i].tolist()] for i in range(len(ned))]
+    merged = {
+        "trajectory": rel,
+        "trajectory_raw": [raw[i] for i in idx],
+        "trajectory_raw_detailed": raw,
+        "index": idx,
+        "length": path_length(ned),
+        "conversations": [
+            {"from": "human", "value": "<image>\n" + instruction},
+            {"from": "gpt", "value": ""},
+        ],
+    }
+    if views is not None and features is not None:
+        merged["nkbench_views"] = views
+    write_text(folder / "merged_data.json", json.dumps(merged))
+    return folder

@@ -8,15 +8,17 @@ the log has no attitude. Rows PX4 flags invalid (``xy_valid``/``z_valid`` false)
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import numpy as np
 
+from nkbench.atomic import write_bytes
 from nkbench.convert.frames import slerp_many, to_enu
 from nkbench.convert.sources import SOURCES
 from nkbench.convert.track import LogTrack, SourceOptions
 from nkbench.errors import ConvertError
-from nkbench.geometry import quat_from_yaw
+from nkbench.geometry import enu_to_ned, quat_enu_flu_to_ned_frd, quat_from_yaw, yaw_from_quat
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 POSITION_TOPIC = "vehicle_local_position"
@@ -90,3 +92,56 @@ class UlogSource:
             warnings=warnings,
             meta={"topic": POSITION_TOPIC, "orientation": source, "frame": "ned"},
         )
+
+
+# -- writer (ULog written from the spec) -------------------------------------------------
+
+
+def _ulog_msg(kind: bytes, payload: bytes) -> bytes:
+    # Every ULog message: uint16 size of the payload, uint8 type, payload.
+    return struct.pack("<HB", len(payload), kind[0]) + payload
+
+
+def write_ulog(
+    path: str | Path, t_ns: np.ndarray, positions: np.ndarray, orientations: np.ndarray
+) -> Path:
+    """Write a minimal PX4 ULog with ``vehicle_local_position`` and ``vehicle_attitude``.
+
+    Format (docs.px4.io "ULog File Format", version 1): a 16-byte header (magic
+    ``ULog\\x01\\x12\\x35``, version byte 1, uint64 start time in us), a Flag Bits message
+    ('B': 8 compat + 8 incompat flag bytes + 3 uint64 appended offsets), Format messages
+    ('F': ``name:type field;...``), an Info message ('I': ``char[N] sys_name``), then per topic
+    an Add Logged message ('A': uint8 multi id, uint16 msg id, name) and Data messages
+    ('D': uint16 msg id + the packed fields, first field ``uint64_t timestamp``).
+    Inputs are ENU/FLU; the log holds NED/FRD as PX4 does.
+    """
+    path = Path(path)
+    t_us = (np.asarray(t_ns, dtype=np.int64) // 1000).astype(np.uint64)
+    ned = enu_to_ned(np.asarray(positions, dtype=np.float64))
+    q = quat_enu_flu_to_ned_frd(np.asarray(orientations, dtype=np.float64))
+    heading = yaw_from_quat(q)  # yaw about the NED down axis
+    out = bytearray()
+    out += ULOG_MAGIC + bytes([1]) + struct.pack("<Q", int(t_us[0]) if len(t_us) else 0)
+    out += _ulog_msg(b"B", bytes(8) + bytes(8) + struct.pack("<3Q", 0, 0, 0))
+    fmt_lp = (
+        b"vehicle_local_position:uint64_t timestamp;bool xy_valid;bool z_valid;"
+        b"float x;float y;float z;float vx;float vy;float vz;float heading;"
+    )
+    fmt_att = b"vehicle_attitude:uint64_t timestamp;float[4] q;"
+    out += _ulog_msg(b"F", fmt_lp)
+    out += _ulog_msg(b"F", fmt_att)
+    key = b"char[7] sys_name"
+    out += _ulog_msg(b"I", bytes([len(key)]) + key + b"nkbench")
+    out += _ulog_msg(b"A", struct.pack("<BH", 0, 0) + b"vehicle_local_position")
+    out += _ulog_msg(b"A", struct.pack("<BH", 0, 1) + b"vehicle_attitude")
+    vel = np.zeros_like(ned)
+    if len(ned) > 1:
+        dt = np.diff(t_us.astype(np.float64)) / 1e6
+        vel[:-1] = np.diff(ned, axis=0) / np.where(dt > 0, dt, 1.0)[:, None]
+        vel[-1] = vel[-2]
+    for i in range(len(t_us)):
+        lp = struct.pack("<QBB7f", int(t_us[i]), 1, 1, *ned[i], *vel[i], heading[i])
+        out += _ulog_msg(b"D", struct.pack("<H", 0) + lp)
+        out += _ulog_msg(b"D", struct.pack("<H", 1) + struct.pack("<Q4f", int(t_us[i]), *q[i]))
+    write_bytes(path, bytes(out))
+    return path
