@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from nkbench.errors import NkbenchError
+from nkbench.sim.assistant_levels import LEVELS
 
 
 class DemoReporter(Protocol):
@@ -46,7 +47,7 @@ class DemoPlan:
     log_episodes: int
     eval_episodes: int | None
     finetune_steps: int = 0
-    levels: tuple[str, ...] = ("L1", "L2", "L3")
+    levels: tuple[str, ...] = LEVELS
     unseen_splits: tuple[str, ...] = ("test_unseen_map", "test_unseen_object")
     baselines: tuple[str, ...] = ("random", "fixed", "expert")
     # The paper reports Random/Fixed Action at L1 only; hints do not change what they do.

@@ -1,7 +1,9 @@
 """The nkbench error family.
 
 Every error a user can cause with bad input is an ``NkbenchError``; the CLI prints its message
-as one line and exits with code 1. Anything else is a bug and shows a traceback.
+as one line and exits with code 1. Anything else is a bug and shows a traceback. Every domain
+error class is defined here; exceptions a module raises and catches internally (a damaged
+MCAP chunk, a CDR layout the fast path cannot walk) stay with that module.
 """
 
 from __future__ import annotations
@@ -29,6 +31,10 @@ class RegistryError(NkbenchError):
 
 class CheckpointError(NkbenchError):
     """A checkpoint is missing, for another model, or has a mismatched config."""
+
+
+class TrainError(NkbenchError):
+    """Training cannot run with the given inputs."""
 
 
 class EvalError(NkbenchError):

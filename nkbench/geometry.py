@@ -136,6 +136,14 @@ def yaw_rotate_to_body(vectors: ArrayLike, yaw: ArrayLike) -> F64:
     return np.stack([x, y, v[..., 2]], axis=-1)
 
 
+def yaw_rotate_to_world(vectors: ArrayLike, yaw: ArrayLike) -> F64:
+    """Inverse of :func:`yaw_rotate_to_body`: yaw-frame vectors (..., 3) back in the world."""
+    v = np.asarray(vectors, dtype=np.float64)
+    yaw = np.asarray(yaw, dtype=np.float64)
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1], v[..., 2]], -1)
+
+
 def ned_to_enu(p: ArrayLike) -> F64:
     """Positions or vectors (..., 3) from NED to ENU: (north, east, down) -> (east, north, up)."""
     p = np.asarray(p, dtype=np.float64)

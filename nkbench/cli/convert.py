@@ -9,8 +9,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from nkbench.cli.common import console, err_console, handle_errors
+from nkbench.convert.sources import FORMATS
 
-FORMAT_CHOICES = ("auto", "mcap", "ulog", "tum", "euroc", "kitti", "traveluav")
+FORMAT_CHOICES = ("auto", *FORMATS)
 
 
 def summary_table(result) -> Table:  # noqa: ANN001 - nkbench.convert.ConvertResult

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from nkbench.convert.sources import SOURCES, load_all
+from nkbench.convert.sources import FORMATS, SOURCES, load_all
 from nkbench.convert.sources.traveluav_folder import is_episode_dir
 from nkbench.convert.track import LogTrack, SourceOptions
 from nkbench.convert.track_to_episodes import (
@@ -32,12 +32,10 @@ from nkbench.convert.track_to_episodes import (
 )
 from nkbench.dataset import DatasetWriter, file_sha256
 from nkbench.errors import ConvertError, NkbenchError
+from nkbench.spec import FLY, LOOKAHEAD_K
 
 IMAGE_MODES = ("refs", "files", "none")
-FORMATS = ("mcap", "ulog", "tum", "euroc", "kitti", "traveluav")
 DETECT_ORDER = ("mcap", "ulog", "traveluav", "euroc", "tum", "kitti")
-LOOKAHEAD_K = 7
-FLY = 5
 TOPIC_MAP_KEYS = {
     "pose",
     "child_frame",

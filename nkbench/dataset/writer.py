@@ -23,7 +23,7 @@ from nkbench import __version__
 from nkbench.dataset.episode_record import EpisodeRecord, difficulty_of
 from nkbench.dataset.fingerprint import ASSET_DIRS, dataset_fingerprint
 from nkbench.errors import DatasetError
-from nkbench.spec import HINT_WORDS, SPEC_VERSION, schema_for
+from nkbench.spec import FLY, HINT_WORDS, LOOKAHEAD_K, SPEC_VERSION, schema_for
 
 FRAMES = {
     "world": "ENU",
@@ -71,8 +71,8 @@ class DatasetWriter:
         self,
         path: str | Path,
         *,
-        lookahead_k: int = 7,
-        fly: int = 5,
+        lookahead_k: int = LOOKAHEAD_K,
+        fly: int = FLY,
         spacing_m: float = 2.0,
         step_rule: dict[str, Any] | None = None,
         views: dict[str, Any] | None = None,

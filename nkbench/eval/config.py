@@ -7,9 +7,9 @@ from pathlib import Path
 from typing import Any
 
 from nkbench.errors import EvalError
+from nkbench.sim.assistant_levels import LEVELS
 from nkbench.sim.kinematic import SimConfig
 
-LEVELS = ("L1", "L2", "L3")
 MODES = ("closed-loop", "teacher-forced")
 LOCALIZATIONS = ("gps", "odometry")
 STOPS = ("model", "detector")

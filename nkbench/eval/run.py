@@ -38,7 +38,7 @@ from nkbench.sim.assistant_levels import RunTimeAssistant, level_support
 from nkbench.sim.collision import SceneCollider
 from nkbench.sim.kinematic import SIM_NAME, KinematicSim, SimConfig
 from nkbench.sim.localization import LocalizationConfig
-from nkbench.sim.observations import LogReplayProvider, RenderProvider
+from nkbench.sim.observations import DETECTOR_RANGE_M, LogReplayProvider, RenderProvider
 from nkbench.spec import METRICS_VERSION, RESULTS_SPEC_VERSION
 
 PARTIAL = ".partial"
@@ -284,7 +284,7 @@ def _run_json(cfg: EvalConfig, plan: _Plan, complete: bool) -> dict[str, Any]:
         "fly": plan.sim.fly,
         "success_radius_m": plan.sim.success_radius,
         "early_stop": plan.sim.early_stop,
-        "detector_range_m": 18.0,
+        "detector_range_m": DETECTOR_RANGE_M,
         "episodes_limit": cfg.episodes,
         "shard": cfg.shard,
         "chunk_size": cfg.chunk_size,

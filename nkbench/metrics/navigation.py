@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from nkbench import geometry
+
 SUCCESS_RADIUS_M = 20.0  # TravelUAV: 3-D Euclidean radius around the target object.
 
 
@@ -118,7 +120,4 @@ def spl(
 
 def path_length(points: ArrayLike) -> float:
     """Executed path length (m): sum of segment lengths of (N, 3) positions."""
-    p = _points(points)
-    if len(p) < 2:
-        return 0.0
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+    return geometry.path_length(_points(points))

@@ -13,13 +13,13 @@ import torch
 
 from nkbench.models.base import EpisodeContext, SequenceBatch, SequenceOutput
 from nkbench.models.core import step_through
-from nkbench.spec import HINT_WORDS
+from nkbench.spec import HINT_WORDS, LOOKAHEAD_K
 
 
 def synthetic_sequence_batch(
     b: int = 3,
     t: int = 9,
-    k: int = 7,
+    k: int = LOOKAHEAD_K,
     n_views: int = 5,
     feature_dim: int = 32,
     seed: int = 0,

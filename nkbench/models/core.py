@@ -14,6 +14,23 @@ from nkbench.models.base import EpisodeContext, SequenceBatch, SequenceOutput
 from nkbench.models.encoders import encode_instructions
 
 
+def world_to_heading(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """World vectors (..., 3) in the heading (yaw-only body) frame; torch twin of
+    :func:`nkbench.geometry.yaw_rotate_to_body` (``yaw`` broadcasts against ``v[..., 0]``)."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    return torch.stack(
+        [c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1], v[..., 2]], dim=-1
+    )
+
+
+def heading_to_world(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`world_to_heading` (torch twin of ``geometry.yaw_rotate_to_world``)."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    return torch.stack(
+        [c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1], v[..., 2]], dim=-1
+    )
+
+
 def config_from_dict(cls: type, values: dict[str, Any] | None, where: str = "config") -> Any:
     """Build the dataclass ``cls`` from ``values``; unknown keys give one clear line."""
     values = dict(values or {})

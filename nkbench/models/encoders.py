@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from nkbench.spec import HINT_WORDS
+from nkbench.spec import HINT_WORDS, LOOKAHEAD_K
 
 PAD, UNK, NUM = "<pad>", "<unk>", "<num>"
 SPECIALS = (PAD, UNK, NUM)
@@ -100,7 +100,7 @@ def encode_instructions(
 class InputConfig:
     """Fields every learned model shares (filled from the dataset by ``build_model``)."""
 
-    k: int = 7
+    k: int = LOOKAHEAD_K
     n_views: int = 5
     feature_dim: int = 32
     vocab: list[str] = field(default_factory=lambda: list(SPECIALS))

@@ -24,14 +24,15 @@ from nkbench.models.base import (
     SequenceOutput,
     State,
 )
-from nkbench.models.core import NavModule
+from nkbench.models.core import NavModule, world_to_heading
+from nkbench.spec import LOOKAHEAD_K
 
 
 @dataclass
 class ExpertConfig:
     """Expert settings."""
 
-    k: int = 7
+    k: int = LOOKAHEAD_K
     spacing_m: float = 2.0
     search_back_m: float = 5.0
     search_ahead_m: float = 40.0
@@ -104,15 +105,7 @@ class Expert(NavModule):
         )
         rel = points_at(path, cum, q) - p[:, None, :]
         y = yaw.to(self.device, torch.float64)[:, None]
-        cy, sy = torch.cos(y), torch.sin(y)
-        wp = torch.stack(
-            [
-                cy * rel[..., 0] + sy * rel[..., 1],
-                -sy * rel[..., 0] + cy * rel[..., 1],
-                rel[..., 2],
-            ],
-            dim=-1,
-        )
+        wp = world_to_heading(rel, y)
         end = path[:, -1]
         stop = torch.where((p - end).norm(dim=-1) <= c.stop_radius_m, 10.0, -10.0)
         new = dict(state)

@@ -27,13 +27,14 @@ from nkbench.models.base import (
 )
 from nkbench.models.core import NavModule
 from nkbench.models.encoders import parse_yaw_degrees
+from nkbench.spec import LOOKAHEAD_K
 
 
 @dataclass
 class FixedActionConfig:
     """Fixed action settings (``climb_m``/``stop_distance_m`` are fitted from train data)."""
 
-    k: int = 7
+    k: int = LOOKAHEAD_K
     spacing_m: float = 2.0
     climb_m: float = 10.0
     climb_tolerance_m: float = 1.0

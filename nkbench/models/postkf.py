@@ -29,7 +29,8 @@ from nkbench.models.base import (
     SequenceOutput,
     State,
 )
-from nkbench.models.core import NavModule
+from nkbench.models.core import NavModule, heading_to_world, world_to_heading
+from nkbench.spec import LOOKAHEAD_K
 
 
 @dataclass
@@ -38,7 +39,7 @@ class PostKFConfig:
 
     inner: str = "traveluav"
     inner_config: dict[str, Any] = field(default_factory=dict)
-    k: int = 7
+    k: int = LOOKAHEAD_K
     anchor: int = 4
     dt: float = 1.0
     process_var: float = 4.0
@@ -80,20 +81,6 @@ def kf_update(x: torch.Tensor, p: torch.Tensor, z: torch.Tensor, h: torch.Tensor
     i_kh = torch.eye(p.shape[-1], dtype=p.dtype, device=p.device) - gain @ h
     p = i_kh @ p @ i_kh.transpose(-1, -2) + gain @ r @ gain.transpose(-1, -2)
     return x, p
-
-
-def _to_world(wp: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    return torch.stack(
-        [c * wp[..., 0] - s * wp[..., 1], s * wp[..., 0] + c * wp[..., 1], wp[..., 2]], dim=-1
-    )
-
-
-def _to_heading(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    return torch.stack(
-        [c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1], v[..., 2]], dim=-1
-    )
 
 
 @MODELS.register("postkf", "Any model + an online constant-velocity Kalman filter on its commands")
@@ -163,7 +150,7 @@ class PostKF(NavModule):
         a = min(max(self.config.anchor, 0), wp.shape[1] - 1)
         pos = position.to(self.device, torch.float64)
         yw = yaw.to(self.device, torch.float64)
-        z = pos + _to_world(wp[:, a].detach().double(), yw)
+        z = pos + heading_to_world(wp[:, a].detach().double(), yw)
         x, p, started = state["kf_x"], state["kf_P"], state["kf_started"]
         xp, pp = kf_predict(x, p, self.kf_F, self.kf_Q)
         xu, pu = kf_update(xp, pp, z, self.kf_H, self.kf_R)
@@ -172,7 +159,7 @@ class PostKF(NavModule):
         x_new = torch.where(s, xu, x0)
         p_new = torch.where(s[..., None], pu, self._p0(len(z)))
         corr_world = x_new[:, :3] - z
-        corr = _to_heading(corr_world, yw)
+        corr = world_to_heading(corr_world, yw)
         j = torch.arange(wp.shape[1], dtype=torch.float64, device=self.device)
         scale = torch.clamp((j + 1) / (a + 1), max=1.0)
         out = (wp.detach().double() + scale[None, :, None] * corr[:, None, :]).float()

@@ -24,6 +24,7 @@ from nkbench.models.base import (
     State,
 )
 from nkbench.models.core import NavModule
+from nkbench.spec import LOOKAHEAD_K
 from nkbench.world.counter_rng import mix64
 
 _MASK64 = np.uint64(0xFFFFFFFFFFFFFFFF)
@@ -49,7 +50,7 @@ def hashed_uniform(seed: int, episode: np.ndarray, step: np.ndarray, n: int) -> 
 class RandomActionConfig:
     """Random action settings."""
 
-    k: int = 7
+    k: int = LOOKAHEAD_K
     spacing_m: float = 2.0
     max_climb_per_m: float = 0.5
     stop_prob: float = 0.01

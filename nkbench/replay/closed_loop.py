@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from nkbench.geometry import yaw_rotate_to_body
 from nkbench.models.base import EpisodeContext, Observation
 from nkbench.sim.kinematic import STOP_REASONS, KinematicSim, episode_rngs
 from nkbench.sim.localization import LocalizationConfig, Localizer
@@ -202,8 +203,7 @@ def closed_loop(
         res = sim.step(wp, stop)
         loc.update(st.position, st.yaw, active)
         d = loc.est_position - est_prev
-        c, s = np.cos(yaw_prev), np.sin(yaw_prev)
-        prev_wp = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], 1)
+        prev_wp = yaw_rotate_to_body(d, yaw_prev)
         t5 = time.perf_counter()
         # Flown points, grouped row-major: (row, substep) for substeps < n_flown.
         if res.flown.shape[0]:

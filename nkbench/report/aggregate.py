@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nkbench.metrics import METRICS
+
 SUBSETS: tuple[str, ...] = ("Full", "Easy", "Hard")
 N_BOOT = 1000
 CI_LEVEL = 0.95
@@ -19,13 +21,19 @@ CI_LEVEL = 0.95
 
 @dataclass(frozen=True)
 class MetricDef:
-    """A reported metric: the episodes column it averages, its scale and direction."""
+    """A reported metric: the episodes column it averages and its scale.
+
+    Its direction is the column's, from the metrics catalog (:data:`nkbench.metrics.METRICS`).
+    """
 
     name: str
     column: str
     scale: float = 1.0
-    lower_better: bool = False
     ci: bool = False
+
+    @property
+    def lower_better(self) -> bool:
+        return not METRICS.get(self.column).higher_is_better
 
     @property
     def arrow(self) -> str:
@@ -34,7 +42,7 @@ class MetricDef:
 
 # The paper's four navigation metrics (Tables 1-7), in the paper's column order.
 NAV_METRICS: tuple[MetricDef, ...] = (
-    MetricDef("NE", "ne", 1.0, lower_better=True, ci=True),
+    MetricDef("NE", "ne", 1.0, ci=True),
     MetricDef("SR", "sr", 100.0, ci=True),
     MetricDef("OSR", "osr", 100.0),
     MetricDef("SPL", "spl", 100.0, ci=True),
@@ -44,17 +52,17 @@ EXTRA_METRICS: tuple[MetricDef, ...] = (
     MetricDef("SPL_habitat", "spl_habitat", 100.0),
     MetricDef("nDTW", "ndtw", 100.0),
     MetricDef("SDTW", "sdtw", 100.0),
-    MetricDef("CR", "collided", 100.0, lower_better=True),
-    MetricDef("ATE", "ate", 1.0, lower_better=True),
+    MetricDef("CR", "collided", 100.0),
+    MetricDef("ATE", "ate", 1.0),
     MetricDef("steps", "steps", 1.0),
     MetricDef("OSR_commanded", "osr_commanded", 100.0),
-    MetricDef("oracle_NE", "oracle_ne", 1.0, lower_better=True),
-    MetricDef("localization_error", "localization_error", 1.0, lower_better=True),
+    MetricDef("oracle_NE", "oracle_ne", 1.0),
+    MetricDef("localization_error", "localization_error", 1.0),
 )
 # Teacher-forced waypoint errors.
 TF_METRICS: tuple[MetricDef, ...] = (
-    MetricDef("ADE", "ade", 1.0, lower_better=True, ci=True),
-    MetricDef("FDE", "fde", 1.0, lower_better=True, ci=True),
+    MetricDef("ADE", "ade", 1.0, ci=True),
+    MetricDef("FDE", "fde", 1.0, ci=True),
 )
 
 

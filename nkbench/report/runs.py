@@ -8,7 +8,6 @@ reads the per-episode metrics as the eval engine wrote them and never recomputes
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +19,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nkbench.errors import ReportError, SpecError
-from nkbench.spec import RESULTS_SPEC_VERSION, load_table_spec
+from nkbench.spec import RESULTS_SPEC_VERSION, check_spec_version, load_table_spec
 
 # Ablation settings the report reads from run.json ``settings`` (then ``model.config``), with
 # the defaults of the paper's NeuroKalman; a run whose values all equal these is a main-table run.
@@ -87,16 +86,6 @@ def _type_ok(spec_type: str, actual: pa.DataType) -> bool:
     return True
 
 
-def _check_spec_version(version: Any, where: str) -> None:
-    if not isinstance(version, str) or not re.fullmatch(r"\d+\.\d+", version):
-        raise SpecError(f"{where}: invalid results_spec_version {version!r}")
-    if version.split(".")[0] != RESULTS_SPEC_VERSION.split(".")[0]:
-        raise SpecError(
-            f"{where}: results spec version {version} cannot be read by this nkbench "
-            f"(reads {RESULTS_SPEC_VERSION})"
-        )
-
-
 def validate_run_json(meta: Any, where: str) -> None:
     """Raise SpecError unless ``meta`` follows ``data_specs/run.json``."""
     if not isinstance(meta, dict):
@@ -105,7 +94,9 @@ def validate_run_json(meta: Any, where: str) -> None:
     missing = [f["name"] for f in raw["fields"] if f.get("required") and f["name"] not in meta]
     if missing:
         raise SpecError(f"{where}: missing required fields {missing}")
-    _check_spec_version(meta["results_spec_version"], where)
+    check_spec_version(
+        meta["results_spec_version"], where, ours=RESULTS_SPEC_VERSION, key="results_spec_version"
+    )
     for f in raw["fields"]:
         allowed = f.get("allowed")
         if allowed and meta.get(f["name"]) not in allowed:

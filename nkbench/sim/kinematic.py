@@ -20,6 +20,7 @@ import numpy as np
 
 from nkbench.errors import EvalError
 from nkbench.sim.collision import Collider
+from nkbench.spec import FLY
 
 SIM_NAME = "kinematic-v1"
 
@@ -58,7 +59,7 @@ class SimConfig:
     max_vertical_speed: float = 3.0
     max_accel: float = 4.0
     max_yaw_rate: float = float(np.deg2rad(90.0))
-    fly: int = 5
+    fly: int = FLY
     max_steps: int = 200
     max_substeps: int = 120
     pass_radius: float = 1.0

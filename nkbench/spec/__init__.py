@@ -1,7 +1,9 @@
 """The dataset and results specs, built from the JSON files in ``data_specs/``."""
 
 from nkbench.spec.schema import (
+    FLY,
     HINT_WORDS,
+    LOOKAHEAD_K,
     METRICS_VERSION,
     RESULTS_SPEC_VERSION,
     SPEC_VERSION,
@@ -16,6 +18,8 @@ from nkbench.spec.schema import (
 __all__ = [
     "HINT_WORDS",
     "METRICS_VERSION",
+    "FLY",
+    "LOOKAHEAD_K",
     "RESULTS_SPEC_VERSION",
     "SPEC_VERSION",
     "TableSpec",

@@ -21,6 +21,10 @@ from nkbench.errors import SpecError
 
 SPEC_VERSION = "1.0"
 RESULTS_SPEC_VERSION = "1.0"
+# The step rule of TravelUAV, the default of every dataset (``info.json`` records its own):
+# a model predicts LOOKAHEAD_K waypoints per decision and the sim flies the first FLY of them.
+LOOKAHEAD_K = 7
+FLY = 5
 METRICS_VERSION = "nkbench-metrics-v1"
 HINT_WORDS: tuple[str, ...] = ("take off", "cruise", "left", "right", "landing")
 
@@ -173,16 +177,26 @@ def schema_for(
     return pa.schema(fields, metadata=spec_metadata(table, version))
 
 
-def check_spec_version(version: Any, where: str) -> None:
-    """Raise SpecError unless ``version`` is a spec version this package can read."""
+def check_spec_version(
+    version: Any, where: str, *, ours: str = SPEC_VERSION, key: str = "spec_version"
+) -> None:
+    """Raise SpecError unless ``version`` is one this package can read (same major as ``ours``).
+
+    Args:
+        version: The version a file declares.
+        where: The file, for the message.
+        ours: The version this nkbench writes: :data:`SPEC_VERSION` for datasets,
+            :data:`RESULTS_SPEC_VERSION` for runs.
+        key: The field that held ``version``, for the message.
+    """
     if not isinstance(version, str) or not re.fullmatch(r"\d+\.\d+", version):
-        raise SpecError(f"{where}: invalid spec_version {version!r}")
+        raise SpecError(f"{where}: invalid {key} {version!r}")
     major = int(version.split(".")[0])
-    ours = int(SPEC_VERSION.split(".")[0])
-    if major > ours:
+    mine = int(ours.split(".")[0])
+    if major > mine:
         raise SpecError(
-            f"{where}: spec version {version} is newer than this nkbench supports "
-            f"({SPEC_VERSION}); upgrade nkbench"
+            f"{where}: {key} {version} is newer than this nkbench supports "
+            f"({ours}), so it cannot be read; upgrade nkbench"
         )
-    if major < ours:
-        raise SpecError(f"{where}: spec version {version} is older than {SPEC_VERSION}")
+    if major < mine:
+        raise SpecError(f"{where}: {key} {version} is older than {ours} and cannot be read")

@@ -29,7 +29,7 @@ from nkbench.geometry import (
     resample_path,
     yaw_from_quat,
 )
-from nkbench.spec import HINT_WORDS
+from nkbench.spec import FLY, HINT_WORDS, LOOKAHEAD_K
 from nkbench.synth.instructions import make_instruction
 from nkbench.synth.planner import PlanningMaps, distance_field, flight_path
 from nkbench.synth.presets import SEEN_STYLES, SPLITS, UNSEEN_MAP_STYLES, Preset, get_preset
@@ -42,7 +42,7 @@ from nkbench.world.scene import SceneSet, save_scene
 
 GENERATOR_VERSION = "nkbench-synth-v1"
 STEP_M = 10.0
-LOOKAHEAD_K, FLY, SPACING_M = 7, 5, 2.0
+SPACING_M = 2.0
 SPEED_MPS = 3.0
 UNIT_EPISODES = 32
 PER_FIELD = 2  # starts per difficulty drawn from one wavefront (target, altitude)

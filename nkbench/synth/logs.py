@@ -12,12 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
+from nkbench.convert.sources import FORMATS
 from nkbench.convert.sources.mcap.writer import write_pose_mcap
 from nkbench.convert.sources.text import write_euroc, write_kitti, write_tum
 from nkbench.convert.sources.traveluav_folder import write_traveluav_episode
 from nkbench.convert.sources.ulog import write_ulog
 
-LOG_KINDS = ("mcap", "traveluav", "ulog", "tum", "euroc", "kitti")
+LOG_KINDS = FORMATS  # every format has a writer
 
 
 def write_logs(

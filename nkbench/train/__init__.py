@@ -1,5 +1,6 @@
 """Teacher-forced training of nkbench models, subsets of the paper's protocols, checkpoints."""
 
+from nkbench.errors import TrainError
 from nkbench.train.batching import (
     heading_displacements,
     sequence_batch,
@@ -16,7 +17,7 @@ from nkbench.train.loop import (
     train,
     train_config_from_sets,
 )
-from nkbench.train.subsets import TrainError, select_subset, subset_digest
+from nkbench.train.subsets import select_subset, subset_digest
 
 __all__ = [
     "NOISE_MODES",

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from nkbench.dataset import EpisodeBatch
+from nkbench.geometry import yaw_rotate_to_body
 from nkbench.models.base import EpisodeContext, SequenceBatch
 from nkbench.models.contract import select_rows
 
@@ -24,8 +25,7 @@ def heading_displacements(positions: np.ndarray, yaw: np.ndarray, mask: np.ndarr
     d[:, 1:] = positions[:, 1:] - positions[:, :-1]
     y = np.zeros_like(yaw, dtype=np.float64)
     y[:, 1:] = yaw[:, :-1]
-    c, s = np.cos(y), np.sin(y)
-    out = np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], d[..., 2]], -1)
+    out = yaw_rotate_to_body(d, y)
     valid = mask.copy()
     valid[:, 0] = False
     return np.where(valid[..., None], out, 0.0)

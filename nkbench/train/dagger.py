@@ -23,9 +23,9 @@ import torch
 from nkbench.dataset import Dataset
 from nkbench.dataset.episode_record import lookahead_labels, project_onto_path, step_waypoints
 from nkbench.dataset.reader import EpisodeBatch
+from nkbench.errors import TrainError
 from nkbench.geometry import quat_from_yaw
 from nkbench.models.base import EpisodeContext, SequenceBatch
-from nkbench.train.subsets import TrainError
 
 
 class _RecordingProvider:

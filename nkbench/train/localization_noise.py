@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nkbench.geometry import yaw_rotate_to_world
+
 NOISE_MODES = ("none", "gps", "odometry", "mixed")
 
 
@@ -67,8 +69,7 @@ def perturb_positions(
         d = np.diff(pos[o], axis=1)  # (n, T-1, 3) executed displacements
         err = np.cumsum(rng.normal(0.0, noise.odo_yaw_sigma, (n, t - 1)), axis=1)
         scale = 1.0 + rng.normal(0.0, noise.odo_scale_sigma, (n, t - 1))
-        c, s = np.cos(err), np.sin(err)
-        de = np.stack([c * d[..., 0] - s * d[..., 1], s * d[..., 0] + c * d[..., 1], d[..., 2]], -1)
+        de = yaw_rotate_to_world(d, err)  # odometry's heading error turns each displacement
         de = de * scale[..., None] + rng.normal(0.0, noise.odo_sigma_m, de.shape)
         est = np.concatenate([pos[o][:, :1], pos[o][:, :1] + np.cumsum(de, axis=1)], axis=1)
         out[o] = est

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from nkbench.dataset import Dataset
-from nkbench.errors import CheckpointError, DatasetError
+from nkbench.errors import CheckpointError, DatasetError, TrainError
 from nkbench.models import (
     NavModule,
     SequenceBatch,
@@ -40,7 +40,7 @@ from nkbench.models.checkpoint import checkpoint_hash
 from nkbench.models.core import config_from_dict
 from nkbench.train.batching import sequence_batch, take_rows, to_device, with_observed_pose
 from nkbench.train.localization_noise import NOISE_MODES, PositionNoise, perturb_positions
-from nkbench.train.subsets import TrainError, select_subset, subset_digest
+from nkbench.train.subsets import select_subset, subset_digest
 
 AUX_WAYPOINT_KEYS = ("prior_waypoints", "measurement_waypoints")
 Progress = Callable[[int, int, dict[str, float]], None]

@@ -7,11 +7,7 @@ import hashlib
 import numpy as np
 import pandas as pd
 
-from nkbench.errors import NkbenchError
-
-
-class TrainError(NkbenchError):
-    """Training cannot run with the given inputs."""
+from nkbench.errors import TrainError
 
 
 def select_subset(episodes: pd.DataFrame, fraction: float, seed: int) -> list[int]:

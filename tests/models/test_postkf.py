@@ -9,7 +9,8 @@ from filterpy.kalman import KalmanFilter
 
 from nkbench.models import build_model
 from nkbench.models.contract import synthetic_sequence_batch
-from nkbench.models.postkf import _to_world, cv_matrices, kf_predict, kf_update
+from nkbench.models.core import heading_to_world
+from nkbench.models.postkf import cv_matrices, kf_predict, kf_update
 
 
 def test_q_is_filterpys_discrete_white_noise():
@@ -53,8 +54,8 @@ def test_wrapper_filters_the_commanded_anchor_like_filterpy():
         out = model.forward_sequence(batch)
     raw = out.aux["inner_waypoints"]
     yaw = batch.yaw.double()
-    cmd = batch.position.double() + _to_world(raw[:, :, 4].double(), yaw)
-    filt = batch.position.double() + _to_world(out.waypoints[:, :, 4].double(), yaw)
+    cmd = batch.position.double() + heading_to_world(raw[:, :, 4].double(), yaw)
+    filt = batch.position.double() + heading_to_world(out.waypoints[:, :, 4].double(), yaw)
     c = model.config
     f, h, q, r = cv_matrices(c.dt, c.process_var, c.measurement_var)
     for i in range(2):

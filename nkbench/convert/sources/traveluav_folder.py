@@ -29,6 +29,7 @@ from nkbench.geometry import (
     quat_enu_flu_to_ned_frd,
     quat_from_euler,
     yaw_from_quat,
+    yaw_rotate_to_body,
 )
 
 FRAME_PERIOD_NS = 1_000_000_000
@@ -210,20 +211,11 @@ def write_traveluav_episode(
     if idx[-1] != len(ned) - 1:
         idx.append(len(ned) - 1)
     yaw0 = float(yaw_from_quat(q[0]))
-    c, s = np.cos(yaw0), np.sin(yaw0)
-    rel = []
-    for i in idx:
-        d = ned[i] - ned[0]
-        rel.append(
-            [
-                c * d[0] + s * d[1],
-                -s * d[0] + c * d[1],
-                d[2],
-                0.0,
-                0.0,
-                float(yaw_from_quat(q[i])) - yaw0,
-            ]
-        )
+    # TravelUAV's ``trajectory``: positions in the start heading's frame, then roll, pitch, yaw.
+    local = yaw_rotate_to_body(ned[idx] - ned[0], yaw0)
+    rel = [
+        [*local[j].tolist(), 0.0, 0.0, float(yaw_from_quat(q[i])) - yaw0] for j, i in enumerate(idx)
+    ]
     raw = [[*ned[i].tolist(), *q_xyzw[i].tolist()] for i in range(len(ned))]
     merged = {
         "trajectory": rel,

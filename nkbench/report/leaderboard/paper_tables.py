@@ -40,8 +40,8 @@ from nkbench.report.runs import (
     postkf_inner,
     subset_frame,
 )
+from nkbench.sim.assistant_levels import LEVELS
 
-LEVELS = ("L1", "L2", "L3")
 PAPER_LABEL = "published, measured in AirSim on TravelUAV"
 SPLIT_NAMES = {
     "test_seen": "Test-Seen",
