@@ -105,7 +105,7 @@ def run_demo(
     from nkbench.convert import convert_logs
     from nkbench.dataset import Dataset
     from nkbench.dataset.validate import validate
-    from nkbench.eval import EvalConfig, evaluate
+    from nkbench.eval import EvalCaches, EvalConfig, evaluate
     from nkbench.report import build_report
     from nkbench.synth import generate_benchmark
     from nkbench.synth.logs import write_logs
@@ -209,6 +209,7 @@ def run_demo(
                 )
             )
     runs: list[Path] = []
+    caches = EvalCaches()  # every run evaluates the same dataset's scenes and batches
     adv = rep.stage("eval", len(jobs))
     t0 = time.perf_counter()
     for i, job in enumerate(jobs):
@@ -217,7 +218,7 @@ def run_demo(
         cfg = EvalConfig(
             data=data, out=run_dir, seed=seed, overwrite=True, episodes=plan.eval_episodes, **job
         )
-        runs.append(evaluate(cfg))
+        runs.append(evaluate(cfg, caches=caches))
         adv(i + 1, len(jobs))
     timings["eval"] = time.perf_counter() - t0
     rep.done("eval", f"{len(runs)} runs in {out / 'runs'} ({timings['eval']:.1f} s)")

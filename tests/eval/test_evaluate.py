@@ -79,14 +79,14 @@ class _Kill(Exception):
 
 
 def test_scene_and_batch_caches_do_not_change_results(scene_ds, tmp_path):
-    from nkbench.eval import run as run_mod
+    from nkbench.eval import EvalCaches
 
-    run_mod._SCENES.clear()
-    run_mod._BATCHES.clear()
-    cold = _files(evaluate(_cfg(scene_ds, tmp_path / "cold", level="L2")))
-    assert run_mod._SCENES._items and run_mod._BATCHES._items  # filled by the first run
-    evaluate(_cfg(scene_ds, tmp_path / "tf", mode="teacher-forced", level="L3"))
-    warm = _files(evaluate(_cfg(scene_ds, tmp_path / "warm", level="L2")))
+    caches = EvalCaches()
+    cold = _files(evaluate(_cfg(scene_ds, tmp_path / "cold", level="L2"), caches=caches))
+    assert len(caches.scenes) and len(caches.batches)  # filled by the first run
+    evaluate(_cfg(scene_ds, tmp_path / "tf", mode="teacher-forced", level="L3"), caches=caches)
+    warm = _files(evaluate(_cfg(scene_ds, tmp_path / "warm", level="L2"), caches=caches))
+    assert warm == _files(evaluate(_cfg(scene_ds, tmp_path / "none", level="L2")))
     assert warm == cold
 
 

@@ -56,7 +56,8 @@ def test_expert_teacher_forced_reproduces_labels(tiny_synth, tmp_path):
 
 def test_run_time_l1_hints_equal_the_stored_ones_at_expert_poses(tiny_synth):
     from nkbench.dataset import Dataset
-    from nkbench.eval.run import _render_config, _targets
+    from nkbench.eval.plan import render_config as _render_config
+    from nkbench.eval.run import _targets
     from nkbench.sim import RunTimeAssistant
     from nkbench.world import SceneSet
 

@@ -1,0 +1,117 @@
+"""The chunk store of a run directory: ``RUN/.partial/``, resume, and the final files.
+
+Layout while running: ``RUN/.partial/`` holds ``identity.json`` (the settings that decide the
+content) and one ``episodes-NNNNN.parquet`` / ``steps-NNNNN.parquet`` pair per committed
+chunk (each written to a temp sibling, then renamed). When every chunk is there the chunks
+are concatenated into ``RUN/episodes.parquet`` and ``RUN/steps.parquet``, ``run.json`` is
+written last, and ``.partial/`` is removed. ``resume`` skips the committed chunks.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from nkbench.atomic import write_parquet, write_text
+from nkbench.errors import EvalError
+from nkbench.eval.config import EvalConfig
+from nkbench.eval.plan import Plan
+from nkbench.eval.provenance import run_json
+
+PARTIAL = ".partial"
+
+
+def chunk_paths(partial: Path, index: int) -> tuple[Path, Path]:
+    """(episodes, steps) files of chunk ``index``."""
+    return partial / f"episodes-{index:05d}.parquet", partial / f"steps-{index:05d}.parquet"
+
+
+def write_chunk(table: pa.Table, path: Path) -> None:
+    """Write one chunk table (scratch for --resume)."""
+    # Chunk files are scratch for --resume: written plain (no compression, no dictionaries,
+    # which cost more time than they save space on float columns).
+    # Arrow's own list field names, so a chunk read back equals the table written
+    # (the final files must not depend on which chunks a --resume read back).
+    write_parquet(
+        table, path, compression="none", use_dictionary=False, use_compliant_nested_type=False
+    )
+
+
+def _write_final(table: pa.Table, path: Path, **kw: Any) -> None:
+    # Dictionary encoding only where it pays: the string columns (hints, ids, labels).
+    strings = [f.name for f in table.schema if pa.types.is_string(f.type)]
+    write_parquet(table, path, compression="zstd", use_dictionary=strings, **kw)
+
+
+def prepare_out(cfg: EvalConfig, identity: dict[str, Any]) -> tuple[Path, bool]:
+    """Create or reuse RUN/.partial; returns (partial dir, already complete)."""
+    out = cfg.out
+    partial = out / PARTIAL
+    if out.exists() and not out.is_dir():
+        raise EvalError(f"{out}: exists and is not a directory")
+    if out.exists() and cfg.resume:
+        if (out / "run.json").is_file() and not partial.exists():
+            prev = json.loads((out / "run.json").read_text())
+            if prev.get("complete"):
+                return partial, True
+        if partial.is_dir():
+            prev_id = json.loads((partial / "identity.json").read_text())
+            if prev_id != identity:
+                diff = sorted(k for k in identity if identity.get(k) != prev_id.get(k))
+                raise EvalError(
+                    f"{out}: --resume with different settings ({', '.join(diff)}); "
+                    "use the original ones or --overwrite"
+                )
+            return partial, False
+    if out.exists() and any(out.iterdir()):
+        if not cfg.overwrite:
+            hint = "--resume to finish it" if partial.is_dir() else "--overwrite to replace it"
+            raise EvalError(f"{out}: already holds a run (pass {hint})")
+        shutil.rmtree(out)
+    partial.mkdir(parents=True, exist_ok=True)
+    write_text(partial / "identity.json", json.dumps(identity, indent=1, sort_keys=True) + "\n")
+    return partial, False
+
+
+def finalize(
+    cfg: EvalConfig,
+    plan: Plan,
+    partial: Path,
+    fresh: dict[int, tuple[pa.Table, pa.Table]] | None = None,
+) -> tuple[pa.Table, pa.Table, dict[str, Any]]:
+    """Concatenate the chunks into the final files and write run.json last.
+
+    Returns the final episodes and steps tables and the run.json record.
+    """
+    out = cfg.out
+    n = len(plan.chunks)
+    fresh = fresh or {}
+    # Chunks of this call are still in memory; only earlier ones (--resume) are read back.
+    eps, steps = [], []
+    for i in range(n):
+        if i in fresh:
+            e, s = fresh[i]
+        else:
+            ep_path, st_path = chunk_paths(partial, i)
+            e, s = pq.read_table(ep_path), pq.read_table(st_path)
+        eps.append(e)
+        steps.append(s)
+    try:
+        ep_t = pa.concat_tables(eps)
+        st_t = pa.concat_tables(steps, promote_options="permissive")
+    except (pa.ArrowInvalid, TypeError) as e:
+        raise EvalError(f"{partial}: committed chunks do not fit together ({e})") from None
+    ep_t = ep_t.combine_chunks()
+    st_t = st_t.combine_chunks()
+    # Row groups of a fixed size, independent of how the chunks were split.
+    _write_final(ep_t, out / "episodes.parquet")
+    _write_final(st_t, out / "steps.parquet", row_group_size=65536)
+    run = run_json(cfg, plan, complete=True)
+    write_text(out / "run.json", json.dumps(run, indent=2, sort_keys=False) + "\n")
+    shutil.rmtree(partial, ignore_errors=True)
+    return ep_t, st_t, run

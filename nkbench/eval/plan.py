@@ -1,0 +1,172 @@
+"""Planning a run: every input check, the episode list and its chunks, the model, the scenes.
+
+:func:`make_plan` rejects bad input before anything is written.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from nkbench.dataset import Dataset
+from nkbench.errors import CheckpointError, EvalError, NkbenchError
+from nkbench.eval.caches import EvalCaches
+from nkbench.eval.config import EvalConfig
+from nkbench.sim.assistant_levels import level_support
+from nkbench.sim.kinematic import SimConfig
+
+
+@dataclass
+class Plan:
+    """What a run needs, resolved from its config."""
+
+    dataset: Dataset
+    episodes: list[int]
+    chunks: list[list[int]]
+    model: Any
+    model_info: dict[str, Any]
+    scenes: Any
+    render_config: Any
+    sim: SimConfig
+
+
+def select_episodes(ds: Dataset, cfg: EvalConfig) -> list[int]:
+    df = ds.episodes(cfg.split)  # DatasetError naming the available splits
+    idx = sorted(int(i) for i in df["episode_index"])
+    if not idx:
+        raise EvalError(f"{ds.root}: split {cfg.split!r} has no episodes")
+    if cfg.episodes is not None:
+        idx = idx[: cfg.episodes]
+    parts = cfg.shard_parts()
+    if parts is not None:
+        i, n = parts
+        idx = idx[i::n]
+        if not idx:
+            raise EvalError(f"shard {cfg.shard} of split {cfg.split!r} holds no episodes")
+    return idx
+
+
+def _build_model(cfg: EvalConfig, ds: Dataset) -> tuple[Any, dict[str, Any]]:
+    from nkbench import models as models_pkg
+
+    if cfg.checkpoint is not None:
+        model = models_pkg.load_checkpoint(cfg.checkpoint, model=cfg.model, device=cfg.device)
+        info = dict(getattr(model, "checkpoint_info", {}) or {})
+        ck_hash = info.get("sha256")
+        ck_hash = None if ck_hash is None else f"sha256:{ck_hash}"
+    else:
+        # An untrained build must not depend on the process's global RNG state.
+        torch.manual_seed(cfg.seed)
+        model = models_pkg.build_model(cfg.model, cfg.model_config, dataset=ds)
+        model.to(cfg.device)
+        model.eval()
+        info, ck_hash = {}, None
+    # Datasets without view features feed views=None; otherwise the widths must agree.
+    if ds.feature_dim and getattr(model, "feature_dim", None) not in (None, ds.feature_dim):
+        where = cfg.checkpoint if cfg.checkpoint is not None else f"model {cfg.model!r}"
+        raise CheckpointError(
+            f"{where}: expects {model.feature_dim}-d view features, {ds.root} has {ds.feature_dim}"
+        )
+    conf = model.config_dict() if hasattr(model, "config_dict") else {}
+    train_fp = None
+    for key in ("train_fingerprint", "data_fingerprint", "dataset_fingerprint"):
+        if info.get(key):
+            train_fp = info[key]
+            break
+    # Ablation settings the report reads (null = the model's default / not applicable).
+    ablation = {
+        "gain": (conf.get("gain_value") if conf.get("gain") == "fixed" else conf.get("gain")),
+        "memory": conf.get("memory_size"),
+        "threshold": conf.get("memory_threshold"),
+        "fraction": info.get("fraction"),
+        "subset_seed": info.get("subset_seed"),
+        "init": info.get("init"),
+    }
+    model_info = {
+        "name": cfg.model,
+        "label": info.get("label") or cfg.model,
+        "config": jsonable(conf),
+        "checkpoint": None if cfg.checkpoint is None else str(cfg.checkpoint),
+        "checkpoint_hash": ck_hash,
+        "train_fingerprint": train_fp,
+        "ablation": jsonable(ablation),
+    }
+    return model, model_info
+
+
+def jsonable(obj: Any) -> Any:
+    return json.loads(json.dumps(obj, default=str))
+
+
+def render_config(ds: Dataset) -> Any:
+    from dataclasses import fields
+
+    from nkbench.world import RenderConfig
+
+    views = ds.info.get("views") or {}
+    rc = views.get("renderer") or {}
+    names = {f.name for f in fields(RenderConfig)}
+    return RenderConfig(**{k: v for k, v in rc.items() if k in names})
+
+
+def make_plan(cfg: EvalConfig, caches: EvalCaches) -> Plan:
+    """Check ``cfg`` against its dataset and model and resolve everything the run needs."""
+    ds = Dataset(cfg.data)
+    episodes = select_episodes(ds, cfg)
+    closed = cfg.mode == "closed-loop"
+    needs_scenes = closed and cfg.observations == "render"
+    if needs_scenes and not ds.has_scenes:
+        raise EvalError(
+            f"{ds.root}: split {cfg.split!r} has no scenes for a closed-loop sim; "
+            "pass --observations log-replay to replay the recorded frames instead"
+        )
+    stored_hints = "hint" in ds.info.get("columns", {}).get("steps", [])
+    # Teacher-forced L2/L3 (or L1 without stored hints) renders at the expert poses too.
+    renders = needs_scenes or (ds.has_scenes and (cfg.level != "L1" or not stored_hints))
+    if renders:
+        meta = ds.episodes(cfg.split)
+        sel = meta[meta["episode_index"].isin(episodes)]
+        if "render_seed" not in sel or sel["render_seed"].isna().any():
+            raise EvalError(
+                f"{ds.root}: rendering views needs the episodes' render_seed column; "
+                "pass --observations log-replay (closed-loop) or --level L1 instead"
+            )
+    if not closed and cfg.observations != "render":
+        raise EvalError("--observations log-replay applies to closed-loop runs only")
+    problem = level_support(
+        cfg.level,
+        has_scenes=ds.has_scenes and cfg.observations == "render",
+        has_hints=stored_hints,
+        mode=cfg.mode,
+    )
+    if problem:
+        raise EvalError(f"{ds.root}: {problem}")
+    detector = closed and cfg.stop == "detector" and cfg.observations == "render"
+    if detector and not {"front", "down"} & set(ds.view_names):
+        raise EvalError(f"{ds.root}: the detector stop needs a 'front' or 'down' view")
+    # The dataset says how many of its K waypoints a decision flies (TravelUAV: 5 of 7).
+    sim = cfg.sim if cfg.sim is not None else SimConfig(fly=ds.fly)
+    if closed and sim.fly > ds.k:
+        raise EvalError(f"sim flies {sim.fly} waypoints but {ds.root} has K = {ds.k}")
+    scenes = rconf = None
+    if renders:
+        meta = ds.episodes(cfg.split)
+        ids = sorted({str(s) for s in meta[meta["episode_index"].isin(episodes)]["scene_id"]})
+        scenes = caches.scene_set(ds, ids)
+        rconf = render_config(ds)
+    try:
+        model, model_info = _build_model(cfg, ds)
+    except NkbenchError:
+        raise
+    except (KeyError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"model {cfg.model!r}: cannot be built for {ds.root} ({e})") from None
+    if int(getattr(model, "k", ds.k)) != ds.k:
+        raise CheckpointError(
+            f"model {cfg.model!r} predicts {model.k} waypoints, {ds.root} labels K = {ds.k}"
+        )
+    size = cfg.chunk_size
+    chunks = [episodes[i : i + size] for i in range(0, len(episodes), size)]
+    return Plan(ds, episodes, chunks, model, model_info, scenes, rconf, sim)
