@@ -6,7 +6,7 @@ never recomputes them; figures and exporters read the per-step traces.
 
 from nkbench.report.build import FORMATS, ReportResult, build_report
 from nkbench.report.export_traveluav import EXPORT_FORMATS, ExportResult, export_run
-from nkbench.report.leaderboard.paper_tables import Table, display_rows
+from nkbench.report.leaderboard import Table, display_rows
 from nkbench.report.runs import Run, load_run
 
 __all__ = [

@@ -12,7 +12,7 @@ from nkbench import __version__
 from nkbench.atomic import write_text
 from nkbench.errors import ReportError
 from nkbench.report.aggregate import CI_LEVEL, N_BOOT
-from nkbench.report.leaderboard.paper_tables import (
+from nkbench.report.leaderboard import (
     PAPER_LABEL,
     Table,
     add_paper_rows,

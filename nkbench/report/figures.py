@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from nkbench.atomic import atomic_path
-from nkbench.report.leaderboard.paper_tables import SPLIT_NAMES, Entry, Table
+from nkbench.report.leaderboard import SPLIT_NAMES, Entry, Table
 from nkbench.report.runs import resolve_dataset
 from nkbench.world.scene import load_scene
 

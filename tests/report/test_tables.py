@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from nkbench.report.aggregate import bootstrap_ci, stable_seed
-from nkbench.report.leaderboard.paper_tables import PAPER_LABEL, display_rows
+from nkbench.report.leaderboard import PAPER_LABEL, display_rows
 
 
 def _table(res, tid):
@@ -172,7 +172,7 @@ def test_bare_registry_names_read_as_the_papers_method_names():
 
 
 def test_packaged_paper_tables_hold_tables_1_to_7():
-    from nkbench.report.leaderboard.paper_tables import load_paper_tables
+    from nkbench.report.leaderboard import load_paper_tables
 
     p = load_paper_tables()
     assert len(p) == 496
