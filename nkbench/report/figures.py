@@ -18,7 +18,7 @@ import pandas as pd
 from nkbench.atomic import atomic_path
 from nkbench.report.leaderboard import SPLIT_NAMES, Entry, Table
 from nkbench.report.runs import resolve_dataset
-from nkbench.world.scene import load_scene
+from nkbench.world.scene_io import load_scene
 
 Z_95 = 1.959963984540054
 

@@ -38,7 +38,8 @@ from nkbench.synth.vocabulary import SEEN_CATEGORIES, UNSEEN_CATEGORIES
 from nkbench.world.assistant_hints import pad_paths, reference_hint
 from nkbench.world.counter_rng import splitmix64
 from nkbench.world.render import RenderConfig, render_views, view_layout
-from nkbench.world.scene import SceneSet, save_scene
+from nkbench.world.scene_io import save_scene
+from nkbench.world.scene_stack import SceneSet
 
 GENERATOR_VERSION = "nkbench-synth-v1"
 STEP_M = 10.0

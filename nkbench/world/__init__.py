@@ -9,7 +9,9 @@ from nkbench.world.render import (
     render_views,
     view_layout,
 )
-from nkbench.world.scene import Scene, SceneSet, SceneStack, load_scene, save_scene
+from nkbench.world.scene import Scene
+from nkbench.world.scene_io import load_scene, save_scene
+from nkbench.world.scene_stack import SceneSet, SceneStack
 
 __all__ = [
     "FEATURE_DIM",

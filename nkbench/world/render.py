@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from nkbench.world.counter_rng import counter_hash, gaussian_pair, splitmix64, uniform01
 from nkbench.world.embedding import EMBED_DIM
-from nkbench.world.scene import SceneSet, SceneStack
+from nkbench.world.scene_stack import SceneSet, SceneStack
 
 VIEW_NAMES: tuple[str, ...] = ("front", "rear", "left", "right", "down")
 # ENU heading offset of each horizontal view's axis (left is +90 deg, counter-clockwise).
@@ -231,7 +231,7 @@ def _march(
     index clipping. Rays of equal elevation share their sample distances, heights above
     ground and pyramid levels, so those are computed per (row, sample) and broadcast over
     the rays; samples above every height they can read (bounds from the stack's
-    :meth:`~nkbench.world.scene.SceneStack.window_max` tables) cannot hit and are skipped.
+    :meth:`~nkbench.world.scene_stack.SceneStack.window_max` tables) cannot hit and are skipped.
     """
     b = len(pos)
     pz = pos[:, 2].astype(np.float32)

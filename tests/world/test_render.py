@@ -244,7 +244,7 @@ def test_empty_batch(walls):
 @pytest.mark.parametrize("max_depth", [100.0, 140.0])
 def test_skipping_samples_above_bounds_changes_nothing(many, monkeypatch, max_depth):
     """Samples skipped by the window-max bounds are exactly those that cannot hit."""
-    from nkbench.world.scene import SceneStack
+    from nkbench.world.scene_stack import SceneStack
 
     rng = np.random.default_rng(3)
     b = 600
