@@ -40,34 +40,43 @@ class _Silent:
 
 @dataclass(frozen=True)
 class DemoPlan:
-    """The demo's settings per preset: sizes chosen so `small` fits the 10-minute budget."""
+    """The demo's settings per preset: sizes chosen so `small` fits the 10-minute budget.
+
+    Which models it runs comes from their cards (:mod:`nkbench.model_card`): it trains every
+    model whose card has ``demo_train_steps`` (``train_steps`` overrides the number), and runs
+    the untrained, unwrapped ones as they are; models that ignore hints run at L1 only.
+    """
 
     preset: str
-    train_steps: dict[str, int]
     log_episodes: int
     eval_episodes: int | None
-    finetune_steps: int = 0
+    train_steps: int | None = None
     levels: tuple[str, ...] = LEVELS
     unseen_splits: tuple[str, ...] = ("test_unseen_map", "test_unseen_object")
-    baselines: tuple[str, ...] = ("random", "fixed", "expert")
-    # The paper reports Random/Fixed Action at L1 only; hints do not change what they do.
-    hint_blind: tuple[str, ...] = ("random", "fixed")
 
 
 PLANS = {
-    "tiny": DemoPlan(
-        "tiny", {"neurokalman": 20, "traveluav": 20, "cma": 20}, log_episodes=3, eval_episodes=4
-    ),
-    "small": DemoPlan(
-        "small",
-        {"neurokalman": 600, "traveluav": 500, "cma": 400},
-        log_episodes=8,
-        eval_episodes=None,
-    ),
+    "tiny": DemoPlan("tiny", log_episodes=3, eval_episodes=4, train_steps=20),
+    "small": DemoPlan("small", log_episodes=8, eval_episodes=None),
 }
 
-# Display labels of the trained methods (the paper's row names).
-LABELS = {"neurokalman": "NeuroKalman", "traveluav": "TravelUAV", "cma": "CMA"}
+
+def demo_models() -> tuple[dict[str, int], list[str], set[str]]:
+    """From the registry's cards: (trained model -> small-preset steps, untrained models,
+    models whose behaviour hints do not change)."""
+    from nkbench.models import MODELS
+
+    cards = {n: MODELS.get(n).card for n in MODELS.names() if MODELS.get(n).card is not None}
+    # The proposed method first, then the stronger baselines (each is seeded on its own).
+    trained = sorted(
+        (n for n, c in cards.items() if c.demo_train_steps), key=lambda n: -cards[n].rank
+    )
+    untrained = sorted(
+        (n for n, c in cards.items() if not MODELS.get(n).trainable and not c.wraps),
+        key=lambda n: cards[n].rank,
+    )
+    blind = {n for n, c in cards.items() if not c.uses_hints}
+    return {n: int(cards[n].demo_train_steps or 0) for n in trained}, untrained, blind
 
 
 @dataclass
@@ -168,8 +177,10 @@ def run_demo(
     timed("convert", _convert, lambda r: f"{len(paths)} logs -> {converted} (valid)")
 
     # 4. training
+    trained, untrained, hint_blind = demo_models()
     ckpts: dict[str, Path] = {}
-    for name, steps in plan.train_steps.items():
+    for name, card_steps in trained.items():
+        steps = plan.train_steps or card_steps
         ckpt = out / "checkpoints" / name
         adv = rep.stage(f"train {name}", steps)
         cfg = TrainConfig(model=name, data=data, out=ckpt, steps=steps, seed=seed)
@@ -186,9 +197,10 @@ def run_demo(
 
     # 5. evaluation
     jobs: list[dict[str, Any]] = []
-    models = [(m, ckpts[m]) for m in plan.train_steps] + [(m, None) for m in plan.baselines]
+    models = [(m, ckpts[m]) for m in trained] + [(m, None) for m in untrained]
     for model, ckpt in models:
-        for level in plan.levels if model not in plan.hint_blind else plan.levels[:1]:
+        # Like the paper, models that ignore hints are run at L1 only.
+        for level in plan.levels if model not in hint_blind else plan.levels[:1]:
             jobs.append(
                 dict(
                     model=model, checkpoint=ckpt, split="test_seen", level=level, mode="closed-loop"

@@ -17,6 +17,7 @@ from nkbench.eval.caches import EvalCaches
 from nkbench.eval.config import EvalConfig
 from nkbench.sim.assistant_levels import level_support
 from nkbench.sim.kinematic import SimConfig
+from nkbench.spec import load_table_spec
 
 
 @dataclass
@@ -76,15 +77,20 @@ def _build_model(cfg: EvalConfig, ds: Dataset) -> tuple[Any, dict[str, Any]]:
         if info.get(key):
             train_fp = info[key]
             break
-    # Ablation settings the report reads (null = the model's default / not applicable).
-    ablation = {
-        "gain": (conf.get("gain_value") if conf.get("gain") == "fixed" else conf.get("gain")),
-        "memory": conf.get("memory_size"),
-        "threshold": conf.get("memory_threshold"),
-        "fraction": info.get("fraction"),
-        "subset_seed": info.get("subset_seed"),
-        "init": info.get("init"),
-    }
+    card = model.resolved_card()
+    spec_diag = {c.name for c in load_table_spec("run_steps").columns if not c.required}
+    unknown = [d for d in card.diagnostics if d not in spec_diag]
+    if unknown:
+        raise CheckpointError(
+            f"model {cfg.model!r}: its card names diagnostic columns {unknown} that the "
+            f"results spec does not define (optional run_steps columns: {sorted(spec_diag)})"
+        )
+    # Settings the report reads (null = the model's default / not applicable): the card's
+    # ablation knobs, then the training protocol the checkpoint records.
+    ablation = {a.name: a.read(conf) for a in card.ablations}
+    ablation.update(
+        fraction=info.get("fraction"), subset_seed=info.get("subset_seed"), init=info.get("init")
+    )
     model_info = {
         "name": cfg.model,
         "label": info.get("label") or cfg.model,
@@ -92,6 +98,7 @@ def _build_model(cfg: EvalConfig, ds: Dataset) -> tuple[Any, dict[str, Any]]:
         "checkpoint": None if cfg.checkpoint is None else str(cfg.checkpoint),
         "checkpoint_hash": ck_hash,
         "train_fingerprint": train_fp,
+        "card": jsonable(card.to_json()),
         "ablation": jsonable(ablation),
     }
     return model, model_info

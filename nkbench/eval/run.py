@@ -93,9 +93,18 @@ def _run_chunk_closed(
         progress=on_step,
     )
     expert = [batch.positions[i, : batch.lengths[i]] for i in range(len(idxs))]
-    return closed_loop_tables(
-        res, meta, batch.reference_paths, expert, targets, cfg.level, ds.k, plan.sim.success_radius
-    ), res
+    tables = closed_loop_tables(
+        res,
+        meta,
+        batch.reference_paths,
+        expert,
+        targets,
+        cfg.level,
+        ds.k,
+        plan.sim.success_radius,
+        tuple(plan.model_info["card"]["diagnostics"]),
+    )
+    return tables, res
 
 
 def _run_chunk_teacher(cfg: EvalConfig, plan: Plan, caches: EvalCaches, idxs: list[int]) -> tuple:
@@ -110,7 +119,14 @@ def _run_chunk_teacher(cfg: EvalConfig, plan: Plan, caches: EvalCaches, idxs: li
         hints = assistant.replay_hints(batch, plan.scenes, plan.render_config, targets)
     res = teacher_forced(plan.model, batch, hints, use_step=cfg.use_step, seed=cfg.seed)
     tables = teacher_forced_tables(
-        res, batch.meta, batch.positions, batch.yaw, hints, cfg.level, ds.k
+        res,
+        batch.meta,
+        batch.positions,
+        batch.yaw,
+        hints,
+        cfg.level,
+        ds.k,
+        tuple(plan.model_info["card"]["diagnostics"]),
     )
     return tables, res
 

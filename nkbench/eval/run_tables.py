@@ -9,9 +9,8 @@ import pyarrow as pa
 from nkbench.metrics import EpisodeTrace, episode_metrics, step_errors
 from nkbench.metrics.per_episode import FLOAT_COLUMNS
 from nkbench.replay import ClosedLoopResult, TeacherForcedResult
-from nkbench.spec import HINT_WORDS, RESULTS_SPEC_VERSION, schema_for
+from nkbench.spec import HINT_WORDS, RESULTS_SPEC_VERSION, load_table_spec, schema_for
 
-DIAG_COLUMNS = ("gain_mean", "sigma", "memory_size", "innovation_norm")
 EPISODE_OPTIONAL = ("oracle_ne", "osr_commanded", "ade", "fde", "localization_error")
 _HINTS = np.array(list(HINT_WORDS) + [None], dtype=object)
 
@@ -60,7 +59,9 @@ def _meta_cols(meta: pd.DataFrame, level: str, mode: str) -> dict[str, list]:
 
 
 def _diag_column(name: str, v: np.ndarray) -> list:
-    if name == "memory_size":
+    # Integer diagnostics (a memory count) are rounded; the spec gives each column's type.
+    types = {c.name: c.type for c in load_table_spec("run_steps").columns}
+    if types[name].startswith("int"):
         return [None if not np.isfinite(x) else int(round(x)) for x in v]
     return _nan_to_none(v)
 
@@ -80,8 +81,9 @@ def closed_loop_tables(
     level: str,
     k: int,
     radius: float,
+    diagnostics: tuple[str, ...] = (),
 ) -> tuple[pa.Table, pa.Table]:
-    """(episodes, steps) tables of one closed-loop chunk."""
+    """(episodes, steps) tables of one closed-loop chunk (``diagnostics``: the model card's)."""
     b = len(res.episode_index)
     traces = []
     bounds = res.row_bounds()
@@ -130,7 +132,7 @@ def closed_loop_tables(
         if len(rows)
         else np.zeros(0)
     )
-    diag = tuple(d for d in DIAG_COLUMNS if d in res.diag)
+    diag = tuple(d for d in diagnostics if d in res.diag)
     # The result's flat points are already in (episode, step) order.
     offsets = np.concatenate([[0], np.cumsum(res.flown_counts[rows, ts])]).astype(np.int32)
     flat, flat_yaw = res.flown_points, res.flown_yaw_points
@@ -160,8 +162,9 @@ def teacher_forced_tables(
     hints: np.ndarray,
     level: str,
     k: int,
+    diagnostics: tuple[str, ...] = (),
 ) -> tuple[pa.Table, pa.Table]:
-    """(episodes, steps) tables of one teacher-forced chunk."""
+    """(episodes, steps) tables of one teacher-forced chunk (``diagnostics``: the model card's)."""
     b = len(res.episode_index)
     lengths = res.mask.sum(1)
     cols = _meta_cols(meta, level, "teacher-forced")
@@ -174,7 +177,7 @@ def teacher_forced_tables(
     cols["fde"] = _nan_to_none(res.fde)
     episodes = _table(cols, episodes_schema(k))
     rows, ts = np.nonzero(res.mask)
-    diag = tuple(d for d in DIAG_COLUMNS if d in res.diag)
+    diag = tuple(d for d in diagnostics if d in res.diag)
     pos = _fixed(positions[rows, ts], 3, pa.float64())
     scols: dict = {
         "episode_index": res.episode_index[rows].astype(np.int64),

@@ -28,7 +28,7 @@ class EpisodeContext:
     """What a model may know about each episode before the first step.
 
     ``reference_paths``/``target_positions`` are privileged: only models with
-    ``privileged = True`` (the expert) may read them; replay engines pass them always.
+    a privileged card (the expert) may read them; replay engines pass them always.
     """
 
     instructions: list[str]
@@ -108,7 +108,7 @@ class NavModel(Protocol):
     """The protocol replay engines and trainers rely on."""
 
     name: ClassVar[str]
-    privileged: ClassVar[bool]
+    privileged: bool
     k: int
 
     def init_state(self, context: EpisodeContext) -> State: ...

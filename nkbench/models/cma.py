@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from nkbench.model_card import ModelCard
 from nkbench.models.base import (
     MODELS,
     Action,
@@ -52,6 +53,7 @@ class CMA(NavModule):
     """The CMA baseline with a waypoint regression head."""
 
     name = "cma"
+    card = ModelCard("CMA", paper_name="CMA", rank=30, demo_train_steps=400)
     config_class = CMAConfig
     default_train_steps = 700
 

@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from nkbench.errors import CheckpointError
+from nkbench.model_card import ModelCard, ResolvedCard, resolve
 from nkbench.models.base import EpisodeContext, SequenceBatch, SequenceOutput
 from nkbench.models.encoders import encode_instructions
 
@@ -64,12 +65,14 @@ def step_through(model: Any, batch: SequenceBatch) -> SequenceOutput:
 class NavModule(nn.Module):
     """Base of every nkbench model (an ``nn.Module`` implementing ``NavModel``).
 
-    Subclasses set ``name``, ``config_class`` and implement ``init_state``, ``step`` and
-    ``forward_sequence``. ``trainable`` says whether teacher-forced training applies.
+    Subclasses set ``name``, ``config_class`` and ``card`` (:class:`~nkbench.model_card.ModelCard`)
+    and implement ``init_state``, ``step`` and ``forward_sequence``. ``trainable`` says whether
+    teacher-forced training applies.
     """
 
     name: ClassVar[str] = ""
-    privileged: ClassVar[bool] = False
+    # The model's facts for eval, report and demo (display name, rank, privileged, ...).
+    card: ClassVar[ModelCard | None] = None
     trainable: ClassVar[bool] = True
     config_class: ClassVar[type] = object
     # Default optimiser steps when `nkbench train` is given neither --steps nor --epochs.
@@ -89,6 +92,17 @@ class NavModule(nn.Module):
         elif kw:
             cfg = dataclasses.replace(cfg, **kw)
         return cls(cfg)
+
+    def resolved_card(self) -> ResolvedCard:
+        """This model's card with a wrapped model's facts filled in (what run.json records)."""
+        card = type(self).card
+        inner = getattr(self, "inner", None) if card is not None and card.wraps else None
+        return resolve(self.name, card, None if inner is None else inner.resolved_card())
+
+    @property
+    def privileged(self) -> bool:
+        """Reads privileged information (the reference path), itself or through a wrapped model."""
+        return self.resolved_card().privileged
 
     def config_dict(self) -> dict[str, Any]:
         """The resolved config as plain JSON-able values."""

@@ -15,6 +15,7 @@ import torch
 
 from nkbench.errors import EvalError
 from nkbench.geometry import cumulative_arclength
+from nkbench.model_card import ModelCard
 from nkbench.models.base import (
     MODELS,
     Action,
@@ -73,7 +74,7 @@ class Expert(NavModule):
     """Follows ``EpisodeContext.reference_paths`` from its observed position."""
 
     name = "expert"
-    privileged = True
+    card = ModelCard("Expert", rank=80, privileged=True)
     trainable = False
     config_class = ExpertConfig
 

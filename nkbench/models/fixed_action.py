@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from nkbench.model_card import ModelCard
 from nkbench.models.base import (
     MODELS,
     Action,
@@ -46,6 +47,7 @@ class FixedAction(NavModule):
     """The Fixed Action baseline."""
 
     name = "fixed"
+    card = ModelCard("Fixed", paper_name="Fixed Action", rank=20, uses_hints=False)
     trainable = False
     config_class = FixedActionConfig
 

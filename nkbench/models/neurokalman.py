@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 from nkbench.errors import CheckpointError
+from nkbench.model_card import Ablation, ModelCard
 from nkbench.models.base import (
     MODELS,
     Action,
@@ -50,6 +51,10 @@ from nkbench.models.encoders import (
 )
 
 GAIN_MODES = ("learnable", "fixed")
+
+
+# Per-step diagnostics it reports (optional run_steps columns, data_specs/run_steps.json).
+DIAGNOSTICS = ("gain_mean", "sigma", "memory_size", "innovation_norm")
 
 
 @dataclass
@@ -85,6 +90,21 @@ class NeuroKalman(NavModule):
     """Learned Kalman filtering in a latent belief space (section 3 of the paper)."""
 
     name = "neurokalman"
+    card = ModelCard(
+        "NeuroKalman",
+        paper_name="NeuroKalman",
+        rank=70,
+        proposed=True,
+        ablations=(
+            Ablation(
+                "gain", "learnable", "gain", "K", "Fixed vs learnable Kalman gain", "gain_value"
+            ),
+            Ablation("memory", 10, "memory_size", "M", "Memory history length M"),
+            Ablation("threshold", 0.5, "memory_threshold", "sigma", "Memory insertion threshold"),
+        ),
+        diagnostics=DIAGNOSTICS,
+        demo_train_steps=600,
+    )
     config_class = NeuroKalmanConfig
     default_train_steps = 700
 
@@ -272,7 +292,7 @@ class NeuroKalman(NavModule):
         pre = self._measure_pre(f, ctx)
         out, state = self._cell(pre, f, obs.prev_waypoint.to(dev).float(), state, active)
         action = Action(self._decode(out["z"]), self.stop_head(out["z"]).squeeze(-1))
-        diag = {k: out[k] for k in ("gain_mean", "sigma", "memory_size", "innovation_norm")}
+        diag = {k: out[k] for k in DIAGNOSTICS}
         return action, state, diag
 
     def forward_sequence(self, batch: SequenceBatch) -> SequenceOutput:
@@ -301,5 +321,5 @@ class NeuroKalman(NavModule):
                 "prior_waypoints": self._decode(st["z_prior"]),
                 "measurement_waypoints": self._decode(st["r"]),
             },
-            diag={k: st[k] for k in ("gain_mean", "sigma", "memory_size", "innovation_norm")},
+            diag={k: st[k] for k in DIAGNOSTICS},
         )

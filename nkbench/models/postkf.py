@@ -20,6 +20,7 @@ from typing import Any
 
 import torch
 
+from nkbench.model_card import ModelCard
 from nkbench.models.base import (
     MODELS,
     Action,
@@ -88,6 +89,9 @@ class PostKF(NavModule):
     """Wraps an inner model; its weights live under ``inner.`` in checkpoints."""
 
     name = "postkf"
+    card = ModelCard(
+        "{inner} + Post-KF", paper_name="{inner} + Post-KF", rank=50, post_hoc=True, wraps=True
+    )
     config_class = PostKFConfig
 
     def __init__(self, config: PostKFConfig) -> None:
@@ -112,10 +116,6 @@ class PostKF(NavModule):
     @property
     def default_train_steps(self) -> int:  # type: ignore[override]
         return int(self.inner.default_train_steps)
-
-    @property
-    def privileged(self) -> bool:  # type: ignore[override]
-        return bool(self.inner.privileged)
 
     def fit_to_data(self, features) -> None:
         self.inner.fit_to_data(features)

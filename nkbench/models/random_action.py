@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from nkbench.model_card import ModelCard
 from nkbench.models.base import (
     MODELS,
     Action,
@@ -61,6 +62,7 @@ class RandomAction(NavModule):
     """The Random Action baseline."""
 
     name = "random"
+    card = ModelCard("Random", paper_name="Random Action", rank=10, uses_hints=False)
     trainable = False
     config_class = RandomActionConfig
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
+from nkbench.model_card import ModelCard
 from nkbench.models.base import (
     MODELS,
     Action,
@@ -49,6 +50,7 @@ class TravelUAV(NavModule):
     """Memoryless waypoint regressor over the current observation."""
 
     name = "traveluav"
+    card = ModelCard("TravelUAV", paper_name="TravelUAV", rank=40, demo_train_steps=500)
     config_class = TravelUAVConfig
     default_train_steps = 1200
 

@@ -19,42 +19,26 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nkbench.errors import ReportError, SpecError
+from nkbench.model_card import CARDS, ResolvedCard
 from nkbench.spec import RESULTS_SPEC_VERSION, check_spec_version, load_table_spec
 
-# Ablation settings the report reads from run.json ``settings`` (then ``model.config``), with
-# the defaults of the paper's NeuroKalman; a run whose values all equal these is a main-table run.
-ABLATION_DEFAULTS: dict[str, Any] = {"gain": "learnable", "memory": 10, "threshold": 0.5}
-_ALIASES: dict[str, tuple[str, ...]] = {
-    "gain": ("gain", "fixed_gain"),
-    "memory": ("memory", "memory_size", "memory_length", "M"),
-    "threshold": ("threshold", "insert_threshold", "memory_threshold"),
+# Training-protocol settings the report reads from run.json ``settings``, under the names
+# other tools give them too. The model's own knobs (gain, memory, ...) come from its card.
+_PROTOCOL_ALIASES: dict[str, tuple[str, ...]] = {
     "fraction": ("fraction", "data_fraction"),
     "subset_seed": ("subset_seed",),
     "init": ("init", "init_checkpoint", "pretrained_from"),
 }
 
 
-# Registry names as the paper's tables call the methods.
-DISPLAY_NAMES = {
-    "random": "Random Action",
-    "fixed": "Fixed Action",
-    "cma": "CMA",
-    "traveluav": "TravelUAV",
-    "neurokalman": "NeuroKalman",
-    "expert": "Expert",
-}
-
-
-def postkf_inner(config: dict[str, Any]) -> str:
-    """Registry name of the model a post-hoc KF wraps."""
-    return str(config.get("inner") or config.get("base") or "traveluav")
-
-
-def display_name(name: str, config: dict[str, Any]) -> str:
-    """Paper-style method name of a registry model ('postkf' over X reads 'X + Post-KF')."""
-    if name == "postkf":
-        return f"{DISPLAY_NAMES.get(postkf_inner(config), postkf_inner(config))} + Post-KF"
-    return DISPLAY_NAMES.get(name, name)
+def run_card(meta: dict[str, Any]) -> ResolvedCard:
+    """The model card a run recorded (``model.card``); older runs: the registry's card."""
+    model = meta["model"]
+    raw = model.get("card")
+    if isinstance(raw, dict):
+        return ResolvedCard.from_json(raw)
+    inner = (model.get("config") or {}).get("inner")
+    return CARDS.get(str(model["name"]), None if inner is None else str(inner))
 
 
 def _is_int_type(t: pa.DataType) -> bool:
@@ -159,13 +143,20 @@ class Run:
         return str(self.meta["model"]["name"])
 
     @property
+    def card(self) -> ResolvedCard:
+        """The model's card (see :mod:`nkbench.model_card`)."""
+        if "_card" not in self.__dict__:
+            self.__dict__["_card"] = run_card(self.meta)
+        return self.__dict__["_card"]
+
+    @property
     def method(self) -> str:
-        """Row label: the model's label; a bare registry name reads as the paper's name."""
+        """Row label: the model's label; a bare registry name reads as its card's row name."""
         model = self.meta["model"]
         label = model.get("label")
         if label and label != model["name"]:
             return str(label)
-        name = display_name(str(model["name"]), model.get("config") or {})
+        name = self.card.row_name
         # The paper's "-FT" rows: fine-tuned on a data fraction from a full-data checkpoint.
         frac = self.setting("fraction")
         if frac is not None and float(frac) < 1.0 and self.setting("init"):
@@ -203,11 +194,15 @@ class Run:
         return str(self.meta["metrics_version"])
 
     def setting(self, key: str) -> Any:
-        """An ablation setting from ``settings`` (then ``model.config``); None when absent."""
-        for src in (self.meta.get("settings") or {}, self.meta["model"].get("config") or {}):
-            for alias in _ALIASES.get(key, (key,)):
-                if alias in src and src[alias] is not None:
-                    return src[alias]
+        """A setting from ``settings``; a card knob falls back to ``model.config``; None when
+        absent."""
+        settings = self.meta.get("settings") or {}
+        for alias in _PROTOCOL_ALIASES.get(key, (key,)):
+            if settings.get(alias) is not None:
+                return settings[alias]
+        knob = next((a for a in self.card.ablations if a.name == key), None)
+        if knob is not None:
+            return knob.read(self.meta["model"].get("config") or {})
         return None
 
     def identity(self) -> str:

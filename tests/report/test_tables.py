@@ -162,13 +162,17 @@ def test_report_json_records_inputs(golden_report):
     assert all(f.startswith("figures/") for f in rep["figures"])
 
 
-def test_bare_registry_names_read_as_the_papers_method_names():
-    from nkbench.report.runs import display_name
+def test_runs_without_a_card_read_the_registry_cards():
+    from nkbench.report.runs import run_card
 
-    assert display_name("random", {}) == "Random Action"
-    assert display_name("neurokalman", {}) == "NeuroKalman"
-    assert display_name("postkf", {"inner": "cma"}) == "CMA + Post-KF"
-    assert display_name("mymodel", {}) == "mymodel"
+    def card(name, config=None):
+        return run_card({"model": {"name": name, "config": config or {}}})
+
+    assert card("random").row_name == "Random Action"
+    assert card("neurokalman").row_name == "NeuroKalman" and card("neurokalman").proposed
+    assert card("postkf", {"inner": "cma"}).row_name == "CMA + Post-KF"
+    assert card("postkf", {"inner": "expert"}).privileged  # a wrapper of the expert
+    assert card("mymodel").row_name == "mymodel" and card("mymodel").rank == 60
 
 
 def test_packaged_paper_tables_hold_tables_1_to_7():

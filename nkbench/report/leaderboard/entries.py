@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import math
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
 import pandas as pd
 
-from nkbench.report.runs import (
-    ABLATION_DEFAULTS,
-    Run,
-)
+from nkbench.model_card import Ablation, ResolvedCard
+from nkbench.report.runs import Run
 
 
 @dataclass
@@ -50,18 +47,21 @@ class Entry:
     def key(self) -> str:
         return f"{self.method}|{self.setting_label()}|{self.split}|{self.level}|{self.protocol}"
 
+    @property
+    def card(self) -> ResolvedCard:
+        return self.first.card
+
+    def knob(self, name: str) -> Ablation:
+        """The card's ablation knob ``name``."""
+        return next(a for a in self.card.ablations if a.name == name)
+
     def ablation(self) -> dict[str, Any]:
-        """Non-default ablation settings (gain / memory / threshold) of this entry."""
+        """Settings of this entry's ablation knobs (its card's) that differ from the default."""
         out: dict[str, Any] = {}
-        for name, default in ABLATION_DEFAULTS.items():
-            v = self.first.setting(name)
-            if v is None:
-                continue
-            if name == "gain":
-                if str(v).lower() != "learnable":
-                    out[name] = float(v)
-            elif not math.isclose(float(v), float(default)):
-                out[name] = v
+        for knob in self.card.ablations:
+            v = self.first.setting(knob.name)
+            if not knob.is_default(v):
+                out[knob.name] = v
         return out
 
     def fraction(self) -> float | None:
@@ -74,25 +74,10 @@ class Entry:
         return f is not None and f < 1.0 and not self.first.setting("init")
 
     def setting_label(self) -> str:
-        parts = [ablation_label(k, v) for k, v in self.ablation().items()]
+        parts = [self.knob(k).label(v) for k, v in self.ablation().items()]
         if self.low_data():
             parts.append(fraction_label(self.fraction(), pretrained=False))
         return "; ".join(parts)
-
-
-def ablation_label(name: str, value: Any) -> str:
-    """Paper-style label of one ablation value ('K=0.1', 'Learnable', 'M=5', 'sigma=0.3')."""
-    if name == "gain":
-        return (
-            "Learnable"
-            if value is None or str(value).lower() == "learnable"
-            else f"K={float(value):g}"
-        )
-    if name == "memory":
-        return f"M={int(value)}"
-    if name == "threshold":
-        return f"sigma={float(value):g}"
-    return f"{name}={value}"
 
 
 def fraction_label(fraction: float | None, pretrained: bool) -> str:

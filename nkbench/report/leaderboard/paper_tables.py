@@ -8,10 +8,10 @@ model is in :mod:`.table`, published rows in :mod:`.published`, renderers in :mo
 
 from __future__ import annotations
 
-import math
 from collections import OrderedDict
 from typing import Any
 
+from nkbench.model_card import Ablation
 from nkbench.report.aggregate import (
     EXTRA_METRICS,
     NAV_METRICS,
@@ -20,12 +20,10 @@ from nkbench.report.aggregate import (
     MetricDef,
     mean_std_over_runs,
 )
-from nkbench.report.leaderboard.entries import Entry, ablation_label, fraction_label
+from nkbench.report.leaderboard.entries import Entry, fraction_label
 from nkbench.report.leaderboard.table import Row, Table, row_cells
 from nkbench.report.runs import (
-    ABLATION_DEFAULTS,
     episode_counts,
-    postkf_inner,
 )
 from nkbench.sim.assistant_levels import LEVELS
 
@@ -85,22 +83,10 @@ def _level_order(level: str) -> int:
     return LEVELS.index(level) if level in LEVELS else len(LEVELS)
 
 
-# The paper's row order: naive baselines first, the proposed method last; the privileged
-# expert (an upper bound) after it. Unknown models sit before NeuroKalman. Sorting is stable,
-# so runs of one kind keep the order they were given in.
-_METHOD_RANK = {
-    "random": 0,
-    "fixed": 1,
-    "cma": 2,
-    "traveluav": 3,
-    "postkf": 4,
-    "neurokalman": 6,
-    "expert": 7,
-}
-
-
 def _method_order(entry: Entry) -> int:
-    return _METHOD_RANK.get(entry.first.model_name, 5)
+    # The card's rank: naive baselines first, the proposed method last, a privileged upper
+    # bound after it. Sorting is stable, so runs of one kind keep the order they were given in.
+    return entry.card.rank
 
 
 def _split_order(split: str) -> tuple[int, str]:
@@ -173,7 +159,7 @@ def _closed_loop_tables(
                 tid,
                 f"Main results: {name}",
                 f"Closed-loop results on {name}, grouped by assistant "
-                "level. Bold: best among measured methods within each level (the privileged Expert is an upper bound, not ranked).",
+                "level. Bold: best among measured methods within each level (privileged rows are upper bounds, not ranked).",
                 SUBSETS,
                 NAV_METRICS,
                 rows,
@@ -202,7 +188,7 @@ def _closed_loop_tables(
                 tid,
                 "Unseen splits",
                 "Closed-loop results on the unseen-object and unseen-map "
-                "splits. Bold: best among measured methods within each block (the privileged Expert is not ranked).",
+                "splits. Bold: best among measured methods within each block (privileged rows are not ranked).",
                 SUBSETS,
                 NAV_METRICS,
                 rows,
@@ -210,13 +196,13 @@ def _closed_loop_tables(
                 extra_metrics=EXTRA_METRICS,
             )
         )
-    # -- ablations of one setting (Tables 4, 5, 7)
-    titles = {
-        "gain": ("ablation_gain", "Fixed vs learnable Kalman gain"),
-        "memory": ("ablation_memory", "Memory history length M"),
-        "threshold": ("ablation_threshold", "Memory insertion threshold"),
-    }
-    for dim, (base_id, title) in titles.items():
+    # -- ablations of one setting (Tables 4, 5, 7): every knob of the entries' cards
+    knobs = {}
+    for e in pe:
+        for a in e.card.ablations:
+            knobs.setdefault(a.name, a)
+    for dim, knob in knobs.items():
+        base_id, title = f"ablation_{dim}", knob.title
         varied = {
             (e.split, e.level, e.method)
             for e in pe
@@ -232,15 +218,12 @@ def _closed_loop_tables(
                 and set(e.ablation()) <= {dim}
                 and not e.low_data()
             ):
-                items.append(
-                    (ablation_label(dim, e.ablation().get(dim, ABLATION_DEFAULTS[dim])), e)
-                )
+                items.append((knob.label(e.ablation().get(dim)), e))
         items = _dedupe_cells(items, duplicates, tid)
 
-        def order(it: tuple[str, Entry], dim: str = dim) -> tuple:
+        def order(it: tuple[str, Entry], dim: str = dim, knob: Ablation = knob) -> tuple:
             e = it[1]
-            v = e.ablation().get(dim, ABLATION_DEFAULTS[dim])
-            num = math.inf if str(v).lower() == "learnable" else float(v)
+            num = knob.order(e.ablation().get(dim))
             return (_split_order(e.split), _level_order(e.level), e.method, num)
 
         items.sort(key=order)
@@ -260,8 +243,8 @@ def _closed_loop_tables(
                 show_setting=True,
             )
         )
-    # -- post-hoc Kalman filter (Table 6)
-    post = [e for e in main if e.first.model_name == "postkf"]
+    # -- post-hoc filters (Table 6): each against the model it wraps and the proposed method
+    post = [e for e in main if e.card.post_hoc]
     if post:
         tid = f"post_kf{suffix}"
         items = []
@@ -269,17 +252,13 @@ def _closed_loop_tables(
             {(e.split, e.level) for e in post},
             key=lambda sl: (_split_order(sl[0]), _level_order(sl[1])),
         ):
-            bases = {
-                postkf_inner(e.first.meta["model"].get("config") or {})
-                for e in post
-                if (e.split, e.level) == (split, level)
-            }
+            bases = {e.card.inner for e in post if (e.split, e.level) == (split, level)}
             here = [e for e in main if (e.split, e.level) == (split, level)]
-            rank = {name: i for i, name in enumerate(sorted(bases))}
-            chosen = [e for e in here if e.first.model_name in bases]
+            rank = {name: i for i, name in enumerate(sorted(b for b in bases if b))}
+            chosen = [e for e in here if e.first.model_name in rank and not e.card.post_hoc]
             chosen.sort(key=lambda e: rank[e.first.model_name])
-            chosen += [e for e in here if e.first.model_name == "postkf"]
-            chosen += [e for e in here if e.first.model_name == "neurokalman"]
+            chosen += [e for e in here if e.card.post_hoc]
+            chosen += [e for e in here if e.card.proposed]
             items.extend(("", e) for e in chosen)
         items = _dedupe_cells(items, duplicates, tid)
         rows = [
@@ -365,7 +344,8 @@ def _teacher_forced_tables(
             Table(
                 tid,
                 f"Teacher-forced waypoint errors: {name}",
-                "Waypoint errors with expert observations fed step by step (m, lower is better).",
+                "Waypoint errors with the recorded flights' observations fed step by step "
+                "(m, lower is better).",
                 SUBSETS,
                 TF_METRICS,
                 rows,

@@ -19,10 +19,6 @@ from nkbench.report.runs import (
     subset_frame,
 )
 
-# Models that see privileged information (the reference path); like TravelUAV's human row they
-# are an upper bound, so they take no part in bolding.
-PRIVILEGED_MODELS = frozenset({"expert"})
-
 
 @dataclass
 class Row:
@@ -40,8 +36,9 @@ class Row:
 
     @property
     def privileged(self) -> bool:
-        """A privileged upper bound (the expert reads the reference path): shown, never ranked."""
-        return any(r.model_name in PRIVILEGED_MODELS for e in self.entries for r in e.runs)
+        """A privileged upper bound (its card says it reads the reference path, like TravelUAV's
+        human row): shown, never ranked."""
+        return any(r.card.privileged for e in self.entries for r in e.runs)
 
 
 @dataclass

@@ -1,0 +1,211 @@
+"""Model cards: every fact the later stages need about a model, in one place.
+
+A registered model class carries a :class:`ModelCard` as its ``card`` attribute. ``eval``
+resolves it (a wrapper takes facts from the model it wraps) and writes the result into
+``run.json`` as ``model.card``; ``report`` and ``demo`` read only that record and the registry,
+so they never name a model. This module imports neither torch nor the models, so the report
+can read cards without loading them.
+
+    card = ModelCard("NeuroKalman", rank=70, proposed=True,
+                     ablations=(Ablation("memory", 10, "memory_size", "M", "Memory length M"),))
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+# Where a model without a card (or an unregistered name) sorts: after the baselines, before
+# the proposed method and the privileged upper bound.
+DEFAULT_RANK = 60
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """One knob the paper ablates, with its default.
+
+    Attributes:
+        name: The key in run.json ``settings`` and in report labels (``memory``).
+        default: The paper's value; a run with every knob at its default is a main-table run.
+        config_key: The model config field that holds it (``memory_size``).
+        symbol: Label prefix of a numeric value (``M`` -> ``M=5``); a text value reads
+            capitalised (``learnable`` -> ``Learnable``) and sorts after the numbers.
+        title: Title of the ablation table that varies it.
+        fixed_value_key: When set, ``config[config_key] == "fixed"`` means the value is
+            ``config[fixed_value_key]`` (a fixed gain) and any other text is the value itself.
+    """
+
+    name: str
+    default: Any
+    config_key: str
+    symbol: str
+    title: str
+    fixed_value_key: str | None = None
+
+    def read(self, config: dict[str, Any]) -> Any:
+        """This knob's value in a resolved model config (None when the config lacks it)."""
+        v = config.get(self.config_key)
+        if self.fixed_value_key is not None and v == "fixed":
+            return config.get(self.fixed_value_key)
+        return v
+
+    def is_default(self, value: Any) -> bool:
+        """Whether ``value`` is this knob's default (None counts as the default)."""
+        if value is None:
+            return True
+        num, dnum = _number(value), _number(self.default)
+        if num is not None and dnum is not None:
+            return math.isclose(num, dnum)
+        return str(value).lower() == str(self.default).lower()
+
+    def label(self, value: Any) -> str:
+        """Paper-style label of one value (``K=0.1``, ``Learnable``, ``M=5``, ``sigma=0.3``)."""
+        if value is None:
+            value = self.default
+        num = _number(value)
+        return f"{self.symbol}={num:g}" if num is not None else str(value).capitalize()
+
+    def order(self, value: Any) -> float:
+        """Sort key of a value: numbers ascending, text after them."""
+        num = _number(self.default if value is None else value)
+        return math.inf if num is None else num
+
+
+def _number(v: Any) -> float | None:
+    if isinstance(v, bool):
+        return None
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
+
+
+@dataclass(frozen=True)
+class ModelCard:
+    """What a model is, for the tables, the report and the demo.
+
+    Attributes:
+        display_name: Short name for people (``nkbench list models``, demo progress). In a
+            wrapper, ``{inner}`` stands for the wrapped model's row name.
+        paper_name: The method's name in the paper's tables, when the paper has it; rows use
+            it, else ``display_name``. ``{inner}`` as above.
+        rank: Row order in tables, ascending: naive baselines first, the proposed method
+            last, a privileged upper bound after it (see :data:`DEFAULT_RANK`).
+        privileged: Reads privileged information (the reference path): shown as an upper
+            bound, never bolded. A wrapper of a privileged model is privileged too.
+        proposed: The paper's own method (the post-hoc filter table compares against it).
+        post_hoc: An output-space filter over another model's commands (paper Table 6).
+        wraps: Wraps another registered model, held as ``self.inner`` and named by the
+            config field ``inner``.
+        uses_hints: Whether assistant hints change what it does (the demo runs models that
+            ignore them at L1 only, like the paper).
+        ablations: The knobs the paper ablates, with their defaults.
+        diagnostics: Per-step diagnostic columns it reports (optional ``run_steps`` columns).
+        demo_train_steps: Training steps the demo gives it on the ``small`` preset (None: the
+            demo does not train it).
+    """
+
+    display_name: str
+    paper_name: str | None = None
+    rank: int = DEFAULT_RANK
+    privileged: bool = False
+    proposed: bool = False
+    post_hoc: bool = False
+    wraps: bool = False
+    uses_hints: bool = True
+    ablations: tuple[Ablation, ...] = ()
+    diagnostics: tuple[str, ...] = ()
+    demo_train_steps: int | None = None
+
+
+@dataclass(frozen=True)
+class ResolvedCard:
+    """A card as run.json records it: one model instance, wrappers resolved.
+
+    Attributes:
+        name: Registry name.
+        display_name, paper_name, rank, privileged, proposed, post_hoc, ablations,
+            diagnostics: As in :class:`ModelCard`, with ``{inner}`` filled in and
+            ``privileged`` inherited from a wrapped model.
+        inner: Registry name of the wrapped model (None when it wraps none).
+    """
+
+    name: str
+    display_name: str
+    paper_name: str | None = None
+    rank: int = DEFAULT_RANK
+    privileged: bool = False
+    proposed: bool = False
+    post_hoc: bool = False
+    inner: str | None = None
+    ablations: tuple[Ablation, ...] = ()
+    diagnostics: tuple[str, ...] = ()
+
+    @property
+    def row_name(self) -> str:
+        """The name a table row shows."""
+        return self.paper_name or self.display_name
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``model.card`` record of run.json."""
+        out = asdict(self)
+        out["ablations"] = [asdict(a) for a in self.ablations]
+        out["diagnostics"] = list(self.diagnostics)
+        return out
+
+    @classmethod
+    def from_json(cls, raw: dict[str, Any]) -> ResolvedCard:
+        """Read a ``model.card`` record back (unknown keys are ignored)."""
+        known = {f for f in cls.__dataclass_fields__}
+        vals = {k: v for k, v in raw.items() if k in known}
+        vals["ablations"] = tuple(Ablation(**a) for a in raw.get("ablations") or ())
+        vals["diagnostics"] = tuple(raw.get("diagnostics") or ())
+        return cls(**vals)
+
+
+def resolve(name: str, card: ModelCard | None, inner: ResolvedCard | None = None) -> ResolvedCard:
+    """The resolved card of model ``name`` (``inner``: the wrapped model's resolved card)."""
+    if card is None:
+        return ResolvedCard(name=name, display_name=name)
+    fill = inner.row_name if inner is not None else ""
+    return ResolvedCard(
+        name=name,
+        display_name=card.display_name.format(inner=fill),
+        paper_name=None if card.paper_name is None else card.paper_name.format(inner=fill),
+        rank=card.rank,
+        privileged=card.privileged or bool(inner is not None and inner.privileged),
+        proposed=card.proposed,
+        post_hoc=card.post_hoc,
+        inner=None if inner is None else inner.name,
+        ablations=card.ablations,
+        diagnostics=card.diagnostics,
+    )
+
+
+@dataclass
+class CardLookup:
+    """Resolved cards of registry names, for runs whose run.json has no card (older runs).
+
+    Imports the models only when a card is missing; an unregistered name gets a plain card.
+    """
+
+    _cache: dict[tuple[str, str | None], ResolvedCard] = field(default_factory=dict)
+
+    def get(self, name: str, inner: str | None = None) -> ResolvedCard:
+        key = (name, inner)
+        if key not in self._cache:
+            from nkbench.models import MODELS  # torch: only for runs without a card
+
+            def card_of(n: str) -> ModelCard | None:
+                return getattr(MODELS.get(n), "card", None) if n in MODELS else None
+
+            own = card_of(name)
+            inner_card = None
+            if own is not None and own.wraps and inner:
+                inner_card = resolve(inner, card_of(inner))
+            self._cache[key] = resolve(name, own, inner_card)
+        return self._cache[key]
+
+
+CARDS = CardLookup()
