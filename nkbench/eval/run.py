@@ -26,7 +26,7 @@ from nkbench.eval.config import EvalConfig
 from nkbench.eval.plan import Plan, jsonable, make_plan
 from nkbench.eval.provenance import hash_list
 from nkbench.eval.run_tables import closed_loop_tables, teacher_forced_tables
-from nkbench.replay import closed_loop, context_of, teacher_forced
+from nkbench.replay import closed_loop, context_of, goal_positions, teacher_forced
 from nkbench.sim.assistant_levels import RunTimeAssistant
 from nkbench.sim.collision import SceneCollider
 from nkbench.sim.kinematic import KinematicSim
@@ -39,16 +39,8 @@ Progress = Callable[[int, int, int], None]
 
 def _assistant(cfg: EvalConfig, plan: Plan, batch: Any) -> RunTimeAssistant:
     return RunTimeAssistant(
-        cfg.level, batch.reference_paths, plan.dataset.view_names, _targets(batch)
+        cfg.level, batch.reference_paths, plan.dataset.view_names, goal_positions(batch)
     )
-
-
-def _targets(batch: Any) -> np.ndarray:
-    """(B, 3) targets; episodes without one (converted logs) use their reference end."""
-    tgt = context_of(batch).target_positions.numpy().astype(np.float64)
-    for i in np.nonzero(~np.isfinite(tgt).all(axis=1))[0]:
-        tgt[i] = batch.reference_paths[i][-1]
-    return tgt
 
 
 def _run_chunk_closed(
@@ -57,7 +49,7 @@ def _run_chunk_closed(
     ds = plan.dataset
     batch = caches.load_batch(ds, idxs)
     ctx = context_of(batch, cfg.seed)
-    targets = _targets(batch)
+    targets = goal_positions(batch)
     meta = batch.meta
     if cfg.observations == "render":
         rs = meta.get("render_seed")
@@ -114,7 +106,7 @@ def _run_chunk_teacher(cfg: EvalConfig, plan: Plan, caches: EvalCaches, idxs: li
     if cfg.level == "L1" and stored:
         hints = batch.hints  # the dataset's own L1 hints of the expert steps
     else:
-        targets = _targets(batch)
+        targets = goal_positions(batch)
         assistant = RunTimeAssistant(cfg.level, batch.reference_paths, ds.view_names, targets)
         hints = assistant.replay_hints(batch, plan.scenes, plan.render_config, targets)
     res = teacher_forced(plan.model, batch, hints, use_step=cfg.use_step, seed=cfg.seed)

@@ -1,7 +1,8 @@
 """Teacher-forced replay: expert observations fed to the model, predictions recorded.
 
 The model sees the dataset's own steps (recorded views, positions, yaw, the level's hints,
-the previous expert displacement) through ``forward_sequence`` (one call for the batch) or,
+the previous displacement), built by :func:`nkbench.replay.inputs.sequence_batch` exactly as
+for training, through ``forward_sequence`` (one call for the batch) or,
 with ``use_step=True``, through ``step`` one decision at a time. Errors are against the
 dataset's lookahead labels: per step the mean L2 over the K waypoints; ADE is its mean over
 the episode's steps and FDE the mean of the K-th waypoint's error.
@@ -15,7 +16,7 @@ import numpy as np
 import torch
 
 from nkbench.dataset.reader import EpisodeBatch
-from nkbench.models.base import EpisodeContext, SequenceBatch
+from nkbench.replay.inputs import sequence_batch
 
 
 @dataclass
@@ -31,42 +32,6 @@ class TeacherForcedResult:
     ade: np.ndarray  # (B,)
     fde: np.ndarray  # (B,)
     diag: dict[str, np.ndarray] = field(default_factory=dict)  # (B, T)
-
-
-def context_of(batch: EpisodeBatch, seed: int = 0) -> EpisodeContext:
-    """The EpisodeContext of a dataset batch (start poses, instructions, privileged info)."""
-    meta = batch.meta
-    tgt = np.full((len(batch), 3), np.nan)
-    if "target_position" in meta:
-        for i, v in enumerate(meta["target_position"].tolist()):
-            if v is not None and len(v) == 3:
-                tgt[i] = np.asarray(v, dtype=np.float64)
-    return EpisodeContext(
-        instructions=list(batch.instructions),
-        start_position=torch.as_tensor(batch.positions[:, 0], dtype=torch.float32),
-        start_yaw=torch.as_tensor(batch.yaw[:, 0], dtype=torch.float32),
-        episode_index=torch.as_tensor(batch.episode_index, dtype=torch.long),
-        reference_paths=list(batch.reference_paths),
-        target_positions=torch.as_tensor(tgt, dtype=torch.float32),
-        seed=int(seed),
-    )
-
-
-def sequence_batch(batch: EpisodeBatch, hints: np.ndarray, seed: int = 0) -> SequenceBatch:
-    """A SequenceBatch of the recorded steps with the given (B, T) hint indices."""
-    prev = np.zeros_like(batch.waypoints)
-    prev[:, 1:] = batch.waypoints[:, :-1]
-    return SequenceBatch(
-        views=None if batch.features is None else torch.as_tensor(batch.features),
-        position=torch.as_tensor(batch.positions, dtype=torch.float32),
-        yaw=torch.as_tensor(batch.yaw, dtype=torch.float32),
-        hint=torch.as_tensor(hints, dtype=torch.long),
-        prev_waypoint=torch.as_tensor(prev, dtype=torch.float32),
-        mask=torch.as_tensor(batch.mask),
-        context=context_of(batch, seed),
-        lookahead=torch.as_tensor(batch.lookahead, dtype=torch.float32),
-        stop=torch.as_tensor(batch.stop),
-    )
 
 
 def teacher_forced(
@@ -86,8 +51,7 @@ def teacher_forced(
         use_step: Feed ``model.step`` decision by decision instead of ``forward_sequence``.
         seed: Run seed (for models with randomness).
     """
-    hints = batch.hints if hints is None else hints
-    seq = sequence_batch(batch, hints, seed)
+    seq = sequence_batch(batch, hints, seed=seed)
     k = batch.lookahead.shape[2]
     with torch.no_grad():
         if use_step:

@@ -2,8 +2,6 @@
 
 from nkbench.errors import TrainError
 from nkbench.train.batching import (
-    heading_displacements,
-    sequence_batch,
     take_rows,
     to_device,
     trim_steps,
@@ -24,10 +22,8 @@ __all__ = [
     "PositionNoise",
     "TrainConfig",
     "TrainError",
-    "heading_displacements",
     "perturb_positions",
     "select_subset",
-    "sequence_batch",
     "sequence_loss",
     "subset_digest",
     "take_rows",

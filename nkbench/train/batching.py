@@ -1,6 +1,7 @@
-"""Teacher-forced batches: ``EpisodeBatch`` (numpy, from the dataset) -> ``SequenceBatch``.
+"""Operations on teacher-forced ``SequenceBatch`` es for training: rows, steps, devices, poses.
 
-Shared by training and teacher-forced replay so both feed models exactly the same inputs.
+The batches themselves come from :func:`nkbench.replay.inputs.sequence_batch`, the one builder
+training and teacher-forced replay share.
 """
 
 from __future__ import annotations
@@ -10,78 +11,9 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from nkbench.dataset import EpisodeBatch
-from nkbench.geometry import yaw_rotate_to_body
 from nkbench.models.base import EpisodeContext, SequenceBatch
 from nkbench.models.contract import select_rows
-
-
-def heading_displacements(positions: np.ndarray, yaw: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """prev_waypoint (B, T, 3): displacement from t-1 to t in the heading frame of t-1.
-
-    Zeros at t = 0 and on padded steps; equals the dataset's step ``waypoint`` of t-1.
-    """
-    d = np.zeros_like(positions, dtype=np.float64)
-    d[:, 1:] = positions[:, 1:] - positions[:, :-1]
-    y = np.zeros_like(yaw, dtype=np.float64)
-    y[:, 1:] = yaw[:, :-1]
-    out = yaw_rotate_to_body(d, y)
-    valid = mask.copy()
-    valid[:, 0] = False
-    return np.where(valid[..., None], out, 0.0)
-
-
-def _targets(batch: EpisodeBatch) -> torch.Tensor | None:
-    if "target_position" not in batch.meta.columns:
-        return None
-    rows = []
-    for v in batch.meta["target_position"]:
-        a = None if v is None else np.asarray(v, dtype=np.float64).reshape(-1)
-        rows.append(a if a is not None and a.shape == (3,) else np.full(3, np.nan))
-    return torch.as_tensor(np.stack(rows))
-
-
-def sequence_batch(
-    batch: EpisodeBatch,
-    device: str | torch.device = "cpu",
-    positions: np.ndarray | None = None,
-    seed: int = 0,
-) -> SequenceBatch:
-    """The teacher-forced ``SequenceBatch`` of an ``EpisodeBatch`` on ``device``.
-
-    Args:
-        batch: Padded episodes from ``Dataset.load_batch``.
-        device: Torch device of the tensors.
-        positions: Positions as the model may see them (B, T, 3), e.g. with odometry drift;
-            default the recorded ones. ``prev_waypoint`` is derived from these, like the sim's
-            localiser derives it from its estimate.
-        seed: Stored in the episode context (models with randomness use it).
-    """
-    pos = batch.positions if positions is None else np.asarray(positions, dtype=np.float64)
-    prev = heading_displacements(pos, batch.yaw, batch.mask)
-    ctx = EpisodeContext(
-        instructions=list(batch.instructions),
-        start_position=torch.as_tensor(batch.positions[:, 0], dtype=torch.float64, device=device),
-        start_yaw=torch.as_tensor(batch.yaw[:, 0], dtype=torch.float32, device=device),
-        episode_index=torch.as_tensor(batch.episode_index, dtype=torch.long, device=device),
-        reference_paths=list(batch.reference_paths) or None,
-        target_positions=None if (tp := _targets(batch)) is None else tp.to(device),
-        seed=seed,
-    )
-    f32 = torch.float32
-    return SequenceBatch(
-        views=None
-        if batch.features is None
-        else torch.as_tensor(batch.features, dtype=f32, device=device),
-        position=torch.as_tensor(pos, dtype=f32, device=device),
-        yaw=torch.as_tensor(batch.yaw, dtype=f32, device=device),
-        hint=torch.as_tensor(batch.hints, dtype=torch.long, device=device),
-        prev_waypoint=torch.as_tensor(prev, dtype=f32, device=device),
-        mask=torch.as_tensor(batch.mask, dtype=torch.bool, device=device),
-        context=ctx,
-        lookahead=torch.as_tensor(batch.lookahead, dtype=f32, device=device),
-        stop=torch.as_tensor(batch.stop, dtype=torch.bool, device=device),
-    )
+from nkbench.replay.inputs import heading_displacements
 
 
 def take_rows(batch: SequenceBatch, rows: Sequence[int], trim: bool = True) -> SequenceBatch:

@@ -69,7 +69,7 @@ def collect_rollouts(
         Each rollout is cut at ``max_length_factor`` x the expert's decisions (+5) so
         hovering failures do not dominate the aggregate.
     """
-    from nkbench.replay import closed_loop, context_of
+    from nkbench.replay import closed_loop, context_of, goal_positions
     from nkbench.sim.assistant_levels import RunTimeAssistant
     from nkbench.sim.collision import SceneCollider
     from nkbench.sim.kinematic import KinematicSim, SimConfig
@@ -82,9 +82,7 @@ def collect_rollouts(
     batch = ds.load_batch(episode_indices)
     meta = batch.meta
     ctx = context_of(batch, seed)
-    targets = ctx.target_positions.numpy().astype(np.float64)
-    for i in np.nonzero(~np.isfinite(targets).all(axis=1))[0]:
-        targets[i] = batch.reference_paths[i][-1]
+    targets = goal_positions(batch)
     ids = meta["scene_id"].astype(str).to_numpy()
     scenes = SceneSet.from_dataset(ds, sorted(set(ids.tolist())))
     provider = _RecordingProvider(

@@ -38,7 +38,8 @@ from nkbench.models import (
 )
 from nkbench.models.checkpoint import checkpoint_hash
 from nkbench.models.core import config_from_dict
-from nkbench.train.batching import sequence_batch, take_rows, to_device, with_observed_pose
+from nkbench.replay.inputs import sequence_batch
+from nkbench.train.batching import take_rows, to_device, with_observed_pose
 from nkbench.train.localization_noise import NOISE_MODES, PositionNoise, perturb_positions
 from nkbench.train.subsets import select_subset, subset_digest
 
@@ -245,7 +246,7 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
     t_start = time.perf_counter()
     if model.trainable and params and n_total > 0:
         full = with_stop_radius(
-            sequence_batch(ds.load_batch(subset), "cpu", seed=cfg.seed), cfg.stop_radius_m
+            sequence_batch(ds.load_batch(subset), seed=cfg.seed), cfg.stop_radius_m
         )
         opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         order = rng.permutation(len(subset))
@@ -356,7 +357,7 @@ def _dagger_round(
         model, ds, pick, seed=cfg.seed * 1000 + round_index, stop_radius_m=cfg.stop_radius_m
     )
     model.to(cfg.device)
-    new = sequence_batch(eb, "cpu", positions=observed, seed=cfg.seed)
+    new = sequence_batch(eb, positions=observed, seed=cfg.seed)
     info = {
         "round": round_index,
         **rollout_summary(eb),

@@ -57,13 +57,13 @@ def test_expert_teacher_forced_reproduces_labels(tiny_synth, tmp_path):
 def test_run_time_l1_hints_equal_the_stored_ones_at_expert_poses(tiny_synth):
     from nkbench.dataset import Dataset
     from nkbench.eval.plan import render_config as _render_config
-    from nkbench.eval.run import _targets
+    from nkbench.replay import goal_positions
     from nkbench.sim import RunTimeAssistant
     from nkbench.world import SceneSet
 
     ds = Dataset(tiny_synth)
     batch = ds.load_batch(ds.episodes("test_seen")["episode_index"].tolist())
-    tg = _targets(batch)
+    tg = goal_positions(batch)
     hints = RunTimeAssistant("L1", batch.reference_paths, ds.view_names, tg).replay_hints(
         batch, SceneSet.from_dataset(ds), _render_config(ds), tg
     )

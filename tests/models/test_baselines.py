@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from nkbench.models import build_model
 from nkbench.models.contract import synthetic_sequence_batch
 from nkbench.models.encoders import fit_vocabulary, parse_yaw_degrees, pose_features, tokenize
-from nkbench.train import sequence_batch
+from nkbench.replay import sequence_batch
 
 
 def test_expert_reproduces_the_lookahead_labels(dataset):

@@ -8,7 +8,7 @@ import torch
 from nkbench.errors import RegistryError
 from nkbench.models import MODELS, build_model, check_model, rollout_steps
 from nkbench.models.contract import select_rows
-from nkbench.train import sequence_batch
+from nkbench.replay import sequence_batch
 
 ALL = MODELS.names()
 

@@ -11,7 +11,8 @@ import torch
 from nkbench import synth
 from nkbench.dataset import Dataset
 from nkbench.models import build_model, checkpoint_hash
-from nkbench.train import TrainConfig, sequence_batch, train
+from nkbench.replay import sequence_batch
+from nkbench.train import TrainConfig, train
 from nkbench.train.dagger import collect_rollouts, concat_sequence_batches, rollout_summary
 
 

@@ -13,13 +13,13 @@ from typer.testing import CliRunner
 from nkbench.cli.app import app
 from nkbench.errors import CheckpointError
 from nkbench.models import checkpoint_hash, load_checkpoint
+from nkbench.replay import sequence_batch
 from nkbench.train import (
     PositionNoise,
     TrainConfig,
     TrainError,
     perturb_positions,
     select_subset,
-    sequence_batch,
     train,
 )
 
