@@ -6,11 +6,16 @@ Each command lives in its own module ``nkbench/cli/<name>.py`` exposing ``regist
 from __future__ import annotations
 
 import importlib
+import inspect
+import re
+from typing import Any
 
+import click
 import typer
+from typer.core import TyperCommand, TyperGroup
 
 from nkbench import __version__
-from nkbench.cli.common import set_debug
+from nkbench.cli.common import flag, set_debug
 
 # Command modules in the order `--help` lists them; each defines register(app).
 COMMAND_MODULES = (
@@ -27,8 +32,43 @@ COMMAND_MODULES = (
     "listing",
 )
 
+
+def _one_paragraph_per_block(text: str | None) -> str | None:
+    # Docstrings wrap at the source's line length; --help rewraps to the terminal, so a line
+    # break inside a paragraph would show as a broken line.
+    if text is None:
+        return None
+    blocks = re.split(r"\n\s*\n", inspect.cleandoc(text))
+    return "\n\n".join(" ".join(b.split()) for b in blocks)
+
+
+class _Command(TyperCommand):
+    """A command whose help reads as paragraphs and whose ``--help`` flag shows no value
+    placeholder, like every other flag."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.help = _one_paragraph_per_block(self.help)
+        self.short_help = _one_paragraph_per_block(self.short_help)
+
+    def get_help_option(self, ctx: click.Context) -> click.Option | None:
+        opt = super().get_help_option(ctx)
+        if opt is not None:
+            opt.metavar = ""
+        return opt
+
+
+class _Group(TyperGroup):
+    def get_help_option(self, ctx: click.Context) -> click.Option | None:
+        opt = super().get_help_option(ctx)
+        if opt is not None:
+            opt.metavar = ""
+        return opt
+
+
 app = typer.Typer(
     name="nkbench",
+    cls=_Group,
     help=(
         "nkbench: continuous vision-language navigation for drones. Turn flight logs into "
         "parquet episode datasets, train NeuroKalman and baselines, replay them teacher-forced "
@@ -49,16 +89,19 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _root(
-    version: bool = typer.Option(
-        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    version: bool = flag(
+        "--version", callback=_version, is_eager=True, help="Print the version and exit."
     ),
-    debug: bool = typer.Option(False, "--debug", help="Show tracebacks for domain errors."),
+    debug: bool = flag("--debug", help="Show tracebacks for domain errors."),
 ) -> None:
     set_debug(debug)
 
 
 for _name in COMMAND_MODULES:
     importlib.import_module(f"nkbench.cli.{_name}").register(app)
+for _info in app.registered_commands:
+    if _info.cls in (None, TyperCommand):
+        _info.cls = _Command
 
 
 def main() -> None:

@@ -25,6 +25,25 @@ def set_debug(value: bool) -> None:
     _state["debug"] = value
 
 
+def flag(*param_decls: str, help: str, **kw: Any) -> Any:
+    """An off-by-default boolean option, shown in ``--help`` without a value placeholder."""
+    return typer.Option(False, *param_decls, help=help, metavar="", **kw)
+
+
+def parse_sets(items: list[str] | None, option: str = "--set") -> dict[str, object]:
+    """``key=value`` pairs; values parse as JSON when they can (numbers, booleans, lists)."""
+    out: dict[str, object] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise NkbenchError(f"{option} {item!r}: expected key=value")
+        key, raw = item.split("=", 1)
+        try:
+            out[key.strip()] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key.strip()] = raw
+    return out
+
+
 def handle_errors(fn: F) -> F:
     """Map NkbenchError to one red line on stderr and exit code 1 (``--debug`` re-raises)."""
 

@@ -8,7 +8,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from nkbench.cli.common import console, err_console, handle_errors
+from nkbench.cli.common import console, err_console, flag, handle_errors
 from nkbench.convert.sources import FORMATS
 
 FORMAT_CHOICES = ("auto", *FORMATS)
@@ -87,25 +87,22 @@ def register(app: typer.Typer) -> None:
             None, "--marker-topic", help="Start a new episode at each message of this topic."
         ),
         times: str = typer.Option(None, "--times", help="KITTI timestamps file."),
-        keep_going: bool = typer.Option(
-            False, "--keep-going", help="Convert the good files when some fail; list failures."
+        keep_going: bool = flag(
+            "--keep-going", help="Convert the good files when some fail; list failures."
         ),
-        salvage: bool = typer.Option(
-            False,
+        salvage: bool = flag(
             "--salvage",
             help="Recover the readable prefix of damaged MCAPs and drop "
             "NaN/inf poses (with warnings).",
         ),
-        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
+        overwrite: bool = flag("--overwrite", help="Replace an existing --out."),
         images: str = typer.Option(
             "refs",
             "--images",
             help="Compressed image topics: refs (references into the source log), files (copy "
             "the bytes into the dataset's images/ folder) or none.",
         ),
-        no_fast: bool = typer.Option(
-            False, "--no-fast", help="Decode every message with the generic decoders."
-        ),
+        no_fast: bool = flag("--no-fast", help="Decode every message with the generic decoders."),
     ) -> None:
         """Convert flight logs into an nkbench episode dataset (parquet, spec v1)."""
         from nkbench.convert import convert_logs

@@ -15,7 +15,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from nkbench.cli.common import console, handle_errors
+from nkbench.cli.common import console, flag, handle_errors, parse_sets
 
 
 def register(app: typer.Typer) -> None:
@@ -48,8 +48,8 @@ def register(app: typer.Typer) -> None:
         shard: str | None = typer.Option(
             None, "--shard", help="I/N: evaluate the I-th of N deterministic parts."
         ),
-        resume: bool = typer.Option(False, "--resume", help="Finish an interrupted run in --out."),
-        overwrite: bool = typer.Option(False, "--overwrite", help="Replace a run in --out."),
+        resume: bool = flag("--resume", help="Finish an interrupted run in --out."),
+        overwrite: bool = flag("--overwrite", help="Replace a run in --out."),
         observations: str = typer.Option(
             "render",
             "--observations",
@@ -58,17 +58,29 @@ def register(app: typer.Typer) -> None:
         chunk_size: int = typer.Option(
             2048, "--chunk-size", help="Episodes stepped as one batch and committed together."
         ),
-        use_step: bool = typer.Option(
-            False, "--use-step", help="Teacher-forced through model.step, not forward_sequence."
+        use_step: bool = flag(
+            "--use-step", help="Teacher-forced through model.step, not forward_sequence."
         ),
         device: str = typer.Option("cpu", "--device", help="Torch device of the model."),
         threads: int = typer.Option(1, "--threads", help="Torch CPU threads (0: torch's default)."),
+        sets: list[str] = typer.Option(
+            None,
+            "--set",
+            help="key=value overriding a model config field when no --checkpoint is given "
+            "(e.g. memory_size=5).",
+        ),
+        sim_sets: list[str] = typer.Option(
+            None,
+            "--sim",
+            help="key=value overriding a sim setting (e.g. max_steps=100, success_radius=10; "
+            "fly defaults to the dataset's).",
+        ),
     ) -> None:
         """Evaluate a model teacher-forced or closed-loop; writes run.json, episodes.parquet
         and steps.parquet."""
         import pyarrow.parquet as pq
 
-        from nkbench.eval import EvalConfig, evaluate
+        from nkbench.eval import EvalConfig, evaluate, sim_config
 
         cfg = EvalConfig(
             model=model,
@@ -87,7 +99,11 @@ def register(app: typer.Typer) -> None:
             overwrite=overwrite,
             observations=observations,
             chunk_size=chunk_size,
+            sim=sim_config(data, parse_sets(sim_sets, "--sim")) if sim_sets else None,
+            model_config=parse_sets(sets) or None,
+            use_step=use_step,
             device=device,
+            threads=threads,
         )
         start = time.perf_counter()
         with Progress(

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from nkbench.cli.common import console, err_console, handle_errors
+from nkbench.cli.common import console, err_console, flag, handle_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -25,7 +25,7 @@ def register(app: typer.Typer) -> None:
         dataset: Path | None = typer.Option(
             None, "--data", help="The run's dataset, when run.json's dataset.path does not resolve."
         ),
-        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing DIR."),
+        overwrite: bool = flag("--overwrite", help="Replace an existing DIR."),
         oracle: str = typer.Option(
             "visited",
             "--oracle",

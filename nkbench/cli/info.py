@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from nkbench.cli.common import console, handle_errors, print_json
+from nkbench.cli.common import console, flag, handle_errors, print_json
 from nkbench.dataset.summary import dataset_summary
 
 
@@ -16,9 +16,7 @@ def register(app: typer.Typer) -> None:
     @handle_errors
     def info(
         path: Path = typer.Argument(..., help="Dataset directory (holding meta/info.json)."),
-        json_out: bool = typer.Option(
-            False, "--json", help="Print a machine-readable JSON object."
-        ),
+        json_out: bool = flag("--json", help="Print a machine-readable JSON object."),
     ) -> None:
         """Summarise a dataset: spec version, fingerprint, splits with episode/step counts and
         easy/hard mix, views, step rule and source."""

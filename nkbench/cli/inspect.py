@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from nkbench.cli.common import console, handle_errors, print_json
+from nkbench.cli.common import console, flag, handle_errors, print_json
 
 
 def register(app: typer.Typer) -> None:
@@ -17,7 +17,7 @@ def register(app: typer.Typer) -> None:
         log: Path = typer.Argument(
             ..., help="A log file (MCAP, ULog, TUM, EuRoC, KITTI) or a TravelUAV episode folder."
         ),
-        as_json: bool = typer.Option(False, "--json", help="Print machine-readable JSON."),
+        as_json: bool = flag("--json", help="Print machine-readable JSON."),
     ) -> None:
         """Describe a log without converting it (MCAP: from its summary section)."""
         from nkbench.convert import inspect_log

@@ -41,14 +41,20 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """List registered log sources, models and metrics."""
         for w in what or list(What):
-            try:
-                reg = registry_of(w)
-            except (ImportError, AttributeError):
-                console.print(f"[yellow]{w.value}: not available in this install[/]")
-                continue
+            reg = registry_of(w)
             t = Table(title=w.value)
             t.add_column("name")
+            if w is What.models:
+                t.add_column("in tables")  # the card's row name and rank
+                t.add_column("rank", justify="right")
             t.add_column("description")
             for name in reg.names():
-                t.add_row(name, reg.describe(name))
+                if w is What.models:
+                    card = reg.get(name).card
+                    shown = (card.paper_name or card.display_name).replace("{inner}", "<model>")
+                    if card.privileged:
+                        shown += " (privileged)"
+                    t.add_row(name, shown, str(card.rank), reg.describe(name))
+                else:
+                    t.add_row(name, reg.describe(name))
             console.print(t)

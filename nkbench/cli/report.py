@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.table import Table as RichTable
 
-from nkbench.cli.common import console, err_console, handle_errors
+from nkbench.cli.common import console, err_console, flag, handle_errors
 from nkbench.errors import ReportError
 
 
@@ -51,25 +51,21 @@ def register(app: typer.Typer) -> None:
         fmt: str = typer.Option(
             "md,csv,tex", "--format", help="Comma-separated table formats: md, csv, tex."
         ),
-        paper_rows: bool = typer.Option(
-            False,
+        paper_rows: bool = flag(
             "--paper-rows",
             help="Add the paper's published numbers (measured in AirSim on TravelUAV) as "
             "separate reference rows; they are never bolded or ranked.",
         ),
-        allow_mixed: bool = typer.Option(
-            False,
+        allow_mixed: bool = flag(
             "--allow-mixed",
             help="Allow one table to mix dataset fingerprints, sim versions or metric versions.",
         ),
-        no_ci: bool = typer.Option(
-            False, "--no-ci", help="Skip the bootstrap confidence intervals (faster)."
-        ),
-        md_ci: bool = typer.Option(
-            False, "--md-ci", help="Show the 95% confidence intervals in the markdown too."
+        no_ci: bool = flag("--no-ci", help="Skip the bootstrap confidence intervals (faster)."),
+        md_ci: bool = flag(
+            "--md-ci", help="Show the 95% confidence intervals in the markdown too."
         ),
         seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap resampling."),
-        no_figures: bool = typer.Option(False, "--no-figures", help="Skip the figures."),
+        no_figures: bool = flag("--no-figures", help="Skip the figures."),
     ) -> None:
         """Build leaderboards (paper tables 1-7 layout) from eval runs: markdown, tidy CSV,
         booktabs LaTeX, drift and trajectory figures, and report.json."""

@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from nkbench.cli.common import console, handle_errors
+from nkbench.cli.common import console, flag, handle_errors
 from nkbench.synth.presets import PRESETS
 
 
@@ -32,9 +32,7 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(
             0, "--seed", "-s", help="Master seed; the same seed gives the same fingerprint."
         ),
-        overwrite: bool = typer.Option(
-            False, "--overwrite", help="Replace an existing dataset at --out."
-        ),
+        overwrite: bool = flag("--overwrite", help="Replace an existing dataset at --out."),
         logs: LogKind | None = typer.Option(
             None, "--logs", help="Also write the episodes as raw flight logs: mcap or traveluav."
         ),

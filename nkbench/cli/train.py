@@ -15,23 +15,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from nkbench.cli.common import console, handle_errors
-
-
-def parse_sets(items: list[str] | None) -> dict[str, object]:
-    """``key=value`` pairs; values parse as JSON when they can (numbers, booleans, lists)."""
-    out: dict[str, object] = {}
-    for item in items or []:
-        if "=" not in item:
-            from nkbench.train.subsets import TrainError  # lazy: keeps `--help` free of torch
-
-            raise TrainError(f"--set {item!r}: expected key=value")
-        key, raw = item.split("=", 1)
-        try:
-            out[key.strip()] = json.loads(raw)
-        except json.JSONDecodeError:
-            out[key.strip()] = raw
-    return out
+from nkbench.cli.common import console, handle_errors, parse_sets
 
 
 def register(app: typer.Typer) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from nkbench.cli.common import console, handle_errors, print_json
+from nkbench.cli.common import console, flag, handle_errors, print_json
 from nkbench.dataset.validate import validate as validate_dataset
 
 
@@ -16,7 +16,7 @@ def register(app: typer.Typer) -> None:
     @handle_errors
     def validate(
         path: Path = typer.Argument(..., help="Dataset directory (holding meta/info.json)."),
-        json_out: bool = typer.Option(False, "--json", help="Print the verdict as JSON."),
+        json_out: bool = flag("--json", help="Print the verdict as JSON."),
     ) -> None:
         """Check a dataset against the spec (schemas, dtypes, NaN/inf, timestamps, row groups,
         counts, fingerprint). Exit 0 when valid, 1 with a table of problems when not."""

@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from nkbench.errors import EvalError
+from nkbench.errors import EvalError, NkbenchError
 from nkbench.sim.assistant_levels import LEVELS
 from nkbench.sim.kinematic import SimConfig
 
@@ -15,6 +15,18 @@ LOCALIZATIONS = ("gps", "odometry")
 STOPS = ("model", "detector")
 OBSERVATIONS = ("render", "log-replay")
 DEFAULT_CHUNK = 2048  # the paper test_seen split (1,410) steps as one batch
+
+
+def sim_config(data: str | Path, overrides: dict[str, Any]) -> SimConfig:
+    """A SimConfig with ``overrides``; ``fly`` defaults to the dataset's, as without overrides."""
+    from nkbench.dataset import Dataset
+    from nkbench.models.core import config_from_dict
+
+    values = {"fly": Dataset(data).fly, **overrides}
+    try:
+        return config_from_dict(SimConfig, values, "--sim")
+    except NkbenchError as e:
+        raise EvalError(str(e)) from None
 
 
 @dataclass

@@ -54,6 +54,7 @@ def run_json(cfg: EvalConfig, plan: Plan, complete: bool) -> dict[str, Any]:
         "shard": cfg.shard,
         "chunk_size": cfg.chunk_size,
         "use_step": cfg.use_step,
+        "threads": cfg.threads,
         "teacher_forced_positions": "recorded" if cfg.mode == "teacher-forced" else None,
         **plan.model_info["ablation"],
     }

@@ -208,8 +208,11 @@ class Run:
     def identity(self) -> str:
         """Everything that makes two runs the same experiment (shard and episode limit aside)."""
         m = self.meta
+        # Shards and limits split one experiment; threads change its speed, not its results.
         settings = {
-            k: v for k, v in (m.get("settings") or {}).items() if k not in ("shard", "episodes")
+            k: v
+            for k, v in (m.get("settings") or {}).items()
+            if k not in ("shard", "episodes", "threads")
         }
         key = {
             "model": {k: m["model"].get(k) for k in ("name", "label", "config", "checkpoint_hash")},

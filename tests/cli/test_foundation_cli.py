@@ -85,6 +85,35 @@ def test_usage_error_exits_2():
     assert r.exit_code == 2
 
 
+def _rows(output: str) -> dict[str, list[str]]:
+    """First column -> the other cells of each rich table row."""
+    rows = {}
+    for line in output.splitlines():
+        cells = [c.strip() for c in line.strip("│ ").split("│")]
+        if len(cells) > 1 and cells[0]:
+            rows[cells[0]] = cells[1:]
+    return rows
+
+
 def test_list_models_sources_metrics():
-    r = runner.invoke(app, ["list"])
+    from nkbench.convert.sources import FORMATS
+    from nkbench.metrics import METRICS
+    from nkbench.models import MODELS
+
+    r = runner.invoke(app, ["list"], env={"COLUMNS": "200"})
     assert r.exit_code == 0
+    for title in ("sources", "models", "metrics"):
+        assert title in r.output
+    rows = _rows(r.output)
+    for name in FORMATS:
+        assert name in rows and rows[name][0], name  # every format, with its description
+    for name in METRICS.names():
+        assert rows[name][0] == METRICS.describe(name)
+    models = _rows(runner.invoke(app, ["list", "models"], env={"COLUMNS": "200"}).output)
+    assert set(MODELS.names()) <= set(models)
+    assert models["random"][:2] == ["Random Action", "10"]
+    assert models["expert"][:2] == ["Expert (privileged)", "80"]
+    assert models["postkf"][0] == "<model> + Post-KF"
+    ranks = [int(models[n][1]) for n in ("random", "fixed", "cma", "traveluav", "neurokalman")]
+    assert ranks == sorted(ranks)  # the paper's row order
+    assert "sources" not in runner.invoke(app, ["list", "models"]).output

@@ -177,3 +177,45 @@ def test_noise_is_seeded_per_episode_and_batch_independent():
     np.testing.assert_array_equal(full[[3]], run([13]))  # alone == inside the batch
     assert not np.allclose(full, run([10, 11, 12, 13, 14], seed=8))
     assert not np.allclose(full[0], full[1])
+
+
+def test_batched_flight_loop_equals_each_episode_alone():
+    """96 rows take the whole-array loop (above the scalar threshold) and must fly exactly as
+    each row does alone (the scalar path), noise, collisions and arrivals included."""
+    from nkbench.sim.kinematic import _SCALAR_ROWS
+
+    b = 96
+    assert b >= 2 * _SCALAR_ROWS
+    h = np.zeros((200, 200), dtype=np.float32)
+    h[:, 130] = 60.0  # a wall some rows fly into
+    scene = Scene("wall", "test", np.array([-100.0, -100.0]), 1.0, h)
+    cfg = SimConfig(actuation_noise=0.1, wind_sigma=1.0, gust_sigma=0.5)
+    g = np.random.default_rng(3)
+    start = np.column_stack([g.uniform(-20, 20, b), g.uniform(-20, 20, b), g.uniform(5, 30, b)])
+    yaw = g.uniform(-np.pi, np.pi, b)
+    # Waypoint lengths from short hops (rows that arrive early) to long legs (rows still
+    # flying when the batch is compacted).
+    reach = g.uniform(0.5, 12.0, (b, 1, 1))
+    wps = [reach * g.normal(0, 1, (b, 7, 3)).cumsum(axis=1) for _ in range(4)]
+    stops = [g.random(b) < 0.1 for _ in range(4)]
+
+    def fly(rows):
+        rows = list(rows)
+        sim = KinematicSim(cfg, SceneCollider(SceneSet([scene]).stack, np.zeros(len(rows), int)))
+        sim.reset(start[rows], yaw[rows], np.full((len(rows), 3), 1e4), episode_rngs(9, rows))
+        flown = []
+        for wp, stop in zip(wps, stops, strict=True):
+            res = sim.step(wp[rows], stop[rows])
+            flown.append([res.flown[: res.n_flown[i], i].copy() for i in range(len(rows))])
+        s = sim.state
+        return s.position, s.yaw, s.reason, s.steps, flown
+
+    pos, yw, reason, steps, flown = fly(range(b))
+    assert len(set(reason.tolist())) > 1  # several outcomes, not one uniform case
+    for r in range(b):
+        p1, y1, r1, s1, f1 = fly([r])
+        np.testing.assert_array_equal(pos[r], p1[0])
+        np.testing.assert_array_equal(yw[r], y1[0])
+        assert reason[r] == r1[0] and steps[r] == s1[0]
+        for d in range(len(wps)):
+            np.testing.assert_array_equal(flown[d][r], f1[d][0])
