@@ -49,7 +49,11 @@ def register(app: typer.Typer) -> None:
         runs: list[Path] = typer.Argument(..., help="Run directories written by `nkbench eval`."),
         out: Path = typer.Option(..., "--out", "-o", help="Output directory for the report."),
         fmt: str = typer.Option(
-            "md,csv,tex", "--format", help="Comma-separated table formats: md, csv, tex."
+            "md,csv,tex,html",
+            "--format",
+            help="Comma-separated formats: md, csv, tex, html (report.html: one self-contained "
+            "page with sortable tables, findings.json when the folder has one, inline figures "
+            "and provenance).",
         ),
         paper_rows: bool = typer.Option(
             False,
@@ -77,7 +81,7 @@ def register(app: typer.Typer) -> None:
 
         formats = tuple(f.strip() for f in fmt.split(",") if f.strip())
         if not formats:
-            raise ReportError("--format needs at least one of md, csv, tex")
+            raise ReportError("--format needs at least one of md, csv, tex, html")
         res = build_report(
             runs,
             out,

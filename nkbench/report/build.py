@@ -27,7 +27,7 @@ from nkbench.report.tables import (
 )
 from nkbench.spec import RESULTS_SPEC_VERSION
 
-FORMATS = ("md", "csv", "tex")
+FORMATS = ("md", "csv", "tex", "html")
 
 
 @dataclass
@@ -94,7 +94,9 @@ def build_report(
     Args:
         runs: Run directories (each with run.json, episodes.parquet, steps.parquet).
         out: Output directory (created; files in it are replaced atomically).
-        formats: Any of ``md``, ``csv``, ``tex``.
+        formats: Any of ``md``, ``csv``, ``tex``, ``html`` (``report.html``: one
+            self-contained page with the tables, the findings of ``out/findings.json`` when
+            present, the figures inline and the provenance).
         paper_rows: Add the paper's published numbers as separate, unranked reference rows.
         allow_mixed: Allow one table to mix dataset fingerprints, sim or metric versions.
         ci: Compute seeded 95% bootstrap CIs (SR, SPL, NE; ADE/FDE) into the CSV.
@@ -146,6 +148,7 @@ def build_report(
     if "tex" in formats:
         files["tex"] = _write_atomic(out / "leaderboard.tex", render_latex(tables))
     figs = make_figures_safe(tables, out, warnings) if figures else []
+    html_file = {"html": "report.html"} if "html" in formats else {}
     report = {
         "nkbench_version": __version__,
         "results_spec_version": RESULTS_SPEC_VERSION,
@@ -167,12 +170,17 @@ def build_report(
         "duplicates": duplicates,
         "warnings": warnings,
         "tables": [table_json(t) for t in tables],
-        "files": {k: v.name for k, v in files.items()},
+        "files": {**{k: v.name for k, v in files.items()}, **html_file},
         "figures": [str(p.relative_to(out)) for p in figs],
     }
     files["json"] = _write_atomic(
         out / "report.json", json.dumps(report, indent=2, default=str) + "\n"
     )
+    if "html" in formats:
+        from nkbench.report.html import load_findings, render_html
+
+        page = render_html(tables, notes, report, out, figs, load_findings(out))
+        files["html"] = _write_atomic(out / "report.html", page)
     return ReportResult(out, files, figs, tables, loaded, duplicates, warnings)
 
 

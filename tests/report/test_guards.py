@@ -112,7 +112,7 @@ def test_spec_violations_are_named(base, tmp_path):
 def test_bad_options(base, tmp_path):
     _, _, a, _ = base
     with pytest.raises(ReportError, match="unknown format"):
-        build_report([a], tmp_path / "o", formats=("md", "html"))
+        build_report([a], tmp_path / "o", formats=("md", "pdf"))
     with pytest.raises(ReportError, match="no runs"):
         build_report([], tmp_path / "o")
 
