@@ -152,7 +152,7 @@ def run_demo(
         res = convert_logs(
             [logs],
             converted,
-            split="flight",
+            split="test_seen",  # the logs are of test_seen episodes
             resample="distance:10",
             overwrite=True,
             progress=lambda d, t, label: adv(d, t),

@@ -73,7 +73,19 @@ def register(app: typer.Typer) -> None:
             help="JSON file naming pose/feature/instruction/image/marker "
             "topics (see examples/topic_map.json).",
         ),
-        split: str = typer.Option("train", "--split", help="Split name for the episodes."),
+        split: str = typer.Option(
+            "train",
+            "--split",
+            help="Split every converted episode goes into, whatever the sources are (one file, "
+            "a folder, several): lowercase letters, digits and _. Default: train. Convert "
+            "each split separately to build test splits.",
+        ),
+        license_id: str = typer.Option(
+            None,
+            "--license",
+            help="License the dataset card (README.md) declares to the Hugging Face hub, e.g. "
+            "cc-by-4.0 (default: unknown).",
+        ),
         resample: str = typer.Option(
             "none",
             "--resample",
@@ -144,6 +156,7 @@ def register(app: typer.Typer) -> None:
                 times_file=times,
                 fast=not no_fast,
                 images=images,
+                license=license_id,
             )
         console.print(summary_table(result))
         console.print(

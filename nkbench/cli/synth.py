@@ -46,6 +46,12 @@ def register(app: typer.Typer) -> None:
         workers: int | None = typer.Option(
             None, "--workers", help="Generator processes (default: 1 for tiny, else up to 2)."
         ),
+        license_id: str | None = typer.Option(
+            None,
+            "--license",
+            help="License the dataset card (README.md) declares to the Hugging Face hub, e.g. "
+            "cc-by-4.0 (default: unknown).",
+        ),
     ) -> None:
         """Generate a procedural benchmark: 22 maps, expert flights, instructions, rendered
         views and L1 hints, in the splits train / test_seen / test_unseen_map /
@@ -76,6 +82,7 @@ def register(app: typer.Typer) -> None:
                 overwrite=overwrite,
                 progress=progress,
                 workers=workers,
+                license=license_id,
             )
         elapsed = time.perf_counter() - t0
         from nkbench.dataset import read_info  # noqa: PLC0415

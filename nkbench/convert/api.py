@@ -30,7 +30,7 @@ from nkbench.convert.episodes import (
 from nkbench.convert.sources import SOURCES, load_all
 from nkbench.convert.sources.traveluav import is_episode_dir
 from nkbench.convert.track import LogTrack, SourceOptions
-from nkbench.dataset import DatasetWriter, file_sha256
+from nkbench.dataset import DatasetWriter, file_sha256, write_dataset_card
 from nkbench.errors import ConvertError, NkbenchError
 
 IMAGE_MODES = ("refs", "files", "none")
@@ -260,6 +260,7 @@ def convert_logs(
     times_file: str | None = None,
     fast: bool = True,
     images: str = "refs",
+    license: str | None = None,  # noqa: A002 - the hub's field name
 ) -> ConvertResult:
     """Convert flight logs into one nkbench dataset at ``out``.
 
@@ -269,7 +270,7 @@ def convert_logs(
         format: ``auto`` (detect from content) or a source name.
         topic: Pose topic (MCAP); ``/tf:CHILD`` for a TFMessage child frame.
         topic_map: JSON file (or dict) naming pose/feature/instruction/image/marker topics.
-        split: Split name for every episode.
+        split: Split name for every episode, whatever the sources are (default ``train``).
         resample: ``none``, ``time:SECONDS`` or ``distance:METRES``.
         keep_going: Convert the good files when some fail (failures are listed).
         salvage: Recover readable prefixes of damaged MCAPs and drop non-finite poses.
@@ -282,6 +283,7 @@ def convert_logs(
         images: Compressed image topics as ``refs`` (``<file>#<topic>@<ns>`` references into
             the source), ``files`` (bytes copied into ``images/`` of the dataset, referenced
             by relative path) or ``none``.
+        license: License the dataset card declares to the HF hub (default ``unknown``).
 
     Returns:
         A :class:`ConvertResult` with per-file outcomes.
@@ -301,17 +303,18 @@ def convert_logs(
     if images not in IMAGE_MODES:
         raise ConvertError(f"bad --images {images!r}; choose {', '.join(IMAGE_MODES)}")
     opts.images = images
+    args = (out, opts, rule, gap, format, split, keep_going, overwrite, progress, resample)
     if images != "files":
-        return _convert(
-            sources, out, opts, rule, gap, format, split, keep_going, overwrite, progress, resample
-        )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    # Image bytes are staged beside the output and removed whatever happens.
-    with tempfile.TemporaryDirectory(prefix=f".{out.name}.images-", dir=out.parent) as staging:
-        opts.staging = Path(staging)
-        return _convert(
-            sources, out, opts, rule, gap, format, split, keep_going, overwrite, progress, resample
-        )
+        result = _convert(sources, *args)
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        # Image bytes are staged beside the output and removed whatever happens.
+        with tempfile.TemporaryDirectory(prefix=f".{out.name}.images-", dir=out.parent) as staging:
+            opts.staging = Path(staging)
+            result = _convert(sources, *args)
+    if license:
+        write_dataset_card(out, license=license)
+    return result
 
 
 def _convert(

@@ -1,5 +1,6 @@
 """Episode datasets: streaming atomic writer, reader, validation and fingerprints."""
 
+from nkbench.dataset.card import write_dataset_card
 from nkbench.dataset.episode import EpisodeRecord, difficulty_of
 from nkbench.dataset.fingerprint import dataset_fingerprint, file_sha256
 from nkbench.dataset.reader import Dataset, Episode, EpisodeBatch, batch_episodes, read_info
@@ -17,4 +18,5 @@ __all__ = [
     "file_sha256",
     "read_info",
     "replace_dir",
+    "write_dataset_card",
 ]

@@ -20,6 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nkbench import __version__
+from nkbench.dataset.card import write_dataset_card
 from nkbench.dataset.episode import EpisodeRecord, difficulty_of
 from nkbench.dataset.fingerprint import ASSET_DIRS, dataset_fingerprint
 from nkbench.errors import DatasetError
@@ -65,6 +66,8 @@ class DatasetWriter:
         step_columns: Optional step columns present (subset of velocity, features,
             image_refs, hint). ``features`` is added automatically when ``views`` is given.
         overwrite: Replace an existing dataset at ``path``.
+        license: License identifier the dataset card (``README.md``) declares to the
+            Hugging Face hub, e.g. ``cc-by-4.0`` (default ``unknown``).
     """
 
     def __init__(
@@ -80,6 +83,7 @@ class DatasetWriter:
         step_columns: tuple[str, ...] | list[str] = (),
         overwrite: bool = False,
         rows_per_file: int = ROWS_PER_STEPS_FILE,
+        license: str | None = None,  # noqa: A002 - the hub's field name
     ) -> None:
         self.path = Path(path)
         if self.path.exists() and not overwrite:
@@ -107,6 +111,7 @@ class DatasetWriter:
         self._steps_schema = schema_for("steps", sizes, self.step_columns)
         self._episodes_schema = schema_for("episodes", sizes, list(EPISODE_OPTIONAL))
         self.rows_per_file = rows_per_file
+        self.license = license
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.parent / f".{self.path.name}.tmp-{os.getpid()}"
         if self._tmp.exists():
@@ -322,6 +327,8 @@ class DatasetWriter:
             info["fingerprint"] = dataset_fingerprint(self._tmp, info)
             tmp_info = self._tmp / "meta" / "info.json"
             tmp_info.write_text(json.dumps(info, indent=2) + "\n")
+            # The card is generated from info.json; it is not part of the fingerprint.
+            write_dataset_card(self._tmp, info, self.license)
         except BaseException:
             self.abort()
             raise

@@ -414,6 +414,7 @@ def generate_benchmark(
     logs: str | None = None,
     logs_out: str | Path | None = None,
     workers: int | None = None,
+    license: str | None = None,  # noqa: A002 - the hub's field name
 ) -> Path:
     """Generate a procedural TravelUAV-like benchmark dataset.
 
@@ -426,6 +427,7 @@ def generate_benchmark(
         logs: Also write raw flight logs of the episodes (``mcap`` or ``traveluav``).
         logs_out: Where the logs go (default ``<out>_logs_<kind>`` beside ``out``).
         workers: Generator processes (default :func:`default_workers`).
+        license: License the dataset card declares to the HF hub (default ``unknown``).
 
     Returns:
         The dataset path.
@@ -464,6 +466,7 @@ def generate_benchmark(
         source=source,
         step_columns=("velocity", "hint"),
         overwrite=overwrite,
+        license=license,
     ) as w:
         for spec in specs:
             save_scene(_scene(spec)[0].scene, w.scene_dir(spec.scene_id))
