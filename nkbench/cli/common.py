@@ -21,6 +21,12 @@ F = TypeVar("F", bound=Callable[..., Any])
 _state = {"debug": False}
 
 
+def progress_console() -> Console:
+    """Where progress bars go: the terminal, or stderr when stdout is a pipe or a file, so
+    that what a script reads from stdout is the result alone."""
+    return console if console.is_terminal else err_console
+
+
 def set_debug(value: bool) -> None:
     _state["debug"] = value
 

@@ -6,43 +6,65 @@ from pathlib import Path
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
-from nkbench.cli.common import console, err_console, handle_errors
+from nkbench.cli.common import console, err_console, handle_errors, print_json
+from nkbench.cli.terminal import TextTable, print_table
 
 FORMAT_CHOICES = ("auto", "mcap", "ulog", "tum", "euroc", "kitti", "traveluav")
 
 
-def summary_table(result) -> Table:  # noqa: ANN001 - nkbench.convert.ConvertResult
+def summary_table(result) -> TextTable:  # noqa: ANN001 - nkbench.convert.ConvertResult
     """One row per source: format, status, episodes, poses, steps, notes."""
-    t = Table(title="convert", show_lines=False)
-    for col, just in (
-        ("source", "left"),
-        ("format", "left"),
-        ("status", "left"),
-        ("episodes", "right"),
-        ("poses", "right"),
-        ("steps", "right"),
-        ("notes", "left"),
-    ):
-        t.add_column(col, justify=just, overflow="fold")
-    style = {"ok": "green", "failed": "bold red", "skipped": "dim"}
+    rows = []
     for f in result.files:
-        notes = f.error if f.status != "ok" else "; ".join(f.warnings)
-        if f.status == "ok" and f.details.get("decoder"):
-            notes = f"{f.details.get('topic')} [{f.details['decoder']}]" + (
-                f"; {notes}" if notes else ""
-            )
-        t.add_row(
-            f.source,
-            f.format or "-",
-            f"[{style[f.status]}]{f.status}[/]",
-            str(f.episodes),
-            str(f.poses),
-            str(f.steps),
-            notes,
+        rows.append(
+            [f.source, f.format or "-", f.status, str(f.episodes), str(f.poses), str(f.steps)]
+            + [_notes(f)]
         )
-    return t
+    return TextTable(
+        title="convert",
+        header=["source", "format", "status", "episodes", "poses", "steps", "notes"],
+        rows=rows,
+        bold=[[False, False, f.status == "failed"] + [False] * 4 for f in result.files],
+        key_columns=1,
+        right_from=3,
+        wrap=(0, 6),
+    )
+
+
+def _notes(f) -> str:  # noqa: ANN001 - nkbench.convert.FileOutcome
+    notes = f.error if f.status != "ok" else "; ".join(f.warnings)
+    if f.status == "ok" and f.details.get("decoder"):
+        notes = f"{f.details.get('topic')} [{f.details['decoder']}]" + (
+            f"; {notes}" if notes else ""
+        )
+    return notes
+
+
+def result_json(result) -> dict:  # noqa: ANN001 - nkbench.convert.ConvertResult
+    """What ``nkbench convert --json`` prints."""
+    return {
+        "out": str(result.out) if result.out else None,
+        "episodes": result.episodes,
+        "steps": result.steps,
+        "spacing_m": result.spacing_m,
+        "step_rule": result.step_rule,
+        "failed": len(result.failed),
+        "files": [
+            {
+                "source": f.source,
+                "format": f.format or None,
+                "status": f.status,
+                "episodes": f.episodes,
+                "poses": f.poses,
+                "steps": f.steps,
+                "warnings": f.warnings,
+                "error": f.error or None,
+                "details": f.details,
+            }
+            for f in result.files
+        ],
+    }
 
 
 def register(app: typer.Typer) -> None:
@@ -117,6 +139,9 @@ def register(app: typer.Typer) -> None:
         no_fast: bool = typer.Option(
             False, "--no-fast", help="Decode every message with the generic decoders."
         ),
+        as_json: bool = typer.Option(
+            False, "--json", help="Print a JSON summary (per-source outcomes) on stdout."
+        ),
     ) -> None:
         """Convert flight logs into an nkbench episode dataset (parquet, spec v1)."""
         from nkbench.convert import convert_logs
@@ -158,7 +183,12 @@ def register(app: typer.Typer) -> None:
                 images=images,
                 license=license_id,
             )
-        console.print(summary_table(result))
+        if as_json:
+            print_json(result_json(result))
+            if result.failed:
+                raise typer.Exit(1)
+            return
+        print_table(summary_table(result), console)
         console.print(
             f"wrote [bold]{result.out}[/]: {result.episodes} episodes, {result.steps} steps "
             f"(lookahead spacing {result.spacing_m:.4g} m)"

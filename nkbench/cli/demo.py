@@ -16,7 +16,7 @@ from rich.progress import (
     TimeElapsedColumn,
 )
 
-from nkbench.cli.common import console, handle_errors
+from nkbench.cli.common import console, handle_errors, progress_console
 
 
 class RichReporter:
@@ -59,7 +59,8 @@ def register(app: typer.Typer) -> None:
         """Run everything end to end: synth a benchmark, write and convert sample flight logs,
         train NeuroKalman, TravelUAV and CMA, evaluate closed-loop at L1/L2/L3 and on the
         unseen splits plus teacher-forced, and write the leaderboard and figures."""
-        from nkbench.cli.report import rich_table
+        from nkbench.cli.report import leaderboard_table
+        from nkbench.cli.terminal import print_table
         from nkbench.demo import run_demo
 
         t0 = time.perf_counter()
@@ -69,11 +70,11 @@ def register(app: typer.Typer) -> None:
             BarColumn(),
             MofNCompleteColumn(),
             TimeElapsedColumn(),
-            console=console,
+            console=progress_console(),
         ) as progress:
             res = run_demo(out, preset=preset, seed=seed, reporter=RichReporter(progress))
         for table in res.report.tables:
-            console.print(rich_table(table))
+            print_table(leaderboard_table(table), console)
         console.print(f"\nleaderboard: {res.leaderboard_md}")
         console.print(f"report:      {res.report_dir}")
         for fig in res.figures:

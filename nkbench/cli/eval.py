@@ -15,7 +15,81 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from nkbench.cli.common import console, handle_errors
+from nkbench.cli.common import (
+    console,
+    err_console,
+    handle_errors,
+    print_json,
+    progress_console,
+)
+from nkbench.cli.terminal import TextTable, print_table
+
+# Summary metrics per mode: (column, label, scale); percentages are scaled by 100.
+SUMMARY_METRICS = {
+    "closed-loop": (
+        ("ne", "NE (m)", 1.0),
+        ("sr", "SR (%)", 100.0),
+        ("osr", "OSR (%)", 100.0),
+        ("spl", "SPL (%)", 100.0),
+        ("ndtw", "nDTW (%)", 100.0),
+        ("collided", "collided (%)", 100.0),
+    ),
+    "teacher-forced": (("ade", "ADE (m)", 1.0), ("fde", "FDE (m)", 1.0)),
+}
+
+
+def run_summary(run_dir: Path) -> dict:
+    """Episode counts and mean metrics of a run, Full / Easy / Hard (what eval prints)."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    meta = json.loads((run_dir / "run.json").read_text())
+    eps = pq.read_table(run_dir / "episodes.parquet").to_pandas()
+    subsets = {"Full": eps}
+    for d in ("easy", "hard"):
+        subsets[d.capitalize()] = eps[eps["difficulty"] == d]
+    metrics = {}
+    for name, df in subsets.items():
+        row: dict = {"episodes": len(df)}
+        for col, _, scale in SUMMARY_METRICS[meta["mode"]]:
+            if col in df.columns and len(df):
+                v = df[col].astype("float64").mean()
+                row[col] = None if v != v else float(v) * scale
+            else:
+                row[col] = None
+        metrics[name] = row
+    return {
+        "run": str(run_dir),
+        "model": meta["model"].get("name"),
+        "split": meta["split"],
+        "level": meta["level"],
+        "mode": meta["mode"],
+        "localization": meta["localization"],
+        "stop_policy": meta["stop_policy"],
+        "seed": meta["seed"],
+        "episodes": int(meta["episodes"]),
+        "complete": bool(meta["complete"]),
+        "dataset_fingerprint": meta["dataset"]["fingerprint"],
+        "metrics": metrics,
+    }
+
+
+def summary_table(summary: dict) -> TextTable:
+    """The run summary as a terminal table: one row per subset."""
+    cols = SUMMARY_METRICS[summary["mode"]]
+    rows = []
+    for name, m in summary["metrics"].items():
+        cells = [name, str(m["episodes"])]
+        cells += ["-" if m[c] is None else f"{m[c]:.1f}" for c, _, _ in cols]
+        rows.append(cells)
+    return TextTable(
+        title=f"{summary['model']} on {summary['split']}, {summary['level']}, {summary['mode']}",
+        header=["subset", "episodes"] + [label for _, label, _ in cols],
+        rows=rows,
+        key_columns=1,
+        right_from=1,
+    )
 
 
 def register(app: typer.Typer) -> None:
@@ -63,11 +137,15 @@ def register(app: typer.Typer) -> None:
         ),
         device: str = typer.Option("cpu", "--device", help="Torch device of the model."),
         threads: int = typer.Option(1, "--threads", help="Torch CPU threads (0: torch's default)."),
+        as_json: bool = typer.Option(
+            False,
+            "--json",
+            help="Print a JSON summary (run identity, mean metrics Full/Easy/Hard) on stdout; "
+            "the progress bar goes to stderr.",
+        ),
     ) -> None:
         """Evaluate a model teacher-forced or closed-loop; writes run.json, episodes.parquet
         and steps.parquet."""
-        import pyarrow.parquet as pq
-
         from nkbench.eval import EvalConfig, evaluate
 
         cfg = EvalConfig(
@@ -98,7 +176,7 @@ def register(app: typer.Typer) -> None:
             TextColumn("{task.fields[rate]}"),
             TimeElapsedColumn(),
             TimeRemainingColumn(),
-            console=console,
+            console=err_console if as_json else progress_console(),
             transient=False,
         ) as bar:
             task = bar.add_task(f"{model} {split} {level} {mode}", total=None, rate="")
@@ -113,12 +191,9 @@ def register(app: typer.Typer) -> None:
                 )
 
             run_dir = evaluate(cfg, progress=progress)
-        eps = pq.read_table(run_dir / "episodes.parquet").to_pandas()
-        if mode == "closed-loop":
-            summary = ", ".join(
-                f"{k.upper()} {100 * eps[k].mean():.1f}" for k in ("sr", "osr", "spl")
-            )
-            summary += f", NE {eps['ne'].mean():.1f} m"
-        else:
-            summary = f"ADE {eps['ade'].mean():.2f} m, FDE {eps['fde'].mean():.2f} m"
-        console.print(f"[green]wrote[/] {run_dir} ({len(eps)} episodes; {summary})")
+        summary = run_summary(run_dir)
+        if as_json:
+            print_json(summary)
+            return
+        print_table(summary_table(summary), console)
+        console.print(f"[green]wrote[/] {run_dir} ({summary['episodes']} episodes)", soft_wrap=True)

@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.table import Table
 
 from nkbench.cli.common import console, handle_errors, print_json
+from nkbench.cli.terminal import TextTable, print_table
 from nkbench.dataset.summary import dataset_summary
 
 
@@ -33,16 +33,22 @@ def register(app: typer.Typer) -> None:
         if views:
             console.print(f"views: {', '.join(views['names'])} x {views['feature_dim']} features")
         console.print(f"scenes: {s['scenes']}")
-        t = Table(title="splits")
-        for col in ("split", "episodes", "steps", "easy", "hard", "mean ref length (m)"):
-            t.add_column(col, justify="right" if col != "split" else "left")
-        for name, sp in s["splits"].items():
-            t.add_row(
-                name,
-                str(sp["episodes"]),
-                str(sp["steps"]),
-                str(sp["easy"]),
-                str(sp["hard"]),
-                f"{sp['mean_ref_path_length_m']:.1f}",
-            )
-        console.print(t)
+        print_table(
+            TextTable(
+                title="splits",
+                header=["split", "episodes", "steps", "easy", "hard", "mean ref length (m)"],
+                rows=[
+                    [
+                        name,
+                        str(sp["episodes"]),
+                        str(sp["steps"]),
+                        str(sp["easy"]),
+                        str(sp["hard"]),
+                        f"{sp['mean_ref_path_length_m']:.1f}",
+                    ]
+                    for name, sp in s["splits"].items()
+                ],
+                right_from=1,
+            ),
+            console,
+        )

@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.table import Table
 
 from nkbench.cli.common import console, handle_errors, print_json
+from nkbench.cli.terminal import TextTable, print_table
 
 
 def register(app: typer.Typer) -> None:
@@ -39,18 +39,24 @@ def register(app: typer.Typer) -> None:
                 f"of {d['size']} bytes)"
             )
         if "topics" in info:
-            t = Table()
-            for c in ("topic", "schema", "encoding", "messages", "pose", "fast path"):
-                t.add_column(c, justify="right" if c == "messages" else "left")
-            for r in info["topics"]:
-                t.add_row(
+            rows = [
+                [
                     r["topic"],
                     r["schema"] or "-",
                     f"{r['message_encoding']} / {r['schema_encoding'] or '-'}",
                     str(r["messages"]),
                     r["pose"] or "",
                     "yes" if r["fast_path"] else "",
-                )
-            console.print(t)
+                ]
+                for r in info["topics"]
+            ]
+            table = TextTable(
+                title="",
+                header=["topic", "schema", "encoding", "messages", "pose", "fast path"],
+                rows=rows,
+                right_from=3,
+                wrap=(0, 1, 4),
+            )
+            print_table(table, console)
             if info.get("metadata"):
                 console.print("metadata: " + ", ".join(info["metadata"]))

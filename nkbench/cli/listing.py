@@ -6,9 +6,9 @@ import importlib
 from enum import Enum
 
 import typer
-from rich.table import Table
 
 from nkbench.cli.common import console, handle_errors
+from nkbench.cli.terminal import TextTable, print_table
 
 
 class What(str, Enum):
@@ -46,9 +46,8 @@ def register(app: typer.Typer) -> None:
             except (ImportError, AttributeError):
                 console.print(f"[yellow]{w.value}: not available in this install[/]")
                 continue
-            t = Table(title=w.value)
-            t.add_column("name")
-            t.add_column("description")
-            for name in reg.names():
-                t.add_row(name, reg.describe(name))
-            console.print(t)
+            rows = [[name, reg.describe(name)] for name in reg.names()]
+            print_table(
+                TextTable(title=w.value, header=["name", "description"], rows=rows, wrap=(1,)),
+                console,
+            )

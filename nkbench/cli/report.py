@@ -5,41 +5,81 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.table import Table as RichTable
 
-from nkbench.cli.common import console, err_console, handle_errors
+from nkbench.cli.common import console, err_console, handle_errors, print_json
+from nkbench.cli.terminal import TextTable, print_table
 from nkbench.errors import ReportError
 
 
-def rich_table(table) -> RichTable:  # noqa: ANN001 - nkbench.report.Table
+def leaderboard_table(table) -> TextTable:  # noqa: ANN001 - nkbench.report.Table
+    """A leaderboard as a terminal table (the Full subset; every subset is in the files)."""
     from nkbench.report import display_rows
 
     header, rows = display_rows(table, subsets=("Full",))
-    rt = RichTable(
-        title=f"{table.title}  [dim]({table.protocol})[/]",
-        caption="[dim]paper: published, measured in AirSim on TravelUAV (not ranked)[/]"
-        if any(r.paper for r in table.rows)
-        else None,
-    )
-    width = max([len(line[1][0]) for line in rows] + [6])
-    for i, h in enumerate(header):
-        # The method column keeps its width; numeric headers wrap on narrow terminals.
-        rt.add_column(
-            h, justify="left" if i < 2 else "right", min_width=min(width, 28) if i == 1 else None
-        )
+    texts, bold, sections = [], [], []
     prev = None
-    for r, line in zip(table.rows, rows, strict=True):
-        cells = [f"[bold green]{t}[/]" if b else t for t, b in line]
+    for i, (r, line) in enumerate(zip(table.rows, rows, strict=True)):
+        cells = [t for t, _ in line]
         if r.paper:
             cells[1] = f"{r.method} (paper)"
-            cells = [f"[dim italic]{c}[/]" for c in cells]
         if r.group == prev:
             cells[0] = ""
         elif prev is not None:
-            rt.add_section()
+            sections.append(i)
         prev = r.group
-        rt.add_row(*cells)
-    return rt
+        texts.append(cells)
+        bold.append([b for _, b in line])
+    paper = any(r.paper for r in table.rows)
+    return TextTable(
+        title=f"{table.title} ({table.protocol})",
+        header=header,
+        rows=texts,
+        bold=bold,
+        dim=[r.paper for r in table.rows],
+        key_columns=2,
+        right_from=2,
+        sections=sections,
+        caption="paper: published, measured in AirSim on TravelUAV (not ranked)" if paper else None,
+    )
+
+
+def report_json(res) -> dict:  # noqa: ANN001 - nkbench.report.ReportResult
+    """The summary ``nkbench report --json`` prints: files, and every table's cells."""
+    from nkbench.report import display_rows
+
+    tables = []
+    for t in res.tables:
+        header, rows = display_rows(t)
+        tables.append(
+            {
+                "id": t.id,
+                "title": t.title,
+                "protocol": t.protocol,
+                "rows": [
+                    {
+                        "group": r.group,
+                        "method": r.method,
+                        "setting": r.setting,
+                        "paper": r.paper,
+                        "counts": r.counts,
+                        "cells": {
+                            f"{s} {m}": (None if c.missing else c.value)
+                            for (s, m), c in r.cells.items()
+                        },
+                    }
+                    for r in t.rows
+                ],
+            }
+        )
+    return {
+        "out": str(res.out),
+        "files": {k: str(v) for k, v in res.files.items()},
+        "figures": [str(p) for p in res.figures],
+        "runs": len(res.runs),
+        "duplicates": res.duplicates,
+        "warnings": res.warnings,
+        "tables": tables,
+    }
 
 
 def register(app: typer.Typer) -> None:
@@ -74,6 +114,9 @@ def register(app: typer.Typer) -> None:
         ),
         seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap resampling."),
         no_figures: bool = typer.Option(False, "--no-figures", help="Skip the figures."),
+        as_json: bool = typer.Option(
+            False, "--json", help="Print a JSON summary (files, every table's cells) on stdout."
+        ),
     ) -> None:
         """Build leaderboards (paper tables 1-7 layout) from eval runs: markdown, tidy CSV,
         booktabs LaTeX, drift and trajectory figures, and report.json."""
@@ -93,8 +136,11 @@ def register(app: typer.Typer) -> None:
             figures=not no_figures,
             md_ci=md_ci,
         )
+        if as_json:
+            print_json(report_json(res))
+            return
         for t in res.tables:
-            console.print(rich_table(t))
+            print_table(leaderboard_table(t), console)
         for d in res.duplicates:
             err_console.print(f"[yellow]duplicate:[/] {d['dropped']} left out ({d['reason']})")
         for w in res.warnings:

@@ -15,7 +15,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from nkbench.cli.common import console, handle_errors
+from nkbench.cli.common import console, handle_errors, progress_console
 
 
 def parse_sets(items: list[str] | None) -> dict[str, object]:
@@ -92,7 +92,7 @@ def register(app: typer.Typer) -> None:
             TimeElapsedColumn(),
             TimeRemainingColumn(),
         )
-        with Progress(*columns, console=console, transient=False) as bar:
+        with Progress(*columns, console=progress_console(), transient=False) as bar:
             task = bar.add_task("train", total=None, model=model, loss=0.0, l1=0.0, rate=0.0)
 
             def progress(step: int, total: int, metrics: dict[str, float]) -> None:

@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.table import Table
 
 from nkbench.cli.common import console, handle_errors, print_json
+from nkbench.cli.terminal import TextTable, print_table
 from nkbench.dataset.validate import validate as validate_dataset
 
 
@@ -26,11 +26,12 @@ def register(app: typer.Typer) -> None:
         elif rep.ok:
             console.print(f"[green]valid[/] {path}")
         else:
-            t = Table(title=f"{len(rep.problems)} problem(s) in {path}")
-            t.add_column("file")
-            t.add_column("problem")
-            for p in rep.problems:
-                t.add_row(p.file, p.message)
-            console.print(t)
+            table = TextTable(
+                title=f"{len(rep.problems)} problem(s) in {path}",
+                header=["file", "problem"],
+                rows=[[p.file, p.message] for p in rep.problems],
+                wrap=(0, 1),
+            )
+            print_table(table, console)
         if not rep.ok:
             raise typer.Exit(1)

@@ -101,7 +101,9 @@ def test_cli_success_and_one_line_errors(scene_ds, noscene_ds, tmp_path):
         ],
     )
     assert r.exit_code == 0, r.output
-    assert "SR 100.0" in r.output and (out / "run.json").is_file()
+    # The summary table (markdown, as stdout is not a terminal): Full row, SR 100.0.
+    full = next(ln for ln in r.output.splitlines() if ln.startswith("| Full |"))
+    assert full.split("|")[4].strip() == "100.0" and (out / "run.json").is_file()
     bad = tmp_path / "bad"
     r = runner.invoke(
         app,
