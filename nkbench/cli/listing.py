@@ -7,7 +7,7 @@ from enum import Enum
 
 import typer
 
-from nkbench.cli.common import console, handle_errors
+from nkbench.cli.common import console, err_console, handle_errors
 from nkbench.cli.terminal import TextTable, print_table
 
 
@@ -46,8 +46,24 @@ def register(app: typer.Typer) -> None:
             except (ImportError, AttributeError):
                 console.print(f"[yellow]{w.value}: not available in this install[/]")
                 continue
+            if w == What.models:
+                print_table(_models_table(), console)
+                continue
             rows = [[name, reg.describe(name)] for name in reg.names()]
             print_table(
                 TextTable(title=w.value, header=["name", "description"], rows=rows, wrap=(1,)),
                 console,
             )
+
+
+def _models_table() -> TextTable:
+    """Models with their origin: built in, an installed package's entry point, an import."""
+    from nkbench.models import MODELS, load_entry_points, model_origin
+
+    problems = load_entry_points()
+    for p in problems:
+        err_console.print(f"[yellow]warning:[/] {p}", soft_wrap=True)
+    rows = [[n, model_origin(n), MODELS.describe(n)] for n in MODELS.names()]
+    return TextTable(
+        title="models", header=["name", "origin", "description"], rows=rows, wrap=(1, 2)
+    )

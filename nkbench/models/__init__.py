@@ -4,7 +4,9 @@
     model = load_checkpoint("ckpt/")          # model.checkpoint_info holds config.json
     problems = check_model(model)             # [] when the contract holds
 
-Registry (``nkbench list models``): random, fixed, cma, traveluav, postkf, neurokalman, expert.
+Registry (``nkbench list models``): random, fixed, cma, traveluav, postkf, neurokalman, expert,
+plus models of installed packages (entry point group ``nkbench.models``) and any
+``pkg.module:Class`` given by name (``nkbench.models.plugins``; the API: data_specs/models.md).
 """
 
 from nkbench.models import (  # noqa: F401  (importing registers the models)
@@ -37,9 +39,17 @@ from nkbench.models.checkpoint import (
 from nkbench.models.contract import check_model, rollout_steps, synthetic_sequence_batch
 from nkbench.models.core import NavModule
 from nkbench.models.factory import build_model, model_class, resolve_config
+from nkbench.models.plugins import (
+    ENTRY_POINT_GROUP,
+    load_entry_points,
+    model_name,
+    model_origin,
+    model_source,
+)
 
 __all__ = [
     "CHECKPOINT_FORMAT",
+    "ENTRY_POINT_GROUP",
     "MODELS",
     "Action",
     "EpisodeContext",
@@ -53,8 +63,12 @@ __all__ = [
     "check_model",
     "checkpoint_hash",
     "load_checkpoint",
+    "load_entry_points",
     "load_weights",
     "model_class",
+    "model_name",
+    "model_origin",
+    "model_source",
     "read_checkpoint_config",
     "resolve_config",
     "rollout_steps",

@@ -27,6 +27,7 @@ from nkbench.dataset.writer import replace_dir
 from nkbench.errors import CheckpointError, NkbenchError
 from nkbench.models.core import NavModule
 from nkbench.models.factory import model_class
+from nkbench.models.plugins import model_name, model_source
 
 CHECKPOINT_FORMAT = "nkbench-checkpoint-v1"
 WEIGHTS = "model.safetensors"
@@ -56,6 +57,9 @@ def save_checkpoint(
             "config": model.config_dict(),
             "nkbench_version": __version__,
             "weights_sha256": hashlib.sha256((tmp / WEIGHTS).read_bytes()).hexdigest(),
+            # Where the model's code comes from (built-in, entry point, import spec): loading
+            # never imports it, but a miss names the --model to pass.
+            "model_source": model_source(model.name),
             **(meta or {}),
         }
         (tmp / CONFIG).write_text(json.dumps(cfg, indent=2, default=str) + "\n")
@@ -141,10 +145,24 @@ def load_checkpoint(
     """
     cfg = read_checkpoint_config(path)
     name = str(cfg.get("model", ""))
-    if model is not None and name != model:
-        raise CheckpointError(f"{path}: checkpoint is for model {name!r}, not {model!r}")
+    if model is not None:
+        try:
+            model = model_name(model)
+        except NkbenchError as e:
+            raise CheckpointError(f"{path}: {e}") from None
+        if name != model:
+            raise CheckpointError(f"{path}: checkpoint is for model {name!r}, not {model!r}")
     try:
         cls = model_class(name)
+    except NkbenchError as e:
+        spec = (cfg.get("model_source") or {}).get("import")
+        if spec and spec.split(":")[0].split(".")[0] != "nkbench":
+            raise CheckpointError(
+                f"{path}: checkpoint is for model {name!r} from outside nkbench; pass "
+                f"--model {spec} (or install the package that registers it)"
+            ) from None
+        raise CheckpointError(f"{path}/{CONFIG}: {e}") from None
+    try:
         net = cls.from_config(dict(cfg.get("config") or {}))
     except NkbenchError as e:
         raise CheckpointError(f"{path}/{CONFIG}: {e}") from None

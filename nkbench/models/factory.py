@@ -9,16 +9,17 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from nkbench.models.base import MODELS
 from nkbench.models.core import NavModule, config_from_dict
 from nkbench.models.encoders import fit_vocabulary
+from nkbench.models.plugins import resolve_model
 
 FEATURE_SAMPLE_EPISODES = 256
 
 
 def model_class(name: str) -> type[NavModule]:
-    """The registered class of model ``name`` (a miss lists the known models)."""
-    return MODELS.get(name)
+    """The class of model ``name``: registered, from an entry point, or ``pkg.module:Class``
+    (a miss lists the known models)."""
+    return resolve_model(name)
 
 
 def _train_split(dataset: Any) -> str:

@@ -33,6 +33,7 @@ from nkbench.models import (
     build_model,
     load_weights,
     model_class,
+    model_name,
     read_checkpoint_config,
     save_checkpoint,
 )
@@ -218,7 +219,8 @@ def train(config: TrainConfig, progress: Progress | None = None) -> Path:
 
 
 def _train(config: TrainConfig, progress: Progress | None) -> Path:
-    cfg = config
+    # `pkg.module:Class` and entry-point models are trained under their registered name.
+    cfg = dataclasses.replace(config, model=model_name(config.model))
     if cfg.noise.mode not in NOISE_MODES:
         raise TrainError(
             f"noise mode must be one of {', '.join(NOISE_MODES)}, not {cfg.noise.mode!r}"
