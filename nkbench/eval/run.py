@@ -12,6 +12,7 @@ Bad input is rejected before anything is created.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -184,6 +185,7 @@ def _build_model(cfg: EvalConfig, ds: Dataset) -> tuple[Any, dict[str, Any]]:
     model_info = {
         "name": cfg.model,
         "label": info.get("label") or cfg.model,
+        "source": models_pkg.model_source(cfg.model),
         "config": _jsonable(conf),
         "checkpoint": None if cfg.checkpoint is None else str(cfg.checkpoint),
         "checkpoint_hash": ck_hash,
@@ -462,7 +464,10 @@ def evaluate(config: EvalConfig, progress: Progress | None = None) -> Path:
 
 
 def _evaluate(config: EvalConfig, progress: Progress | None) -> Path:
-    cfg = config
+    from nkbench.models import model_name
+
+    # `pkg.module:Class` and entry-point models run under their registered name.
+    cfg = dataclasses.replace(config, model=model_name(config.model))
     plan = _plan(cfg)  # every input check happens here, before anything is written
     identity = {
         **cfg.identity(),
