@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from nkbench.dataset import Dataset
+from nkbench.dataset.compat import data_layout
 from nkbench.errors import CheckpointError, DatasetError
 from nkbench.models import (
     NavModule,
@@ -319,6 +320,8 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
                 str(k): int(v) for k, v in sub_eps["difficulty"].value_counts().sort_index().items()
             },
             "episode_ids_sha256": subset_digest(sub_eps["episode_id"].astype(str).tolist()),
+            # What eval compares with the dataset it is given (nkbench.dataset.compat).
+            "layout": data_layout(ds.info),
         },
         "init_checkpoint": init_meta or None,
         "train": {**_jsonable(dataclasses.asdict(cfg)), "total_steps": n_total},
