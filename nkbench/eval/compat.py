@@ -57,8 +57,7 @@ def compare(info: dict[str, Any], config: dict[str, Any], ds: Dataset, split: st
         known, total = vocabulary_coverage(vocab, texts)
         if total == 0:
             out.append(
-                f"vocabulary: the split has no instructions, the model learned "
-                f"{words} words"
+                f"vocabulary: the split has no instructions, the model learned {words} words"
             )
         elif known / total < MIN_VOCAB_COVERAGE:
             out.append(
