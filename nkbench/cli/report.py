@@ -117,6 +117,12 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(
             False, "--json", help="Print a JSON summary (files, every table's cells) on stdout."
         ),
+        findings: Path | None = typer.Option(
+            None,
+            "--findings",
+            help="findings.json of `nkbench reproduce` to show in report.html (default: the "
+            "--out folder's findings.json, when there is one).",
+        ),
     ) -> None:
         """Build leaderboards (paper tables 1-7 layout) from eval runs: markdown, tidy CSV,
         booktabs LaTeX, drift and trajectory figures, and report.json."""
@@ -135,6 +141,7 @@ def register(app: typer.Typer) -> None:
             seed=seed,
             figures=not no_figures,
             md_ci=md_ci,
+            findings=findings,
         )
         if as_json:
             print_json(report_json(res))

@@ -88,6 +88,7 @@ def build_report(
     *,
     figures: bool = True,
     md_ci: bool = False,
+    findings: Path | str | None = None,
 ) -> ReportResult:
     """Build the leaderboard of eval runs.
 
@@ -103,6 +104,8 @@ def build_report(
         seed: Bootstrap seed.
         figures: Write figures/*.png and their CSVs.
         md_ci: Show the CIs in the markdown too.
+        findings: A ``findings.json`` (``nkbench reproduce``) for report.html; default the
+            report folder's own ``findings.json`` when there is one.
 
     Raises:
         ReportError: no runs, an unknown format, incompatible runs in one table.
@@ -179,7 +182,8 @@ def build_report(
     if "html" in formats:
         from nkbench.report.html import load_findings, render_html
 
-        page = render_html(tables, notes, report, out, figs, load_findings(out))
+        found = load_findings(out, Path(findings) if findings is not None else None)
+        page = render_html(tables, notes, report, out, figs, found)
         files["html"] = _write_atomic(out / "report.html", page)
     return ReportResult(out, files, figs, tables, loaded, duplicates, warnings)
 

@@ -89,11 +89,14 @@ def _e(x: Any) -> str:
     return html.escape(str(x), quote=True)
 
 
-def load_findings(out: Path) -> Any | None:
-    """``findings.json`` of the report folder (written by ``nkbench reproduce``), if any."""
-    p = out / FINDINGS_FILE
+def load_findings(out: Path, path: Path | None = None) -> Any | None:
+    """``findings.json`` (``nkbench reproduce``): ``path``, else the report folder's, if any.
+
+    An unreadable file becomes an ``error`` entry the page shows (the report still renders).
+    """
+    p = Path(path) if path is not None else out / FINDINGS_FILE
     if not p.is_file():
-        return None
+        return None if path is None else {"error": f"{p}: no such file"}
     try:
         return json.loads(p.read_text())
     except (OSError, ValueError) as e:
@@ -139,11 +142,79 @@ def _value_html(v: Any) -> str:
     return _e("-" if v is None else v)
 
 
+_CLAIM_COLUMNS = (
+    "Claim",
+    "Comparison",
+    "Setting",
+    "Expected",
+    "Effect",
+    "95% CI",
+    "Seeds",
+    "Verdict",
+    "Paper (reference)",
+)
+_VERDICT_CLASS = {"holds": "ok", "does not hold": "bad"}
+
+
+def _signed(x: Any) -> str:
+    return "-" if x is None else f"{float(x):+.2f}"
+
+
+def _claims_html(doc: dict[str, Any]) -> str:
+    """The ``nkbench-findings-v1`` claims: one row per claim, the paper's effect apart."""
+    head = (
+        f'<p class="caption">Plan <code>{_e(doc.get("plan", ""))}</code>, seeds '
+        f"{_e(', '.join(str(x) for x in doc.get('seeds', [])))}; effects in "
+        f"{_e(doc.get('unit', ''))}, positive = the first-named variant is better. "
+        f"{_e(doc.get('ci_method', ''))}. The paper column is the same effect in the "
+        "paper's tables (AirSim): a reference only, it decides nothing.</p>"
+    )
+    out = [
+        head,
+        '<div class="tablewrap"><table class="sortable findings" id="table-findings">',
+        "<thead><tr>" + "".join(f"<th>{_e(c)}</th>" for c in _CLAIM_COLUMNS) + "</tr></thead>",
+        "<tbody>",
+    ]
+    for c in doc.get("claims", []):
+        s = c.get("setting") or {}
+        where = " ".join(str(s.get(k, "")) for k in ("split", "level", "localization", "subset"))
+        ci = "-" if c.get("ci_low") is None else f"[{c['ci_low']:+.2f}, {c['ci_high']:+.2f}]"
+        paper = (c.get("paper_reference") or {}).get("effect")
+        verdict = str(c.get("verdict", ""))
+        note = f" ({c['note']})" if c.get("note") and verdict != "holds" else ""
+        cells = [
+            _e(c.get("claim", c.get("id", ""))),
+            f"<code>{_e(c.get('comparison', ''))}</code>",
+            _e(where.strip()),
+            "&gt; 0" if c.get("expected") == "positive" else "&lt; 0",
+            _e(_signed(c.get("effect"))),
+            _e(ci),
+            _e(c.get("n_seeds", "")),
+            f'<span class="{_VERDICT_CLASS.get(verdict, "")}">{_e(verdict)}</span>{_e(note)}',
+            _e(_signed(paper)),
+        ]
+        num = {4, 6, 8}
+        out.append(
+            "<tr>"
+            + "".join(
+                f'<td class="num">{x}</td>' if i in num else f"<td>{x}</td>"
+                for i, x in enumerate(cells)
+            )
+            + "</tr>"
+        )
+    out.append("</tbody></table></div>")
+    return "\n".join(out)
+
+
 def _findings_html(findings: Any) -> str:
-    """Findings as a table: one row per finding, one column per key any finding has."""
+    """Findings: the reproduce format's claims table, or any list of records as a table."""
+    if isinstance(findings, dict) and isinstance(findings.get("claims"), list):
+        return _claims_html(findings)
+    if isinstance(findings, dict) and "error" in findings and len(findings) == 1:
+        return f'<p class="bad">{_e(findings["error"])}</p>'
     items = findings.get("findings", findings) if isinstance(findings, dict) else findings
     head = ""
-    if isinstance(findings, dict):
+    if isinstance(findings, dict) and "findings" in findings:
         extra = {k: v for k, v in findings.items() if k != "findings"}
         if extra:
             head = (

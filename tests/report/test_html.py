@@ -111,11 +111,41 @@ def html_report(golden, tmp_path_factory):
     """A report of the golden runs with paper rows and a findings.json in its folder."""
     _, runs = golden
     out = tmp_path_factory.mktemp("html")
-    findings = {
-        "plan": "paper.toml",
-        "findings": [
-            {"id": "nk_vs_tu_l1", "claim": "NeuroKalman beats TravelUAV at L1", "holds": True},
-            {"id": "l3_graceful", "claim": "graceful at L3", "holds": False, "measured": 2.5},
+    findings = {  # the nkbench-findings-v1 layout `nkbench reproduce` writes
+        "format": "nkbench-findings-v1",
+        "plan": "tiny",
+        "seeds": [0, 1],
+        "unit": "SR points (%)",
+        "ci_method": "Student t over per-seed effects",
+        "claims": [
+            {
+                "id": "nk_beats_traveluav_L1",
+                "claim": "NeuroKalman beats TravelUAV (Test-Seen, L1)",
+                "comparison": "neurokalman - traveluav",
+                "expected": "positive",
+                "setting": {"split": "test_seen", "level": "L1", "subset": "Full"},
+                "effect": 2.9,
+                "ci_low": -8.2,
+                "ci_high": 14.0,
+                "n_seeds": 2,
+                "verdict": "inconclusive",
+                "note": None,
+                "paper_reference": {"effect": 9.76},
+            },
+            {
+                "id": "postkf_helps",
+                "claim": "Post-KF helps TravelUAV",
+                "comparison": "postkf - traveluav",
+                "expected": "positive",
+                "setting": {"split": "test_seen", "level": "L1", "subset": "Full"},
+                "effect": -1.5,
+                "ci_low": -2.0,
+                "ci_high": -1.0,
+                "n_seeds": 2,
+                "verdict": "does not hold",
+                "note": None,
+                "paper_reference": None,
+            },
         ],
     }
     (out / "findings.json").write_text(json.dumps(findings))
@@ -141,8 +171,20 @@ def test_page_is_self_contained_and_complete(html_report):
     prov = next(t for t in p.tables if t["id"] == "table-provenance")
     assert len(prov["rows"]) == len(res.runs)
     findings = next(t for t in p.tables if t["id"] == "table-findings")
-    assert findings["head"][:2] == ["id", "claim"] and len(findings["rows"]) == 2
-    assert findings["rows"][0][2] == "yes" and findings["rows"][1][2] == "no"
+    assert findings["head"][0] == "Claim" and "Verdict" in findings["head"]
+    verdict = findings["head"].index("Verdict")
+    assert [r[verdict] for r in findings["rows"]] == ["inconclusive", "does not hold"]
+    assert findings["rows"][0][findings["head"].index("95% CI")] == "[-8.20, +14.00]"
+    assert findings["rows"][1][findings["head"].index("Paper (reference)")] == "-"
+
+
+def test_findings_file_given_explicitly(golden, tmp_path):
+    _, runs = golden
+    other = tmp_path / "elsewhere.json"
+    other.write_text(json.dumps([{"finding": "a", "holds": True}, {"finding": "b"}]))
+    res = build_report(runs[:2], tmp_path / "r", formats=("html",), ci=False, findings=other)
+    t = next(t for t in _parse(res.files["html"].read_text()).tables if t["id"] == "table-findings")
+    assert t["head"] == ["finding", "holds"] and t["rows"] == [["a", "yes"], ["b", "-"]]
 
 
 def test_no_findings_section_without_findings_json(golden, tmp_path):
