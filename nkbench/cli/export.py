@@ -85,7 +85,7 @@ def _export_mcap(
 ) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    from nkbench.report.foxglove import export_mcap
+    from nkbench.report.export_mcap import export_mcap
 
     with Progress(
         TextColumn("[bold]export[/] mcap"),

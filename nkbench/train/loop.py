@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from nkbench.dataset import Dataset
-from nkbench.dataset.compat import data_layout
+from nkbench.dataset.layout import data_layout
 from nkbench.errors import CheckpointError, DatasetError
 from nkbench.models import (
     NavModule,
@@ -320,7 +320,7 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
                 str(k): int(v) for k, v in sub_eps["difficulty"].value_counts().sort_index().items()
             },
             "episode_ids_sha256": subset_digest(sub_eps["episode_id"].astype(str).tolist()),
-            # What eval compares with the dataset it is given (nkbench.dataset.compat).
+            # What eval compares with the dataset it is given (nkbench.dataset.layout).
             "layout": data_layout(ds.info),
         },
         "init_checkpoint": init_meta or None,

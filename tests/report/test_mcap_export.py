@@ -13,7 +13,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from typer.testing import CliRunner
 
 from nkbench.cli.app import app
-from nkbench.report.foxglove import TOPICS, export_mcap
+from nkbench.report.export_mcap import TOPICS, export_mcap
 
 eval_mod = pytest.importorskip("nkbench.eval")
 pytest.importorskip("foxglove_schemas_protobuf")

@@ -2,7 +2,7 @@
 
 ``nkbench eval --checkpoint`` compares the training data's layout (lookahead K, waypoints flown
 per decision, lookahead spacing, view names, channels and feature size; recorded in the
-checkpoint, ``nkbench.dataset.compat``) and the model's vocabulary with the dataset and split
+checkpoint, ``nkbench.dataset.layout``) and the model's vocabulary with the dataset and split
 it is given. A mismatch is refused in one line that says what differs, unless
 ``--allow-mismatch``; either way ``run.json`` records the result under ``compatibility``.
 """
@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from nkbench.dataset import Dataset
-from nkbench.dataset.compat import data_layout, layout_differences
+from nkbench.dataset.layout import data_layout, layout_differences
 from nkbench.errors import EvalError
 
 # Below this share of the split's instruction words in the model's vocabulary the
