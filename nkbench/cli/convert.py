@@ -9,8 +9,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from nkbench.cli.common import console, err_console, handle_errors, print_json
 from nkbench.cli.terminal import TextTable, print_table
+from nkbench.convert.sources import FORMATS
 
-FORMAT_CHOICES = ("auto", "mcap", "ulog", "tum", "euroc", "kitti", "traveluav")
+FORMAT_CHOICES = ("auto", *FORMATS)
 
 
 def summary_table(result) -> TextTable:  # noqa: ANN001 - nkbench.convert.ConvertResult

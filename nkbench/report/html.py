@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from nkbench.report.tables import PAPER_LABEL, Table, display_rows
+from nkbench.report.leaderboard import PAPER_LABEL, Table, display_rows
 
 FINDINGS_FILE = "findings.json"
 

@@ -121,8 +121,8 @@ def test_bad_model_specs_are_one_line_errors():
     with pytest.raises(RegistryError, match="cannot import no_such_pkg"):
         model_name("no_such_pkg.mod:Model")
     with pytest.raises(RegistryError, match="has no attribute 'Nope'"):
-        model_name("nkbench.models.traveluav:Nope")
+        model_name("nkbench.models.traveluav_baseline:Nope")
     with pytest.raises(RegistryError, match="not a nkbench.models.NavModule subclass"):
-        model_name("nkbench.models.traveluav:TravelUAVConfig")
+        model_name("nkbench.models.traveluav_baseline:TravelUAVConfig")
     with pytest.raises(RegistryError, match="unknown model 'nope'.*pkg.module:Class"):
         model_name("nope")
