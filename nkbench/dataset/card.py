@@ -11,11 +11,11 @@ folder can be pushed to the hub with no edits. The card is not part of the finge
 from __future__ import annotations
 
 import json
-import os
 import re
 from pathlib import Path
 from typing import Any
 
+from nkbench.atomic import write_text
 from nkbench.spec import load_table_spec
 
 CARD_NAME = "README.md"
@@ -191,8 +191,4 @@ def write_dataset_card(
     if info is None:
         info = json.loads((root / "meta" / "info.json").read_text())
     lic = license or read_card_license(root) or DEFAULT_LICENSE
-    path = root / CARD_NAME
-    tmp = path.with_name(f".{CARD_NAME}.tmp-{os.getpid()}")
-    tmp.write_text(card_markdown(info, lic))
-    os.replace(tmp, path)
-    return path
+    return write_text(root / CARD_NAME, card_markdown(info, lic))

@@ -173,11 +173,11 @@ def build_report(
         out / "report.json", json.dumps(report, indent=2, default=str) + "\n"
     )
     if "html" in formats:
-        from nkbench.report.html import load_findings, render_html
+        from nkbench.report.html_report import load_findings, render_html
 
         found = load_findings(out, Path(findings) if findings is not None else None)
         page = render_html(tables, notes, report, out, figs, found)
-        files["html"] = _write_atomic(out / "report.html", page)
+        files["html"] = write_text(out / "report.html", page)
     return ReportResult(out, files, figs, tables, loaded, duplicates, warnings)
 
 

@@ -31,7 +31,6 @@ The file also carries MCAP metadata ``nkbench.run`` (run.json's identity fields)
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from nkbench import __version__
+from nkbench.atomic import atomic_path
 from nkbench.errors import ReportError
 from nkbench.report.runs import Run, load_run, resolve_dataset
 
@@ -255,64 +255,57 @@ def export_mcap(
     dt = float(r.meta["sim"].get("config", {}).get("dt", 0.1))
     notes: list[str] = []
     counts = {t: 0 for t in TOPICS}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     t0 = 0.0
     n_eps = len(r.episodes)
-    try:
-        with open(tmp, "wb") as fh:
-            w = Writer(fh)
+    with atomic_path(out) as tmp, open(tmp, "wb") as fh:
+        w = Writer(fh)
+        w.add_metadata(
+            "nkbench.run",
+            {
+                "nkbench_version": __version__,
+                "run": str(r.path.resolve()),
+                "method": r.method,
+                "model": str(r.meta["model"].get("name")),
+                "split": r.split,
+                "level": r.level,
+                "mode": r.mode,
+                "localization": str(r.meta.get("localization")),
+                "stop_policy": str(r.meta.get("stop_policy")),
+                "seed": str(r.meta.get("seed")),
+                "sim": str(r.meta["sim"].get("name")),
+                "dataset_fingerprint": r.fingerprint,
+                "frames": "world: ENU metres; drone: heading frame (yaw only)",
+            },
+        )
+        prev_ids: list[str] = []
+        for done, ep in enumerate(r.episodes.itertuples(index=False)):
+            i = int(ep.episode_index)
+            if i not in by_ep:
+                raise ReportError(f"{r.path}: steps.parquet has no rows for episode {i}")
+            st = by_ep[i].sort_values("step")
+            msgs, end, prev_ids = _episode_messages(b, r, ds, meta, i, ep, st, t0, dt, prev_ids)
+            msgs.sort(key=lambda m: m[0])
+            for t_ns, topic, msg in msgs:
+                w.write_message(topic, msg, log_time=t_ns, publish_time=t_ns)
+                counts[topic] += 1
             w.add_metadata(
-                "nkbench.run",
+                f"nkbench.episode.{i}",
                 {
-                    "nkbench_version": __version__,
-                    "run": str(r.path.resolve()),
-                    "method": r.method,
-                    "model": str(r.meta["model"].get("name")),
-                    "split": r.split,
-                    "level": r.level,
-                    "mode": r.mode,
-                    "localization": str(r.meta.get("localization")),
-                    "stop_policy": str(r.meta.get("stop_policy")),
-                    "seed": str(r.meta.get("seed")),
-                    "sim": str(r.meta["sim"].get("name")),
-                    "dataset_fingerprint": r.fingerprint,
-                    "frames": "world: ENU metres; drone: heading frame (yaw only)",
+                    "episode_id": str(ep.episode_id),
+                    "start_ns": str(int(round(t0 * NS))),
+                    "end_ns": str(int(round(end * NS))),
+                    "steps": str(len(st)),
+                    **{
+                        k: f"{float(getattr(ep, k)):.6g}"
+                        for k in ("ne", "sr", "osr", "spl", "ndtw", "ade", "fde")
+                        if hasattr(ep, k) and getattr(ep, k) is not None
+                    },
                 },
             )
-            prev_ids: list[str] = []
-            for done, ep in enumerate(r.episodes.itertuples(index=False)):
-                i = int(ep.episode_index)
-                if i not in by_ep:
-                    raise ReportError(f"{r.path}: steps.parquet has no rows for episode {i}")
-                st = by_ep[i].sort_values("step")
-                msgs, end, prev_ids = _episode_messages(b, r, ds, meta, i, ep, st, t0, dt, prev_ids)
-                msgs.sort(key=lambda m: m[0])
-                for t_ns, topic, msg in msgs:
-                    w.write_message(topic, msg, log_time=t_ns, publish_time=t_ns)
-                    counts[topic] += 1
-                w.add_metadata(
-                    f"nkbench.episode.{i}",
-                    {
-                        "episode_id": str(ep.episode_id),
-                        "start_ns": str(int(round(t0 * NS))),
-                        "end_ns": str(int(round(end * NS))),
-                        "steps": str(len(st)),
-                        **{
-                            k: f"{float(getattr(ep, k)):.6g}"
-                            for k in ("ne", "sr", "osr", "spl", "ndtw", "ade", "fde")
-                            if hasattr(ep, k) and getattr(ep, k) is not None
-                        },
-                    },
-                )
-                t0 = end + EPISODE_GAP_S
-                if progress is not None:
-                    progress(done + 1, n_eps)
-            w.finish()
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+            t0 = end + EPISODE_GAP_S
+            if progress is not None:
+                progress(done + 1, n_eps)
+        w.finish()
     if r.mode != "closed-loop":
         notes.append("teacher-forced run: /tf moves at decision rate (no sim points)")
     return McapExportResult(out, n_eps, counts, max(t0 - EPISODE_GAP_S, 0.0), notes)
