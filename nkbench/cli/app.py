@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "report",
     "export",
     "demo",
+    "reproduce",
     "info",
     "validate",
     "listing",

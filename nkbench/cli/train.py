@@ -57,6 +57,9 @@ def register(app: typer.Typer) -> None:
         device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
         batch_size: int = typer.Option(32, "--batch-size", help="Episodes per optimiser step."),
         lr: float = typer.Option(1e-3, "--lr", help="Adam learning rate."),
+        label: str | None = typer.Option(
+            None, "--label", help="Row label of this checkpoint's runs in reports."
+        ),
         sets: list[str] = typer.Option(
             None,
             "--set",
@@ -81,6 +84,7 @@ def register(app: typer.Typer) -> None:
             device=device,
             batch_size=batch_size,
             lr=lr,
+            label=label,
         )
         cfg = train_config_from_sets(base, parse_sets(sets))
         columns = (

@@ -74,6 +74,8 @@ class TrainConfig:
         threads: torch intra-op threads while training (0 = torch's default). These networks
             are small: one thread avoids synchronisation costs that dominate on shared cores.
         model_config: Overrides of the model's config.
+        label: Row label of the checkpoint's runs in reports (None: the paper's name of the
+            model, with "-FT" when fine-tuned on a fraction from another checkpoint).
     """
 
     model: str
@@ -102,6 +104,7 @@ class TrainConfig:
     dagger_rounds: int = 3
     dagger_episodes: int = 192
     model_config: dict[str, Any] = field(default_factory=dict)
+    label: str | None = None
 
 
 def sequence_loss(
@@ -174,9 +177,14 @@ def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule,
         load_weights(model.inner, cfg.init)  # type: ignore[attr-defined]
         return model, init_meta
     if init_name != cfg.model:
-        raise CheckpointError(
-            f"{cfg.init}: --init checkpoint is for model {init_name!r}, not {cfg.model!r}"
-        )
+        # Another model sharing parts (TravelUAV's encoders into NeuroKalman): by name and shape.
+        from nkbench.models.transfer import shared_config, transfer_weights
+
+        src = dict(init_cfg.get("config") or {})
+        taken = shared_config(src, cls.config_class, cfg.model_config)
+        model = build_model(cfg.model, {**taken, **cfg.model_config}, ds, episodes=subset)
+        record = transfer_weights(model, cfg.init, str(init_name))
+        return model, {**init_meta, **record, "config_from_init": sorted(taken)}
     values = {**(init_cfg.get("config") or {}), **cfg.model_config}
     model = cls.from_config(values)
     load_weights(model, cfg.init)
@@ -306,6 +314,7 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
         "fraction": cfg.fraction,
         "subset_seed": cfg.subset_seed if cfg.fraction < 1.0 else None,
         "init": str(cfg.init) if cfg.init is not None else None,
+        "label": cfg.label,
         "data": {
             "path": str(ds.root),
             "fingerprint": ds.fingerprint,

@@ -1,0 +1,138 @@
+"""`nkbench reproduce PLAN.toml --out DIR`: the paper's protocol as one cached job graph."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.console import Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+from nkbench.cli.common import console, err_console, handle_errors
+
+_STYLE = {
+    "queued": "dim",
+    "running": "bold yellow",
+    "done": "green",
+    "cached": "cyan",
+    "failed": "bold red",
+    "skipped": "red",
+}
+
+
+def _view(graph: Any, states: dict[str, str], started: dict[str, float], t0: float) -> Group:
+    counts = {s: 0 for s in _STYLE}
+    for s in states.values():
+        counts[s] += 1
+    total = len(states)
+    finished = counts["done"] + counts["cached"] + counts["failed"] + counts["skipped"]
+    head = Text.assemble(
+        ("reproduce ", "bold"),
+        f"{finished}/{total} jobs  ",
+        *[(f"{k} {v}  ", _STYLE[k]) for k, v in counts.items()],
+        f"{time.perf_counter() - t0:.0f} s",
+    )
+    parts: list[Any] = [head]
+    by_id = graph.by_id()
+    running = sorted(started.items(), key=lambda kv: kv[1])
+    if running:
+        t = Table(show_header=False, box=None, padding=(0, 1))
+        now = time.time()
+        for jid, since in running[:12]:
+            t.add_row(Text("running", _STYLE["running"]), by_id[jid].name, f"{now - since:.0f} s")
+        if len(running) > 12:
+            t.add_row("", f"... and {len(running) - 12} more", "")
+        parts.append(t)
+    failed = [jid for jid, s in states.items() if s == "failed"]
+    for jid in failed[-5:]:
+        parts.append(Text(f"failed  {by_id[jid].name}", _STYLE["failed"]))
+    return Group(*parts)
+
+
+def _dry_run(plan: Any, graph: Any, out: Path, workers: int) -> None:
+    from nkbench.reproduce import estimate, read_done
+    from nkbench.reproduce.cost import human_seconds
+
+    done = {j.id for j in graph.jobs if out.is_dir() and read_done(out.resolve(), j)}
+    est = estimate(graph, workers, skip=done)
+    t = Table(title=f"plan {plan.name}: {len(graph.jobs)} jobs", show_lines=False)
+    for col in ("kind", "job", "id", "state", "est."):
+        t.add_column(col, justify="right" if col == "est." else "left")
+    for j in graph.jobs:
+        state = "cached" if j.id in done else "to run"
+        t.add_row(j.kind, j.name, j.id, state, human_seconds(est.per_job[j.id]))
+    console.print(t)
+    for kind, (n, s) in est.by_kind.items():
+        console.print(f"  {kind:<7} {n:>5} jobs to run  {human_seconds(s):>10} CPU")
+    console.print(
+        f"estimate: {human_seconds(est.cpu_seconds)} of CPU time, about "
+        f"{human_seconds(est.wall_seconds)} wall on {workers} worker(s) "
+        f"({len(done)} of {len(graph.jobs)} jobs already done in {out}); per-unit costs measured "
+        "on a 2-core x86_64 CPU (benchmarks/REPRODUCE.md)"
+    )
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("reproduce")
+    @handle_errors
+    def reproduce_cmd(
+        plan_file: Path = typer.Argument(..., help="Plan file (TOML; see examples/plans/)."),
+        out: Path = typer.Option(..., "--out", "-o", help="Job store directory (shared for Ray)."),
+        backend: str = typer.Option(
+            "local", "--backend", help="local (a process pool) or ray (Ray tasks)."
+        ),
+        workers: int | None = typer.Option(
+            None, "--workers", "-j", help="Parallel jobs / CPUs of a local Ray (default: cores)."
+        ),
+        address: str | None = typer.Option(
+            None,
+            "--address",
+            help="Ray cluster to join ('auto': the running one); default: a local instance.",
+        ),
+        dry_run: bool = typer.Option(
+            False, "--dry-run", help="Print the job list and a cost estimate; run nothing."
+        ),
+    ) -> None:
+        """Run a whole protocol (synth -> train -> eval -> report + findings) as one graph of
+        cached jobs. Finished jobs are skipped, so a second run does no work and a killed run
+        resumes; a failed job leaves OUT/jobs/<kind>/<id>/error.log while independent jobs go
+        on. The report and findings land in OUT/report."""
+        from nkbench.reproduce import expand_plan, load_plan, run_graph
+        from nkbench.reproduce.backends import default_workers
+        from nkbench.reproduce.cost import human_seconds
+
+        plan = load_plan(plan_file)
+        graph = expand_plan(plan)
+        if dry_run:
+            _dry_run(plan, graph, out, workers or default_workers())
+            return
+        t0 = time.perf_counter()
+        with Live(console=console, refresh_per_second=4, transient=False) as live:
+
+            def reporter(g: Any, states: dict[str, str], started: dict[str, float]) -> None:
+                live.update(_view(g, states, started, t0))
+
+            summary = run_graph(plan, graph, out, backend, workers, address, reporter)
+        ran = summary.count("done")
+        console.print(
+            f"[green]{ran} jobs run[/], {summary.count('cached')} already done, "
+            f"{summary.count('failed')} failed, {summary.count('skipped')} skipped "
+            f"in {human_seconds(summary.wall_seconds)}"
+        )
+        by_id = graph.by_id()
+        for jid, err in summary.errors.items():
+            if summary.states[jid] == "failed":
+                where = f" (log: {err['log']})" if err.get("log") else ""
+                err_console.print(
+                    f"[bold red]failed:[/] {by_id[jid].name}: {err['error']}{where}",
+                    soft_wrap=True,
+                    highlight=False,
+                )
+        if summary.report is not None:
+            console.print(f"report: {summary.report}/ (findings.md, seed-*/leaderboard.md)")
+        if not summary.ok:
+            raise typer.Exit(1)

@@ -1,0 +1,104 @@
+"""Cost estimate of a job graph (``nkbench reproduce --dry-run``).
+
+Each job's cost is a linear model of the sizes recorded in its ``units`` (episodes generated,
+optimiser steps x batch size, DAgger rollouts, episodes evaluated), with per-unit seconds
+measured on one core of a 2-core x86_64 machine by ``benchmarks/bench_reproduce.py``
+(benchmarks/REPRODUCE.md), for datasets of 1-km maps (presets ``small`` and ``paper``). The
+wall time is a list-scheduling simulation of the graph on ``workers`` slots.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from nkbench.reproduce.jobs import Job, JobGraph
+
+# Seconds on one core (see benchmarks/REPRODUCE.md for the measurement they come from).
+JOB_OVERHEAD_S = 0.3
+SYNTH_PER_EPISODE_S = 0.05
+# Per optimiser step and training episode in the batch (whole-episode BPTT).
+TRAIN_PER_SAMPLE_S = {"neurokalman": 0.006, "cma": 0.004, "traveluav": 0.0012}
+TRAIN_PER_SAMPLE_DEFAULT_S = 0.004
+DAGGER_PER_EPISODE_S = 0.02
+EVAL_PER_EPISODE_S = {
+    "closed-loop": {"neurokalman": 0.03, "cma": 0.02, "traveluav": 0.012},
+    "teacher-forced": {"neurokalman": 0.01, "cma": 0.008, "traveluav": 0.004},
+}
+EVAL_PER_EPISODE_DEFAULT_S = {"closed-loop": 0.01, "teacher-forced": 0.004}
+REPORT_PER_RUN_S = 0.3
+
+
+def job_seconds(job: Job) -> float:
+    """Estimated seconds of one job on one core."""
+    u = job.units
+    if job.kind == "synth":
+        return JOB_OVERHEAD_S + SYNTH_PER_EPISODE_S * float(u.get("episodes", 0))
+    if job.kind == "train":
+        per = TRAIN_PER_SAMPLE_S.get(str(u.get("model")), TRAIN_PER_SAMPLE_DEFAULT_S)
+        samples = float(u.get("steps", 0)) * min(
+            float(u.get("batch_size", 32)), max(float(u.get("episodes", 1)), 1.0)
+        )
+        return (
+            JOB_OVERHEAD_S + per * samples + DAGGER_PER_EPISODE_S * float(u.get("dagger_episodes", 0))
+        )
+    if job.kind == "eval":
+        mode = str(u.get("mode", "closed-loop"))
+        per = EVAL_PER_EPISODE_S.get(mode, {}).get(
+            str(u.get("model")), EVAL_PER_EPISODE_DEFAULT_S.get(mode, 0.01)
+        )
+        # Per-episode costs are for the sim's default cap of 200 decisions; a lower cap cuts
+        # the long tail of episodes that never stop.
+        cap = float(u.get("max_steps") or 0)
+        scale = min(cap / 200.0, 1.0) if cap > 0 else 1.0
+        return JOB_OVERHEAD_S + per * scale * float(u.get("episodes", 0))
+    return JOB_OVERHEAD_S + REPORT_PER_RUN_S * float(u.get("runs", 0))
+
+
+@dataclass
+class Estimate:
+    """Estimated cost of a graph."""
+
+    cpu_seconds: float
+    wall_seconds: float
+    workers: int
+    by_kind: dict[str, tuple[int, float]] = field(default_factory=dict)
+    per_job: dict[str, float] = field(default_factory=dict)
+
+
+def estimate(graph: JobGraph, workers: int, skip: set[str] | None = None) -> Estimate:
+    """CPU and wall seconds of ``graph`` on ``workers`` single-core slots (``skip``: done)."""
+    skip = skip or set()
+    per_job = {j.id: (0.0 if j.id in skip else job_seconds(j)) for j in graph.jobs}
+    by_kind: dict[str, tuple[int, float]] = {}
+    for j in graph.jobs:
+        if j.id in skip:
+            continue
+        n, s = by_kind.get(j.kind, (0, 0.0))
+        by_kind[j.kind] = (n + 1, s + per_job[j.id])
+    # List scheduling in graph order: each job starts when its inputs are done and a slot is free.
+    slots = [0.0] * max(workers, 1)
+    finish: dict[str, float] = {}
+    for j in graph.jobs:
+        ready = max((finish[d] for d in j.deps), default=0.0)
+        k = min(range(len(slots)), key=lambda i: max(slots[i], ready))
+        start = max(slots[k], ready)
+        finish[j.id] = start + per_job[j.id]
+        slots[k] = finish[j.id]
+    return Estimate(
+        cpu_seconds=sum(per_job.values()),
+        wall_seconds=max(finish.values(), default=0.0),
+        workers=workers,
+        by_kind=by_kind,
+        per_job=per_job,
+    )
+
+
+def human_seconds(s: float) -> str:
+    """'42 s', '3.5 min', '2.1 h', '4.0 days'."""
+    if s < 120:
+        return f"{s:.0f} s"
+    if s < 7200:
+        return f"{s / 60:.1f} min"
+    if s < 3 * 86400:
+        return f"{s / 3600:.1f} h"
+    return f"{s / 86400:.1f} days"

@@ -1,0 +1,496 @@
+"""Reproduce plans: one TOML file declaring the paper's whole protocol (data_specs/reproduce.md).
+
+A plan names the dataset, the model *variants* (a registry model with its training protocol:
+100% training, fine-tuning from another variant's checkpoint on a fraction, a fraction over
+several subset seeds, or untrained), the evaluation grid, the ablations of one base variant,
+the drift evaluation, the findings' roles and the list of seeds. :func:`load_plan` parses and
+validates it; every problem is one ``PlanError`` line naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from nkbench.errors import NkbenchError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+
+class PlanError(NkbenchError):
+    """A reproduce plan is unreadable or inconsistent."""
+
+
+LEVELS = ("L1", "L2", "L3")
+SPLITS = ("test_seen", "test_unseen_map", "test_unseen_object")
+MODES = ("closed-loop", "teacher-forced")
+LOCALIZATIONS = ("gps", "odometry")
+STOPS = ("model", "detector")
+# Ablation dimensions of the plan and the NeuroKalman config keys each one sets.
+ABLATION_DIMS = ("gain", "memory", "threshold")
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    """How one variant is trained (None on a variant: it is evaluated untrained)."""
+
+    steps: int | None = None
+    epochs: float | None = None
+    batch_size: int = 32
+    lr: float = 1e-3
+    fraction: float = 1.0
+    subset_seeds: tuple[int, ...] = (0,)
+    init: str | None = None
+    sets: dict[str, Any] = field(default_factory=dict)
+    device: str = "cpu"
+    num_gpus: float = 0.0
+
+
+@dataclass(frozen=True)
+class EvalGrid:
+    """Where variants are evaluated: levels x splits, one protocol."""
+
+    levels: tuple[str, ...] = ("L1", "L2", "L3")
+    splits: tuple[str, ...] = ("test_seen",)
+    # Levels of the unseen splits (the paper reports them at L1).
+    unseen_levels: tuple[str, ...] = ("L1",)
+    mode: str = "closed-loop"
+    localization: str = "gps"
+    stop: str = "model"
+    episodes: int | None = None
+    # Decision steps per episode (None: the sim's default); small plans cut it to stay fast.
+    max_steps: int | None = None
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A model as the plan runs it: registry name, label, training, where it is evaluated."""
+
+    name: str
+    model: str
+    label: str | None = None
+    train: TrainSpec | None = None
+    levels: tuple[str, ...] | None = None  # restricts the main grid's levels (hint-blind)
+    teacher_forced: bool = True
+    model_config: dict[str, Any] = field(default_factory=dict)
+    ablation: tuple[str, Any] | None = None  # (dim, value) of a generated ablation variant
+    grid: str = "main"  # "main", "ablation" (the ablation grid only) or "none"
+
+
+@dataclass(frozen=True)
+class Ablations:
+    """One-setting ablations of a base variant (paper Tables 4, 5, 7)."""
+
+    base: str
+    values: dict[str, tuple[Any, ...]]
+    grid: EvalGrid
+
+
+@dataclass(frozen=True)
+class Drift:
+    """Variants evaluated under drifting localisation for the drift figure and finding."""
+
+    variants: tuple[str, ...]
+    grid: EvalGrid
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A parsed, validated reproduce plan."""
+
+    path: Path
+    name: str
+    description: str
+    seeds: tuple[int, ...]
+    dataset: dict[str, Any]
+    variants: dict[str, Variant]
+    grid: EvalGrid
+    teacher_forced_splits: tuple[str, ...]
+    ablations: Ablations | None
+    drift: Drift | None
+    roles: dict[str, Any]
+    report: dict[str, Any]
+    resources: dict[str, dict[str, float]]
+    raw: dict[str, Any]
+
+
+# Roles the findings look up (data_specs/reproduce.md); values are variant names.
+DEFAULT_ROLES: dict[str, Any] = {
+    "neurokalman": "neurokalman",
+    "traveluav": "traveluav",
+    "traveluav_ft": "traveluav_ft",
+    "scratch": "neurokalman_scratch",
+    "postkf": "postkf",
+    "drift_baselines": ["traveluav", "cma"],
+    "metric": "sr",
+}
+
+
+def _err(path: Path, where: str, msg: str) -> PlanError:
+    return PlanError(f"{path}: {where}: {msg}")
+
+
+def _take(d: dict[str, Any], key: str, typ: Any, default: Any, path: Path, where: str) -> Any:
+    if key not in d:
+        return default
+    v = d[key]
+    ok = isinstance(v, typ) and not (isinstance(v, bool) and typ in (int, float, (int, float)))
+    if not ok:
+        name = typ.__name__ if isinstance(typ, type) else "/".join(t.__name__ for t in typ)
+        raise _err(path, f"{where}.{key}", f"expected {name}, got {v!r}")
+    return v
+
+
+def _choices(values: Any, allowed: tuple[str, ...], path: Path, where: str) -> tuple[str, ...]:
+    if isinstance(values, str):
+        values = [values]
+    if not isinstance(values, list) or not values:
+        raise _err(path, where, f"expected a non-empty list of {', '.join(allowed)}")
+    bad = [v for v in values if v not in allowed]
+    if bad:
+        raise _err(path, where, f"unknown {bad[0]!r}; use {', '.join(allowed)}")
+    return tuple(values)
+
+
+def _unknown(d: dict[str, Any], known: set[str], path: Path, where: str) -> None:
+    extra = sorted(set(d) - known)
+    if extra:
+        raise _err(path, where, f"unknown key {extra[0]!r}; known: {', '.join(sorted(known))}")
+
+
+def _grid(d: dict[str, Any], base: EvalGrid, path: Path, where: str) -> EvalGrid:
+    known = {
+        "levels",
+        "splits",
+        "unseen_levels",
+        "mode",
+        "localization",
+        "stop",
+        "episodes",
+        "max_steps",
+    }
+    _unknown(d, known, path, where)
+    episodes = _take(d, "episodes", int, base.episodes, path, where)
+    if episodes is not None and episodes < 1:
+        raise _err(path, f"{where}.episodes", "must be >= 1")
+    max_steps = _take(d, "max_steps", int, base.max_steps, path, where)
+    if max_steps is not None and max_steps < 1:
+        raise _err(path, f"{where}.max_steps", "must be >= 1")
+    return EvalGrid(
+        levels=_choices(d["levels"], LEVELS, path, f"{where}.levels")
+        if "levels" in d
+        else base.levels,
+        splits=_choices(d["splits"], SPLITS, path, f"{where}.splits")
+        if "splits" in d
+        else base.splits,
+        unseen_levels=_choices(d["unseen_levels"], LEVELS, path, f"{where}.unseen_levels")
+        if "unseen_levels" in d
+        else base.unseen_levels,
+        mode=_choices(d.get("mode", base.mode), MODES, path, f"{where}.mode")[0],
+        localization=_choices(
+            d.get("localization", base.localization), LOCALIZATIONS, path, f"{where}.localization"
+        )[0],
+        stop=_choices(d.get("stop", base.stop), STOPS, path, f"{where}.stop")[0],
+        episodes=episodes,
+        max_steps=max_steps,
+    )
+
+
+def _train(d: dict[str, Any], defaults: dict[str, Any], path: Path, where: str) -> TrainSpec:
+    known = {
+        "steps",
+        "epochs",
+        "batch_size",
+        "lr",
+        "fraction",
+        "subset_seeds",
+        "init",
+        "set",
+        "device",
+        "num_gpus",
+    }
+    _unknown(d, known, path, where)
+    merged = {**defaults, **d}
+    sets = {**dict(defaults.get("set") or {}), **dict(d.get("set") or {})}
+    steps = _take(merged, "steps", int, None, path, where)
+    epochs = _take(merged, "epochs", (int, float), None, path, where)
+    if "steps" in d and "epochs" not in d:
+        epochs = None  # a variant's own steps win over the defaults' epochs
+    if "epochs" in d and "steps" not in d:
+        steps = None
+    fraction = float(_take(merged, "fraction", (int, float), 1.0, path, where))
+    if not 0.0 < fraction <= 1.0:
+        raise _err(path, f"{where}.fraction", f"must lie in (0, 1], not {fraction}")
+    subset_seeds = _take(merged, "subset_seeds", list, [0], path, where)
+    if not subset_seeds or not all(isinstance(s, int) for s in subset_seeds):
+        raise _err(path, f"{where}.subset_seeds", "expected a non-empty list of integers")
+    if fraction >= 1.0 and len(subset_seeds) > 1:
+        raise _err(path, f"{where}.subset_seeds", "several subset seeds need fraction < 1")
+    if not isinstance(sets, dict):
+        raise _err(path, f"{where}.set", "expected a table of key = value")
+    return TrainSpec(
+        steps=steps,
+        epochs=None if epochs is None else float(epochs),
+        batch_size=int(_take(merged, "batch_size", int, 32, path, where)),
+        lr=float(_take(merged, "lr", (int, float), 1e-3, path, where)),
+        fraction=fraction,
+        subset_seeds=tuple(subset_seeds),
+        init=_take(merged, "init", str, None, path, where),
+        sets=sets,
+        device=_take(merged, "device", str, "cpu", path, where),
+        num_gpus=float(_take(merged, "num_gpus", (int, float), 0.0, path, where)),
+    )
+
+
+def ablation_config(dim: str, value: Any) -> dict[str, Any]:
+    """The NeuroKalman config overrides of one ablation value (one home for the knob names)."""
+    if dim == "gain":
+        if isinstance(value, str) and value == "learnable":
+            return {"gain": "learnable"}
+        return {"gain": "fixed", "gain_value": float(value)}
+    if dim == "memory":
+        return {"memory_size": int(value)}
+    if dim == "threshold":
+        return {"memory_threshold": float(value)}
+    raise PlanError(f"unknown ablation {dim!r}; use {', '.join(ABLATION_DIMS)}")
+
+
+def ablation_name(base: str, dim: str, value: Any) -> str:
+    return f"{base}@{dim}={value:g}" if isinstance(value, float) else f"{base}@{dim}={value}"
+
+
+def parse_plan(raw: dict[str, Any], path: Path) -> Plan:
+    """Validate a plan's TOML table (see data_specs/reproduce.md) into a :class:`Plan`."""
+    known = {
+        "name",
+        "description",
+        "seeds",
+        "dataset",
+        "train",
+        "variants",
+        "eval",
+        "ablations",
+        "drift",
+        "findings",
+        "report",
+        "resources",
+    }
+    _unknown(raw, known, path, "plan")
+    seeds = raw.get("seeds", [0])
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) for s in seeds):
+        raise _err(path, "seeds", "expected a non-empty list of integers")
+    if len(set(seeds)) != len(seeds):
+        raise _err(path, "seeds", "repeated seed")
+    ds = raw.get("dataset")
+    if not isinstance(ds, dict):
+        raise _err(path, "dataset", "missing [dataset] table (preset = ... or path = ...)")
+    _unknown(ds, {"preset", "seed", "path"}, path, "dataset")
+    if ("preset" in ds) == ("path" in ds):
+        raise _err(path, "dataset", "give exactly one of preset or path")
+    dataset: dict[str, Any]
+    if "preset" in ds:
+        from nkbench.synth.presets import PRESETS
+
+        if ds["preset"] not in PRESETS:
+            raise _err(
+                path, "dataset.preset", f"unknown {ds['preset']!r}; use {', '.join(PRESETS)}"
+            )
+        dataset = {"preset": ds["preset"], "seed": int(_take(ds, "seed", int, 0, path, "dataset"))}
+    else:
+        p = Path(str(ds["path"]))
+        if not p.is_absolute():
+            p = (path.parent / p).resolve()
+        dataset = {"path": str(p)}
+    train_defaults = raw.get("train", {})
+    if not isinstance(train_defaults, dict):
+        raise _err(path, "train", "expected a table")
+    _train(train_defaults, {}, path, "train")  # validates the defaults on their own
+    tf = raw.get("eval", {}).get("teacher_forced_splits", ["test_seen"])
+    tf_splits = () if tf in (False, []) else _choices(tf, SPLITS, path, "eval.teacher_forced_splits")
+    grid_raw = {k: v for k, v in (raw.get("eval") or {}).items() if k != "teacher_forced_splits"}
+    grid = _grid(grid_raw, EvalGrid(), path, "eval")
+
+    from nkbench.models import model_class
+
+    variants: dict[str, Variant] = {}
+    vlist = raw.get("variants")
+    if not isinstance(vlist, list) or not vlist:
+        raise _err(path, "variants", "expected at least one [[variants]] table")
+    for i, v in enumerate(vlist):
+        where = f"variants[{i}]"
+        if not isinstance(v, dict):
+            raise _err(path, where, "expected a table")
+        _unknown(v, {"name", "model", "label", "train", "levels", "teacher_forced", "set"}, path, where)
+        name = _take(v, "name", str, None, path, where)
+        model = _take(v, "model", str, None, path, where)
+        if not name or not model:
+            raise _err(path, where, "name and model are required")
+        if "@" in name or "/" in name:
+            raise _err(path, f"{where}.name", "must not contain '@' or '/'")
+        if name in variants:
+            raise _err(path, f"{where}.name", f"variant {name!r} is defined twice")
+        try:
+            model_class(model)
+        except NkbenchError as e:
+            raise _err(path, f"{where}.model", str(e)) from None
+        train = v.get("train")
+        if train is not None and not isinstance(train, dict):
+            raise _err(path, f"{where}.train", "expected a table (or leave it out: untrained)")
+        variants[name] = Variant(
+            name=name,
+            model=model,
+            label=_take(v, "label", str, None, path, where),
+            train=None if train is None else _train(train, train_defaults, path, f"{where}.train"),
+            levels=_choices(v["levels"], LEVELS, path, f"{where}.levels") if "levels" in v else None,
+            teacher_forced=bool(_take(v, "teacher_forced", bool, True, path, where)),
+            model_config=dict(_take(v, "set", dict, {}, path, where)),
+        )
+    for v in variants.values():
+        init = v.train.init if v.train else None
+        if init is not None:
+            if init not in variants:
+                raise _err(path, f"variant {v.name}.train.init", f"no variant named {init!r}")
+            src = variants[init]
+            if src.train is None:
+                raise _err(path, f"variant {v.name}.train.init", f"{init!r} is not trained")
+            if src.train.fraction < 1.0 and len(src.train.subset_seeds) > 1:
+                raise _err(
+                    path, f"variant {v.name}.train.init", f"{init!r} has several subset seeds"
+                )
+    _check_acyclic(variants, path)
+
+    ablations = None
+    if "ablations" in raw:
+        a = raw["ablations"]
+        _unknown(a, {"base", *ABLATION_DIMS, "eval"}, path, "ablations")
+        base = _take(a, "base", str, "neurokalman", path, "ablations")
+        if base not in variants:
+            raise _err(path, "ablations.base", f"no variant named {base!r}")
+        values: dict[str, tuple[Any, ...]] = {}
+        for dim in ABLATION_DIMS:
+            if dim in a:
+                vals = a[dim]
+                if not isinstance(vals, list) or not vals:
+                    raise _err(path, f"ablations.{dim}", "expected a non-empty list")
+                values[dim] = tuple(vals)
+        agrid = _grid(
+            a.get("eval", {}),
+            EvalGrid(
+                levels=("L1",),
+                splits=("test_seen",),
+                unseen_levels=("L1",),
+                mode=grid.mode,
+                localization=grid.localization,
+                stop=grid.stop,
+                episodes=grid.episodes,
+                max_steps=grid.max_steps,
+            ),
+            path,
+            "ablations.eval",
+        )
+        ablations = Ablations(base, values, agrid)
+        bv = variants[base]
+        for dim, vals in values.items():
+            for val in vals:
+                ablation_config(dim, val)  # validates the dimension
+                vname = ablation_name(base, dim, val)
+                variants[vname] = Variant(
+                    name=vname,
+                    model=bv.model,
+                    label=bv.label,
+                    train=bv.train
+                    if bv.train is None
+                    else TrainSpec(**{**bv.train.__dict__, "sets": dict(bv.train.sets)}),
+                    teacher_forced=False,
+                    model_config={**bv.model_config, **ablation_config(dim, val)},
+                    ablation=(dim, val),
+                    grid="ablation",
+                )
+
+    drift = None
+    if "drift" in raw:
+        d = raw["drift"]
+        names = d.get("variants")
+        if not isinstance(names, list) or not names:
+            raise _err(path, "drift.variants", "expected a non-empty list of variant names")
+        for n in names:
+            if n not in variants:
+                raise _err(path, "drift.variants", f"no variant named {n!r}")
+        dgrid = _grid(
+            {k: v for k, v in d.items() if k != "variants"},
+            EvalGrid(
+                levels=("L1",),
+                splits=("test_seen",),
+                unseen_levels=("L1",),
+                mode="closed-loop",
+                localization="odometry",
+                stop=grid.stop,
+                episodes=grid.episodes,
+                max_steps=grid.max_steps,
+            ),
+            path,
+            "drift",
+        )
+        drift = Drift(tuple(names), dgrid)
+
+    roles = {**DEFAULT_ROLES, **(raw.get("findings") or {})}
+    _unknown(roles, set(DEFAULT_ROLES), path, "findings")
+    report = dict(raw.get("report") or {})
+    _unknown(report, {"paper_rows", "figures", "ci"}, path, "report")
+    resources = raw.get("resources") or {}
+    _unknown(resources, {"synth", "train", "eval", "report", "findings"}, path, "resources")
+    res: dict[str, dict[str, float]] = {}
+    for kind in ("synth", "train", "eval", "report", "findings"):
+        r = resources.get(kind, {})
+        _unknown(r, {"num_cpus", "num_gpus"}, path, f"resources.{kind}")
+        res[kind] = {
+            "num_cpus": float(_take(r, "num_cpus", (int, float), 1, path, f"resources.{kind}")),
+            "num_gpus": float(_take(r, "num_gpus", (int, float), 0, path, f"resources.{kind}")),
+        }
+    return Plan(
+        path=path,
+        name=str(raw.get("name", path.stem)),
+        description=str(raw.get("description", "")),
+        seeds=tuple(seeds),
+        dataset=dataset,
+        variants=variants,
+        grid=grid,
+        teacher_forced_splits=tf_splits,
+        ablations=ablations,
+        drift=drift,
+        roles=roles,
+        report=report,
+        resources=res,
+        raw=raw,
+    )
+
+
+def _check_acyclic(variants: dict[str, Variant], path: Path) -> None:
+    for v in variants.values():
+        seen = [v.name]
+        cur = v
+        while cur.train is not None and cur.train.init is not None:
+            nxt = cur.train.init
+            if nxt in seen:
+                raise _err(path, f"variant {v.name}", f"init cycle {' -> '.join([*seen, nxt])}")
+            seen.append(nxt)
+            cur = variants[nxt]
+
+
+def load_plan(path: str | Path) -> Plan:
+    """Read and validate a plan file (TOML)."""
+    p = Path(path)
+    if not p.is_file():
+        raise PlanError(f"{p}: no such plan file")
+    try:
+        raw = tomllib.loads(p.read_text())
+    except (OSError, UnicodeDecodeError) as e:
+        raise PlanError(f"{p}: unreadable ({e})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise PlanError(f"{p}: not valid TOML ({e})") from None
+    return parse_plan(raw, p.resolve())

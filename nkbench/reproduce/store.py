@@ -1,0 +1,261 @@
+"""The content-addressed job store under ``--out`` and the execution of one job.
+
+Layout (paths inside the store, and inside every file jobs write, are relative to its root)::
+
+    OUT/plan.json                 the resolved plan and its job list (ids, names, deps)
+    OUT/jobs/<kind>/<id>/job.json the job's resolved configuration
+    OUT/jobs/<kind>/<id>/<output> dataset/ | checkpoint/ | run/ | report/ (ordinary directories)
+                                  | findings/ (findings.md, findings.json, seed-<s> links)
+    OUT/jobs/<kind>/<id>/done.json the completion marker: written last, atomically, with the
+                                  sha256 of every output file; a job without it did not finish
+    OUT/jobs/<kind>/<id>/error.log the traceback of a failed attempt
+    OUT/report -> jobs/findings/<id>/findings (symlink to the latest run's findings)
+
+A job runs with the store root as its working directory, so the paths the ordinary commands
+record (dataset, checkpoint, init) are relative to it and the same on every machine that mounts
+the store: two stores of one plan hold the same files whatever their location or backend.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import shutil
+import time
+import traceback
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from nkbench.reproduce.jobs import OUTPUT_NAMES, Job
+
+DONE = "done.json"
+ERROR_LOG = "error.log"
+JOB_JSON = "job.json"
+# Fields of the files jobs write whose values are wall-clock measurements, not results; the
+# store's comparisons (and the tests) leave them out (data_specs/reproduce.md).
+VOLATILE_KEYS = frozenset({"seconds", "train_seconds", "elapsed_s"})
+
+
+def atomic_write(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary sibling and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def manifest(root: Path) -> dict[str, str]:
+    """sha256 of every file under ``root`` by relative path (sorted); links as ``-> target``."""
+    out: dict[str, str] = {}
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
+        base = Path(dirpath)
+        for name in sorted(dirnames + filenames):
+            p = base / name
+            rel = str(p.relative_to(root))
+            if p.is_symlink():
+                out[rel] = f"-> {os.readlink(p)}"
+            elif p.is_file():
+                out[rel] = sha256_file(p)
+    return dict(sorted(out.items()))
+
+
+def read_done(store: Path, job: Job) -> dict[str, Any] | None:
+    """The completion marker of ``job`` in ``store``, or None when it has not finished."""
+    p = store / job.dir / DONE
+    try:
+        done = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if done.get("id") != job.id or not (store / job.output).is_dir():
+        return None
+    return done
+
+
+@contextlib.contextmanager
+def _cwd(path: Path) -> Iterator[None]:
+    before = os.getcwd()
+    os.chdir(path)
+    try:
+        yield
+    finally:
+        os.chdir(before)
+
+
+def _resolve(obj: Any, outputs: dict[str, str]) -> Any:
+    """Replace ``{"job": id}`` references by the referenced job's output path."""
+    if isinstance(obj, dict):
+        if set(obj) == {"job"}:
+            return outputs[str(obj["job"])]
+        return {k: _resolve(v, outputs) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_resolve(v, outputs) for v in obj]
+    return obj
+
+
+def execute_job(job: dict[str, Any], store: str) -> dict[str, Any]:
+    """Run one job (a :meth:`Job.to_dict` plus ``inputs``: id -> output path) in ``store``.
+
+    This is what a backend's worker calls. It never raises: a failure is written to the job's
+    ``error.log`` and returned as ``{"ok": False, "error": <one line>}``.
+    """
+    root = Path(store)
+    jdir = root / job["dir"]
+    t0 = time.perf_counter()
+    try:
+        with _cwd(root):
+            if (jdir / DONE).is_file():
+                done = json.loads((jdir / DONE).read_text())
+                if done.get("id") == job["id"] and Path(job["output"]).is_dir():
+                    return {"id": job["id"], "ok": True, "cached": True, "seconds": 0.0}
+            # A killed attempt may have left a partial output: start the job over.
+            out = Path(job["output"])
+            if out.exists():
+                shutil.rmtree(out)
+            for name in (DONE, ERROR_LOG):
+                (Path(job["dir"]) / name).unlink(missing_ok=True)
+            public = {k: v for k, v in job.items() if k != "inputs"}
+            atomic_write(
+                Path(job["dir"]) / JOB_JSON, json.dumps(public, indent=2, sort_keys=True) + "\n"
+            )
+            config = _resolve(job["config"], job["inputs"])
+            _RUNNERS[job["kind"]](config, out)
+            seconds = round(time.perf_counter() - t0, 3)
+            done = {
+                "id": job["id"],
+                "kind": job["kind"],
+                "name": job["name"],
+                "seconds": seconds,
+                "files": manifest(out),
+            }
+            atomic_write(Path(job["dir"]) / DONE, json.dumps(done, indent=2) + "\n")
+        return {"id": job["id"], "ok": True, "cached": False, "seconds": seconds}
+    except BaseException as e:  # noqa: BLE001 - a job's failure must not stop the others
+        if isinstance(e, KeyboardInterrupt):
+            raise
+        log = jdir / ERROR_LOG
+        jdir.mkdir(parents=True, exist_ok=True)
+        log.write_text(
+            f"job {job['id']} ({job['name']}) failed\n\n" + traceback.format_exc()
+        )
+        line = str(e).splitlines()[0] if str(e) else type(e).__name__
+        return {
+            "id": job["id"],
+            "ok": False,
+            "cached": False,
+            "seconds": round(time.perf_counter() - t0, 3),
+            "error": f"{type(e).__name__}: {line}",
+            "log": str(log),
+        }
+
+
+# ---------------------------------------------------------------- the job kinds
+def _run_synth(cfg: dict[str, Any], out: Path) -> None:
+    from nkbench.synth import generate_benchmark
+
+    generate_benchmark(out, preset=cfg["preset"], seed=int(cfg["seed"]), workers=1)
+
+
+def _data_path(ref: Any) -> str:
+    return ref["path"] if isinstance(ref, dict) else str(ref)
+
+
+def _run_train(cfg: dict[str, Any], out: Path) -> None:
+    from nkbench.train import TrainConfig, train, train_config_from_sets
+
+    base = TrainConfig(
+        model=cfg["model"],
+        data=_data_path(cfg["data"]),
+        out=out,
+        fraction=float(cfg["fraction"]),
+        subset_seed=int(cfg["subset_seed"]),
+        init=cfg["init"],
+        steps=cfg["steps"],
+        epochs=cfg["epochs"],
+        seed=int(cfg["seed"]),
+        device=cfg["device"],
+        batch_size=int(cfg["batch_size"]),
+        lr=float(cfg["lr"]),
+        label=cfg["label"],
+    )
+    train(train_config_from_sets(base, dict(cfg["sets"] or {})))
+
+
+def _run_eval(cfg: dict[str, Any], out: Path) -> None:
+    from nkbench.dataset import Dataset
+    from nkbench.eval import EvalConfig, evaluate
+    from nkbench.sim.kinematic import SimConfig
+
+    data = Path(_data_path(cfg["data"]))
+    sim = None
+    if cfg.get("max_steps") is not None:
+        sim = SimConfig(fly=Dataset(data).fly, max_steps=int(cfg["max_steps"]))
+    evaluate(
+        EvalConfig(
+            model=cfg["model"],
+            data=data,
+            split=cfg["split"],
+            out=out,
+            level=cfg["level"],
+            mode=cfg["mode"],
+            checkpoint=None if cfg["checkpoint"] is None else Path(cfg["checkpoint"]),
+            localization=cfg["localization"],
+            stop=cfg["stop"],
+            seed=int(cfg["seed"]),
+            episodes=cfg["episodes"],
+            overwrite=True,
+            model_config=cfg["model_config"],
+            sim=sim,
+        )
+    )
+
+
+def _run_report(cfg: dict[str, Any], out: Path) -> None:
+    from nkbench.report import build_report
+
+    build_report(
+        [Path(p) for p in cfg["runs"]],
+        out,
+        paper_rows=bool(cfg["paper_rows"]),
+        ci=bool(cfg["ci"]),
+        seed=0,
+        figures=bool(cfg["figures"]),
+    )
+
+
+def _run_findings(cfg: dict[str, Any], out: Path) -> None:
+    from nkbench.reproduce.findings import write_findings
+
+    write_findings(cfg, out)
+
+
+_RUNNERS = {
+    "synth": _run_synth,
+    "train": _run_train,
+    "eval": _run_eval,
+    "report": _run_report,
+    "findings": _run_findings,
+}
+assert set(_RUNNERS) == set(OUTPUT_NAMES)
+
+
+def link_report(store: Path, job: Job) -> Path:
+    """Point ``store/report`` at the report job's output (replaced atomically)."""
+    link = store / "report"
+    tmp = store / f".report.tmp-{os.getpid()}"
+    tmp.unlink(missing_ok=True)
+    tmp.symlink_to(Path(job.output))
+    if link.exists() and not link.is_symlink():
+        raise FileExistsError(f"{link} exists and is not a link")
+    os.replace(tmp, link)
+    return link
