@@ -117,6 +117,8 @@ def register(app: typer.Typer) -> None:
                 live.update(_view(g, states, started, t0))
 
             summary = run_graph(plan, graph, out, backend, workers, address, reporter)
+        if not console.is_terminal:
+            console.print()  # the live view's last frame ends without a newline
         ran = summary.count("done")
         console.print(
             f"[green]{ran} jobs run[/], {summary.count('cached')} already done, "

@@ -1,10 +1,11 @@
 """Initialise a model from a checkpoint of *another* model where the architectures share parts.
 
 The paper initialises NeuroKalman from TravelUAV: both build their measurement from the same
-view, instruction and hint encoders (``views_enc``, ``text_enc``, ``hint_enc``). Transfer is by
-tensor name and shape: every tensor of the checkpoint whose name the new model also has is
-copied, the rest of the new model keeps its fresh initialisation, and the new checkpoint records
-which tensors came from where. A same-named tensor of another shape is an error naming it.
+view, instruction and hint encoders of ``encoders.py`` (``views_enc``, ``text_enc``,
+``hint_enc``). Transfer is by tensor name and shape within those shared parts: every encoder
+tensor of the checkpoint whose name the new model also has is copied, everything else (heads,
+recurrence, gain) keeps its fresh initialisation, and the new checkpoint records which tensors
+came from where. A same-named tensor of another shape is an error naming it.
 """
 
 from __future__ import annotations
@@ -21,16 +22,39 @@ from nkbench.errors import CheckpointError
 from nkbench.models.checkpoint import WEIGHTS
 from nkbench.models.core import NavModule
 
+# The parts learned models share: the input encoders of encoders.py, by attribute name.
+SHARED_PARTS = ("views_enc", "text_enc", "hint_enc")
+# Config fields that shape those parts (InputConfig's, and the encoder widths).
+SHARED_CONFIG = (
+    "k",
+    "n_views",
+    "feature_dim",
+    "vocab",
+    "pos_scale",
+    "wp_scale",
+    "view_dim",
+    "visual_dim",
+    "text_embed",
+    "text_dim",
+    "hint_dim",
+)
 
-def shared_config(source: dict[str, Any], config_class: type, user: dict[str, Any]) -> dict[str, Any]:
+
+def shared_config(
+    source: dict[str, Any], config_class: type, user: dict[str, Any]
+) -> dict[str, Any]:
     """Config values the new model takes from the source checkpoint's config.
 
-    Every field both configs have (input sizes, the instruction vocabulary, encoder widths)
-    comes from the source, so the shared encoders have the shapes the weights need; values the
-    user set explicitly win (and a shape they change is reported by :func:`transfer_weights`).
+    The input sizes, the instruction vocabulary and the encoder widths come from the source, so
+    the shared encoders have the shapes its weights need; values the user set explicitly win
+    (and a shape they change is reported by :func:`transfer_weights`).
     """
     names = {f.name for f in dataclasses.fields(config_class)}
-    return {k: v for k, v in source.items() if k in names and k not in user}
+    return {k: v for k, v in source.items() if k in SHARED_CONFIG and k in names and k not in user}
+
+
+def _shared_part(name: str) -> bool:
+    return name.split(".", 1)[0] in SHARED_PARTS
 
 
 def transfer_weights(model: NavModule, path: str | Path, source_model: str) -> dict[str, Any]:
@@ -52,10 +76,11 @@ def transfer_weights(model: NavModule, path: str | Path, source_model: str) -> d
     except (SafetensorError, OSError) as e:
         raise CheckpointError(f"{wpath}: unreadable weights ({e})") from None
     own = model.state_dict()
-    shared = [k for k in own if k in state]
+    shared = [k for k in own if k in state and _shared_part(k)]
     if not shared:
         raise CheckpointError(
-            f"{path}: a {source_model!r} checkpoint shares no tensor with model {model.name!r}"
+            f"{path}: a {source_model!r} checkpoint shares no encoder tensor "
+            f"({', '.join(SHARED_PARTS)}) with model {model.name!r}"
         )
     for k in shared:
         if tuple(own[k].shape) != tuple(state[k].shape):
@@ -71,5 +96,5 @@ def transfer_weights(model: NavModule, path: str | Path, source_model: str) -> d
     return {
         "from_model": source_model,
         "tensors": {k: f"{source_model}:{k}" for k in shared},
-        "fresh": [k for k in own if k not in state],
+        "fresh": [k for k in own if k not in shared],
     }

@@ -39,7 +39,9 @@ def job_seconds(job: Job) -> float:
             float(u.get("batch_size", 32)), max(float(u.get("episodes", 1)), 1.0)
         )
         return (
-            JOB_OVERHEAD_S + per * samples + DAGGER_PER_EPISODE_S * float(u.get("dagger_episodes", 0))
+            JOB_OVERHEAD_S
+            + per * samples
+            + DAGGER_PER_EPISODE_S * float(u.get("dagger_episodes", 0))
         )
     if job.kind == "eval":
         mode = str(u.get("mode", "closed-loop"))

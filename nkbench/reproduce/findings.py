@@ -172,8 +172,9 @@ def build_claims(cfg: dict[str, Any], idx: RunIndex) -> list[Claim]:
     )
 
     def diff(a: str, b: str, subset: str = "Full", **cell: Any) -> Callable[[int], float]:
-        return lambda s: sign * (
-            idx.value(a, s, metric, subset, **cell) - idx.value(b, s, metric, subset, **cell)
+        return lambda s: (
+            sign
+            * (idx.value(a, s, metric, subset, **cell) - idx.value(b, s, metric, subset, **cell))
         )
 
     def pdiff(table: str, a: tuple[str, str], b: tuple[str, str], split: str, level: str,
@@ -256,8 +257,13 @@ def build_claims(cfg: dict[str, Any], idx: RunIndex) -> list[Claim]:
                 (v, base),
                 diff(v, base, **acell),
                 unit,
-                pdiff("ablation_gain", ("NeuroKalman", f"K={value:g}"), ("NeuroKalman", "Learnable"),
-                      "test_seen", "L1"),  # fmt: skip
+                pdiff(
+                    "ablation_gain",
+                    ("NeuroKalman", f"K={value:g}"),
+                    ("NeuroKalman", "Learnable"),
+                    "test_seen",
+                    "L1",
+                ),  # fmt: skip
             )
         )
     for other in (5, 15):
@@ -273,8 +279,13 @@ def build_claims(cfg: dict[str, Any], idx: RunIndex) -> list[Claim]:
                 (v, base),
                 diff(base, v, **acell),
                 unit,
-                pdiff("ablation_memory", ("NeuroKalman", "M=10"), ("NeuroKalman", f"M={other}"),
-                      "test_seen", "L1"),  # fmt: skip
+                pdiff(
+                    "ablation_memory",
+                    ("NeuroKalman", "M=10"),
+                    ("NeuroKalman", f"M={other}"),
+                    "test_seen",
+                    "L1",
+                ),  # fmt: skip
             )
         )
     pk = roles["postkf"]
@@ -335,8 +346,9 @@ def build_claims(cfg: dict[str, Any], idx: RunIndex) -> list[Claim]:
                 "positive",
                 {**dcell, "subset": "Full"},
                 (nk, other),
-                lambda s, other=other: idx.drift_slope(other, s, **dcell)
-                - idx.drift_slope(nk, s, **dcell),
+                lambda s, other=other: (
+                    idx.drift_slope(other, s, **dcell) - idx.drift_slope(nk, s, **dcell)
+                ),
                 "m of position error per decision step",
             )
         )

@@ -128,7 +128,9 @@ class _Builder:
             res = dict(self.plan.resources[kind])
             if kind == "train" and config.get("num_gpus"):
                 res["num_gpus"] = float(config["num_gpus"])
-            self.jobs[jid] = Job(jid, kind, name, config, tuple(dict.fromkeys(_refs(config))), res, units)
+            self.jobs[jid] = Job(
+                jid, kind, name, config, tuple(dict.fromkeys(_refs(config))), res, units
+            )
         return jid
 
 
@@ -240,7 +242,10 @@ def expand_plan(plan: Plan) -> JobGraph:
             subset_seeds = v.train.subset_seeds if v.train is not None else (0,)
             for ss in subset_seeds:
                 ck = None if v.train is None else {"job": ckpts[(v.name, ss)]}
-                for split in grid.splits:
+                splits = grid.splits
+                if v.splits is not None and grid is plan.grid:
+                    splits = tuple(sp for sp in splits if sp in v.splits)
+                for split in splits:
                     levels = ("L1",) if mode == "teacher-forced" else _levels_for(v, split, grid)
                     for level in levels:
                         cfg = {
@@ -376,7 +381,7 @@ def _eval_cells(plan: Plan) -> list[tuple[Variant, EvalGrid, str]]:
     if plan.drift is not None:
         for name in plan.drift.variants:
             cells.append((plan.variants[name], plan.drift.grid, plan.drift.grid.mode))
-    for v, grid, _ in cells:
+    for _v, grid, _ in cells:
         for split in grid.splits:
             if split not in SPLITS:
                 raise PlanError(f"{plan.path}: unknown split {split!r}")

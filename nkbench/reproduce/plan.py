@@ -76,6 +76,7 @@ class Variant:
     label: str | None = None
     train: TrainSpec | None = None
     levels: tuple[str, ...] | None = None  # restricts the main grid's levels (hint-blind)
+    splits: tuple[str, ...] | None = None  # restricts the main grid's splits
     teacher_forced: bool = True
     model_config: dict[str, Any] = field(default_factory=dict)
     ablation: tuple[str, Any] | None = None  # (dim, value) of a generated ablation variant
@@ -311,7 +312,9 @@ def parse_plan(raw: dict[str, Any], path: Path) -> Plan:
         raise _err(path, "train", "expected a table")
     _train(train_defaults, {}, path, "train")  # validates the defaults on their own
     tf = raw.get("eval", {}).get("teacher_forced_splits", ["test_seen"])
-    tf_splits = () if tf in (False, []) else _choices(tf, SPLITS, path, "eval.teacher_forced_splits")
+    tf_splits = (
+        () if tf in (False, []) else _choices(tf, SPLITS, path, "eval.teacher_forced_splits")
+    )
     grid_raw = {k: v for k, v in (raw.get("eval") or {}).items() if k != "teacher_forced_splits"}
     grid = _grid(grid_raw, EvalGrid(), path, "eval")
 
@@ -325,7 +328,12 @@ def parse_plan(raw: dict[str, Any], path: Path) -> Plan:
         where = f"variants[{i}]"
         if not isinstance(v, dict):
             raise _err(path, where, "expected a table")
-        _unknown(v, {"name", "model", "label", "train", "levels", "teacher_forced", "set"}, path, where)
+        _unknown(
+            v,
+            {"name", "model", "label", "train", "levels", "splits", "teacher_forced", "set"},
+            path,
+            where,
+        )
         name = _take(v, "name", str, None, path, where)
         model = _take(v, "model", str, None, path, where)
         if not name or not model:
@@ -346,7 +354,12 @@ def parse_plan(raw: dict[str, Any], path: Path) -> Plan:
             model=model,
             label=_take(v, "label", str, None, path, where),
             train=None if train is None else _train(train, train_defaults, path, f"{where}.train"),
-            levels=_choices(v["levels"], LEVELS, path, f"{where}.levels") if "levels" in v else None,
+            levels=_choices(v["levels"], LEVELS, path, f"{where}.levels")
+            if "levels" in v
+            else None,
+            splits=_choices(v["splits"], SPLITS, path, f"{where}.splits")
+            if "splits" in v
+            else None,
             teacher_forced=bool(_take(v, "teacher_forced", bool, True, path, where)),
             model_config=dict(_take(v, "set", dict, {}, path, where)),
         )

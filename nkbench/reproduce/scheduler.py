@@ -86,6 +86,8 @@ def run_graph(
     if store.exists() and not store.is_dir():
         raise NkbenchError(f"{store}: exists and is not a directory")
     store.mkdir(parents=True, exist_ok=True)
+    for tmp in store.glob(".*.tmp-*"):  # left by a driver killed mid-write
+        tmp.unlink(missing_ok=True)
     write_plan_record(plan, graph, store)
     by_id = graph.by_id()
     states = {j.id: ("cached" if read_done(store, j) else "queued") for j in graph.jobs}

@@ -118,12 +118,12 @@ def execute_job(job: dict[str, Any], store: str) -> dict[str, Any]:
                 done = json.loads((jdir / DONE).read_text())
                 if done.get("id") == job["id"] and Path(job["output"]).is_dir():
                     return {"id": job["id"], "ok": True, "cached": True, "seconds": 0.0}
-            # A killed attempt may have left a partial output: start the job over.
+            # A killed or failed attempt may have left partial outputs and temporary
+            # siblings: the job starts over in an empty directory.
             out = Path(job["output"])
-            if out.exists():
-                shutil.rmtree(out)
-            for name in (DONE, ERROR_LOG):
-                (Path(job["dir"]) / name).unlink(missing_ok=True)
+            if Path(job["dir"]).exists():
+                shutil.rmtree(job["dir"])
+            Path(job["dir"]).mkdir(parents=True)
             public = {k: v for k, v in job.items() if k != "inputs"}
             atomic_write(
                 Path(job["dir"]) / JOB_JSON, json.dumps(public, indent=2, sort_keys=True) + "\n"
@@ -145,9 +145,7 @@ def execute_job(job: dict[str, Any], store: str) -> dict[str, Any]:
             raise
         log = jdir / ERROR_LOG
         jdir.mkdir(parents=True, exist_ok=True)
-        log.write_text(
-            f"job {job['id']} ({job['name']}) failed\n\n" + traceback.format_exc()
-        )
+        log.write_text(f"job {job['id']} ({job['name']}) failed\n\n" + traceback.format_exc())
         line = str(e).splitlines()[0] if str(e) else type(e).__name__
         return {
             "id": job["id"],
@@ -259,3 +257,60 @@ def link_report(store: Path, job: Job) -> Path:
         raise FileExistsError(f"{link} exists and is not a link")
     os.replace(tmp, link)
     return link
+
+
+def _normalise(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _normalise(v) for k, v in obj.items() if k not in VOLATILE_KEYS}
+    if isinstance(obj, list):
+        return [_normalise(v) for v in obj]
+    return obj
+
+
+def _comparable(path: Path) -> Any:
+    """A file's content with the documented wall-clock fields left out."""
+    if path.is_symlink():
+        return ("link", os.readlink(path))
+    if path.suffix == ".json":
+        try:
+            doc = _normalise(json.loads(path.read_text()))
+            if path.name == DONE and isinstance(doc, dict):
+                doc.pop("files", None)  # raw hashes of the files compared here one by one
+            return doc
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            pass
+    if path.suffix == ".csv":
+        import csv
+
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(fh))
+        if rows:
+            keep = [i for i, h in enumerate(rows[0]) if h not in VOLATILE_KEYS]
+            return [[r[i] for i in keep if i < len(r)] for r in rows]
+    return sha256_file(path)
+
+
+def diff_stores(a: str | Path, b: str | Path) -> list[str]:
+    """Paths (relative to the stores) whose content differs between two stores of one plan.
+
+    Files are compared byte for byte, except JSON and CSV files, compared with the wall-clock
+    fields of :data:`VOLATILE_KEYS` left out; a file in only one store is a difference.
+    """
+    a, b = Path(a), Path(b)
+
+    def files(root: Path) -> set[str]:
+        out = set()
+        for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
+            base = Path(dirpath)
+            for name in dirnames + filenames:
+                p = base / name
+                if p.is_symlink() or p.is_file():
+                    out.add(str(p.relative_to(root)))
+        return out
+
+    fa, fb = files(a), files(b)
+    diffs = sorted(fa ^ fb)
+    for rel in sorted(fa & fb):
+        if _comparable(a / rel) != _comparable(b / rel):
+            diffs.append(rel)
+    return sorted(diffs)

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from nkbench.dataset import Dataset
-from nkbench.errors import CheckpointError, DatasetError
+from nkbench.errors import DatasetError
 from nkbench.models import (
     NavModule,
     SequenceBatch,

@@ -121,8 +121,50 @@ def test_pretrain_then_finetune_on_a_subset(dataset_path, tmp_path):
             wrapped.inner.state_dict().values(), inner.state_dict().values(), strict=True
         )
     )
-    with pytest.raises(CheckpointError, match="for model 'traveluav', not 'cma'"):
-        train(TrainConfig(model="cma", data=dataset_path, out=tmp_path / "x", init=pre, steps=1))
+    # An expert shares no encoder with TravelUAV: one line saying so.
+    with pytest.raises(CheckpointError, match="shares no encoder tensor"):
+        train(TrainConfig(model="expert", data=dataset_path, out=tmp_path / "x", init=pre))
+
+
+def test_init_from_another_model_copies_the_shared_encoders(dataset_path, tmp_path):
+    """The paper's protocol: TravelUAV's view/text/hint encoders start NeuroKalman."""
+    pre = train(TrainConfig(model="traveluav", data=dataset_path, out=tmp_path / "tu", steps=3))
+    nk = train(
+        TrainConfig(
+            model="neurokalman",
+            data=dataset_path,
+            out=tmp_path / "nk",
+            init=pre,
+            fraction=0.25,
+            steps=0,
+        )
+    )
+    info = json.loads((nk / "config.json").read_text())
+    rec = info["init_checkpoint"]
+    assert rec["model"] == "traveluav" and rec["sha256"] == checkpoint_hash(pre)
+    src, dst = load_checkpoint(pre).state_dict(), load_checkpoint(nk).state_dict()
+    copied = set(rec["tensors"])
+    assert {k.split(".")[0] for k in copied} == {"views_enc", "text_enc", "hint_enc"}
+    assert all(
+        rec["tensors"][k] == f"traveluav:{k}" and torch.equal(dst[k], src[k]) for k in copied
+    )
+    # Everything else is NeuroKalman's own, freshly initialised, and listed as such.
+    assert set(rec["fresh"]) == set(dst) - copied and "gain_net.weight" in rec["fresh"]
+    assert "vocab" in rec["config_from_init"] and "visual_dim" in rec["config_from_init"]
+    assert load_checkpoint(nk).config.visual_dim == load_checkpoint(pre).config.visual_dim
+    # A width set against the checkpoint: the error names the first tensor that does not fit.
+    with pytest.raises(CheckpointError, match=r"tensor views_enc\.\S+ does not fit: \(\d+"):
+        train(
+            TrainConfig(
+                model="neurokalman",
+                data=dataset_path,
+                out=tmp_path / "bad",
+                init=pre,
+                steps=0,
+                model_config={"view_dim": 8},
+            )
+        )
+    assert not (tmp_path / "bad").exists()
 
 
 def test_parameter_free_models_still_write_checkpoints(dataset_path, tmp_path):
