@@ -36,7 +36,7 @@ ERROR_LOG = "error.log"
 JOB_JSON = "job.json"
 # Fields of the files jobs write whose values are wall-clock measurements, not results; the
 # store's comparisons (and the tests) leave them out (data_specs/reproduce.md).
-VOLATILE_KEYS = frozenset({"seconds", "train_seconds", "elapsed_s"})
+VOLATILE_KEYS = frozenset({"seconds", "cpu_seconds", "train_seconds", "elapsed_s"})
 
 
 def atomic_write(path: Path, text: str) -> None:
@@ -111,7 +111,7 @@ def execute_job(job: dict[str, Any], store: str) -> dict[str, Any]:
     """
     root = Path(store)
     jdir = root / job["dir"]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         with _cwd(root):
             if (jdir / DONE).is_file():
@@ -136,6 +136,8 @@ def execute_job(job: dict[str, Any], store: str) -> dict[str, Any]:
                 "kind": job["kind"],
                 "name": job["name"],
                 "seconds": seconds,
+                # CPU time of the job's process (the cost model's unit; robust to other load).
+                "cpu_seconds": round(time.process_time() - c0, 3),
                 "files": manifest(out),
             }
             atomic_write(Path(job["dir"]) / DONE, json.dumps(done, indent=2) + "\n")

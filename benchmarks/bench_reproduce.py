@@ -1,0 +1,269 @@
+"""`nkbench reproduce`: the local backend's speed-up with 2 workers over 1, the cost model's
+per-unit costs measured on the `small` preset, and the `paper.toml` estimate checked against a
+measured fraction of paper-preset jobs. Writes benchmarks/REPRODUCE.md.
+
+    python benchmarks/bench_reproduce.py                # all of it (tens of minutes on 2 cores)
+    python benchmarks/bench_reproduce.py --skip-paper   # without the paper-preset synth
+
+Job costs are CPU seconds of the job's process (``done.json: cpu_seconds``), which other load
+on a shared machine inflates far less than wall time; wall times are reported beside them
+with the load average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+PLANS = ROOT / "examples" / "plans"
+MODELS = ("traveluav", "neurokalman", "cma")
+
+
+def _load() -> str:
+    return "/".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def _done(store: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted(store.glob("jobs/*/*/done.json"))]
+
+
+def _run(plan: Path, store: Path, workers: int) -> tuple[float, float]:
+    from nkbench.reproduce import reproduce
+
+    t0 = time.perf_counter()
+    summary = reproduce(plan, store, workers=workers)
+    wall = time.perf_counter() - t0
+    if not summary.ok:
+        raise RuntimeError(f"{plan}: {summary.errors}")
+    return wall, sum(d.get("cpu_seconds", 0.0) for d in _done(store))
+
+
+def speedup(tmp: Path) -> dict:
+    """tiny.toml into fresh stores with 1 and with 2 local workers, one after the other."""
+    rows, notes = [], []
+    walls = {}
+    for w in (1, 2):
+        load0 = _load()
+        wall, cpu = _run(PLANS / "tiny.toml", tmp / f"tiny-w{w}", w)
+        walls[w] = wall
+        rows += [
+            (f"tiny.toml wall time, {w} worker(s)", wall, "s"),
+            (f"tiny.toml job CPU time, {w} worker(s)", cpu, "s"),
+        ]
+        notes.append(f"{w} worker(s): load average before {load0}, after {_load()}")
+    rows.append(("speed-up 2 workers over 1", walls[1] / walls[2], "x"))
+    jobs = len(_done(tmp / "tiny-w1"))
+    t0 = time.perf_counter()
+    _run(PLANS / "tiny.toml", tmp / "tiny-w2", 2)
+    rows.append(("second invocation (all cached)", time.perf_counter() - t0, "s"))
+    notes.insert(0, f"tiny.toml: {jobs} jobs (synth, train, eval, report, findings), 2 seeds")
+    return {"title": "Local backend: 1 vs 2 workers (tiny.toml)", "rows": rows, "notes": notes}
+
+
+def _probe_plan(path: Path, preset: str, train_steps: int, episodes: int | None) -> Path:
+    """A fraction of the paper's protocol: one seed, each learned model trained briefly with
+    and without a DAgger round, evaluated closed-loop and teacher-forced on Test-Seen."""
+    ep = "" if episodes is None else f"episodes = {episodes}"
+    lines = [
+        f'name = "probe-{preset}"',
+        "seeds = [0]",
+        "[dataset]",
+        f'preset = "{preset}"',
+        "[train]",
+        f"steps = {train_steps}",
+        "batch_size = 32",
+        "set = { dagger_rounds = 0 }",
+        "[eval]",
+        'levels = ["L1"]',
+        'splits = ["test_seen"]',
+        ep,
+        'teacher_forced_splits = ["test_seen"]',
+        "[report]",
+        "figures = false",
+        "[findings]",
+        "drift_baselines = []",
+    ]
+    for m in MODELS:
+        lines += ["[[variants]]", f'name = "{m}"', f'model = "{m}"', "train = {}"]
+        lines += [
+            "[[variants]]",
+            f'name = "{m}_dagger"',
+            f'model = "{m}"',
+            "teacher_forced = false",
+            'splits = ["test_seen"]',
+            "train = { set = { dagger_rounds = 1, dagger_episodes = 64 } }",
+        ]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _by_name(store: Path) -> dict[str, dict]:
+    return {d["name"]: d for d in _done(store)}
+
+
+def calibrate(tmp: Path) -> tuple[dict, dict]:
+    """Per-unit CPU costs on the `small` preset (1-km maps, like `paper`)."""
+    from nkbench.reproduce import expand_plan, load_plan
+
+    plan = _probe_plan(tmp / "probe-small.toml", "small", 30, None)
+    store = tmp / "probe-small"
+    wall, _ = _run(plan, store, 2)
+    graph = expand_plan(load_plan(plan))
+    done = _by_name(store)
+    units = {j.name: j.units for j in graph.jobs}
+    fit: dict = {"train": {}, "dagger": [], "eval": {"closed-loop": {}, "teacher-forced": {}}}
+    synth = next(d for n, d in done.items() if n.startswith("synth"))
+    fit["synth"] = synth["cpu_seconds"] / units[synth["name"]]["episodes"]
+    for m in MODELS:
+        plain = done[f"train {m} seed=0"]
+        dag = done[f"train {m}_dagger seed=0"]
+        u = units[plain["name"]]
+        samples = u["steps"] * min(u["batch_size"], u["episodes"])
+        fit["train"][m] = plain["cpu_seconds"] / samples
+        fit["dagger"].append((dag["cpu_seconds"] - plain["cpu_seconds"]) / 64.0)
+        for mode, tag in (("closed-loop", "gps"), ("teacher-forced", "tf")):
+            ev = done[f"eval {m} test_seen L1 {tag} seed=0"]
+            fit["eval"][mode][m] = ev["cpu_seconds"] / units[ev["name"]]["episodes"]
+    fit["dagger"] = max(sum(fit["dagger"]) / len(fit["dagger"]), 0.0)
+    rows = [("synth CPU per episode", fit["synth"], "s")]
+    rows += [(f"train CPU per step x episode, {m}", fit["train"][m], "s") for m in MODELS]
+    rows.append(("DAgger CPU per rollout episode (mean of the 3 models)", fit["dagger"], "s"))
+    for mode in ("closed-loop", "teacher-forced"):
+        rows += [(f"eval CPU per episode, {mode}, {m}", fit["eval"][mode][m], "s") for m in MODELS]
+    rows.append(("probe wall time (2 workers)", wall, "s"))
+    return (
+        {
+            "title": "Cost model: per-unit CPU costs measured on the small preset",
+            "rows": rows,
+            "notes": [
+                "one seed; each learned model trained 30 steps (batch 32) without and with one "
+                "DAgger round of 64 episodes, evaluated on all 150 Test-Seen episodes",
+                "nkbench/reproduce/cost.py holds these values (rounded); the small and paper "
+                "presets share the 1-km maps and episode lengths",
+                f"load average at the end: {_load()}",
+            ],
+        },
+        fit,
+    )
+
+
+def check_paper(tmp: Path) -> dict:
+    """The estimate of a fraction of paper-preset jobs against their measured CPU time."""
+    from nkbench.reproduce import expand_plan, load_plan
+    from nkbench.reproduce.cost import job_seconds
+
+    plan = _probe_plan(tmp / "probe-paper.toml", "paper", 20, 300)
+    store = tmp / "probe-paper"
+    wall, _ = _run(plan, store, 2)
+    graph = expand_plan(load_plan(plan))
+    done = _by_name(store)
+    paper_graph = expand_plan(load_plan(PLANS / "paper.toml"))
+    same_synth = {j.id for j in graph.jobs if j.kind == "synth"} == {
+        j.id for j in paper_graph.jobs if j.kind == "synth"
+    }
+    rows = []
+    tot_est = tot_meas = 0.0
+    for kind in ("synth", "train", "eval"):
+        est = sum(job_seconds(j) for j in graph.jobs if j.kind == kind)
+        meas = sum(done[j.name]["cpu_seconds"] for j in graph.jobs if j.kind == kind)
+        tot_est, tot_meas = tot_est + est, tot_meas + meas
+        n = sum(j.kind == kind for j in graph.jobs)
+        rows += [
+            (f"{kind} ({n} jobs): estimated CPU", est, "s"),
+            (f"{kind} ({n} jobs): measured CPU", meas, "s"),
+            (f"{kind}: measured / estimated", meas / est if est else float("nan"), "ratio"),
+        ]
+    rows.append(("fraction total: measured / estimated", tot_meas / tot_est, "ratio"))
+    rows.append(("fraction wall time (2 workers)", wall, "s"))
+    return {
+        "title": "paper.toml estimate checked against a measured fraction",
+        "rows": rows,
+        "notes": [
+            "the fraction: the paper preset's synth job"
+            + (" (the same job id as in paper.toml)" if same_synth else "")
+            + ", 6 training jobs of 20 steps (3 models, with and without one DAgger round) and "
+            "12 eval jobs on the first 300 Test-Seen episodes",
+            f"load average at the end: {_load()}",
+        ],
+    }
+
+
+def estimates() -> dict:
+    from nkbench.reproduce import expand_plan, load_plan
+    from nkbench.reproduce.cost import estimate
+
+    rows = []
+    for name in ("tiny", "small", "paper"):
+        g = expand_plan(load_plan(PLANS / f"{name}.toml"))
+        e2 = estimate(g, 2)
+        e64 = estimate(g, 64)
+        rows += [
+            (f"{name}.toml: jobs", float(len(g.jobs)), ""),
+            (f"{name}.toml: estimated CPU", e2.cpu_seconds / 3600, "h"),
+            (f"{name}.toml: estimated wall, 2 workers", e2.wall_seconds / 3600, "h"),
+            (f"{name}.toml: estimated wall, 64 workers (Ray)", e64.wall_seconds / 3600, "h"),
+        ]
+    return {
+        "title": "`nkbench reproduce --dry-run` estimates",
+        "rows": rows,
+        "notes": ["list-scheduling of each plan's graph with the cost model of cost.py"],
+    }
+
+
+def _section(res: dict) -> list[str]:
+    lines = [f"## {res['title']}", "", "| measurement | value | unit |", "|---|---:|---|"]
+    for name, val, unit in res["rows"]:
+        v = f"{val:.4g}" if isinstance(val, float) else str(val)
+        lines.append(f"| {name} | {v} | {unit} |")
+    return [*lines, "", *[f"- {n}" for n in res.get("notes", [])], ""]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--skip-paper", action="store_true", help="skip the paper-preset fraction")
+    ap.add_argument("--skip-calibration", action="store_true", help="skip the small probe")
+    ap.add_argument("--out", default=str(HERE / "REPRODUCE.md"))
+    args = ap.parse_args()
+    sys.path.insert(0, str(HERE))
+    from run import machine  # noqa: PLC0415 - the machine line of RESULTS.md
+
+    sections = []
+    with tempfile.TemporaryDirectory() as tmp:
+        t = Path(tmp)
+        for fn in (speedup,):
+            print(f"== {fn.__name__}", flush=True)
+            sections.append(fn(t))
+        if not args.skip_calibration:
+            print("== calibrate", flush=True)
+            res, fit = calibrate(t)
+            sections.append(res)
+            print(json.dumps(fit, indent=1), flush=True)
+        if not args.skip_paper:
+            print("== paper fraction", flush=True)
+            sections.append(check_paper(t))
+    sections.append(estimates())
+    lines = [
+        "# nkbench reproduce: measurements",
+        "",
+        f"Measured by `python benchmarks/bench_reproduce.py` on {time.strftime('%Y-%m-%d')} "
+        "(this file is written by that script alone; benchmarks/run.py writes RESULTS.md).",
+        "",
+        f"Machine: {machine()}.",
+        "",
+    ]
+    for res in sections:
+        lines += _section(res)
+    Path(args.out).write_text("\n".join(lines))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
