@@ -1,10 +1,10 @@
 """Cost estimate of a job graph (``nkbench reproduce --dry-run``).
 
 Each job's cost is a linear model of the sizes recorded in its ``units`` (episodes generated,
-optimiser steps x batch size, DAgger rollouts, episodes evaluated), with per-unit seconds
+optimiser steps x batch size, DAgger rollouts, episodes evaluated), with per-unit CPU seconds
 measured on one core of a 2-core x86_64 machine by ``benchmarks/bench_reproduce.py``
 (benchmarks/REPRODUCE.md), for datasets of 1-km maps (presets ``small`` and ``paper``). The
-wall time is a list-scheduling simulation of the graph on ``workers`` slots.
+wall time is a list-scheduling simulation of the graph on ``workers`` otherwise idle cores.
 """
 
 from __future__ import annotations
@@ -13,19 +13,22 @@ from dataclasses import dataclass, field
 
 from nkbench.reproduce.jobs import Job, JobGraph
 
-# Seconds on one core (see benchmarks/REPRODUCE.md for the measurement they come from).
+# CPU seconds on one core, measured by benchmarks/bench_reproduce.py on the small preset
+# (benchmarks/REPRODUCE.md), rounded. Closed-loop episodes of models that never stop run to
+# the decision cap, so evaluation costs vary with how well a model has learned to stop.
 JOB_OVERHEAD_S = 0.3
-SYNTH_PER_EPISODE_S = 0.05
+SYNTH_PER_EPISODE_S = 0.0165
 # Per optimiser step and training episode in the batch (whole-episode BPTT).
-TRAIN_PER_SAMPLE_S = {"neurokalman": 0.006, "cma": 0.004, "traveluav": 0.0012}
-TRAIN_PER_SAMPLE_DEFAULT_S = 0.004
-DAGGER_PER_EPISODE_S = 0.02
+TRAIN_PER_SAMPLE_S = {"neurokalman": 0.0046, "cma": 0.0034, "traveluav": 0.0034}
+TRAIN_PER_SAMPLE_DEFAULT_S = 0.0034
+DAGGER_PER_EPISODE_S = 0.034
 EVAL_PER_EPISODE_S = {
-    "closed-loop": {"neurokalman": 0.03, "cma": 0.02, "traveluav": 0.012},
-    "teacher-forced": {"neurokalman": 0.01, "cma": 0.008, "traveluav": 0.004},
+    "closed-loop": {"neurokalman": 0.027, "cma": 0.027, "traveluav": 0.027},
+    "teacher-forced": {"neurokalman": 0.0011, "cma": 0.0009, "traveluav": 0.0005},
 }
-EVAL_PER_EPISODE_DEFAULT_S = {"closed-loop": 0.01, "teacher-forced": 0.004}
-REPORT_PER_RUN_S = 0.3
+EVAL_PER_EPISODE_DEFAULT_S = {"closed-loop": 0.02, "teacher-forced": 0.001}
+REPORT_PER_RUN_S = 0.2  # leaderboards with bootstrap CIs and figures
+FINDINGS_PER_RUN_S = 0.02
 
 
 def job_seconds(job: Job) -> float:
@@ -53,7 +56,8 @@ def job_seconds(job: Job) -> float:
         cap = float(u.get("max_steps") or 0)
         scale = min(cap / 200.0, 1.0) if cap > 0 else 1.0
         return JOB_OVERHEAD_S + per * scale * float(u.get("episodes", 0))
-    return JOB_OVERHEAD_S + REPORT_PER_RUN_S * float(u.get("runs", 0))
+    per_run = FINDINGS_PER_RUN_S if job.kind == "findings" else REPORT_PER_RUN_S
+    return JOB_OVERHEAD_S + per_run * float(u.get("runs", 0))
 
 
 @dataclass
