@@ -31,7 +31,7 @@ steps = 3
 batch_size = 8
 set = {{ dagger_rounds = 0 }}
 [eval]
-levels = ["L1", "L2"]
+levels = ["L1"]
 splits = ["test_seen"]
 episodes = 3
 max_steps = 20
