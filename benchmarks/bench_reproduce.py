@@ -2,8 +2,8 @@
 per-unit costs measured on the `small` preset, and the `paper.toml` estimate checked against a
 measured fraction of paper-preset jobs. Writes benchmarks/REPRODUCE.md.
 
-    python benchmarks/bench_reproduce.py                # all of it (tens of minutes on 2 cores)
-    python benchmarks/bench_reproduce.py --skip-paper   # without the paper-preset synth
+    python benchmarks/bench_reproduce.py                       # all of it (~20 min on 2 cores)
+    python benchmarks/bench_reproduce.py --only speedup calibrate
 
 Job costs are CPU seconds of the job's process (``done.json: cpu_seconds``), which other load
 on a shared machine inflates far less than wall time; wall times are reported beside them
@@ -227,8 +227,12 @@ def _section(res: dict) -> list[str]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--skip-paper", action="store_true", help="skip the paper-preset fraction")
-    ap.add_argument("--skip-calibration", action="store_true", help="skip the small probe")
+    ap.add_argument(
+        "--only",
+        nargs="*",
+        choices=("speedup", "calibrate", "paper"),
+        help="run only these parts (the dry-run estimates are always written)",
+    )
     ap.add_argument("--out", default=str(HERE / "REPRODUCE.md"))
     args = ap.parse_args()
     sys.path.insert(0, str(HERE))
@@ -237,15 +241,16 @@ def main() -> int:
     sections = []
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
-        for fn in (speedup,):
-            print(f"== {fn.__name__}", flush=True)
-            sections.append(fn(t))
-        if not args.skip_calibration:
+        parts = args.only or ["speedup", "calibrate", "paper"]
+        if "speedup" in parts:
+            print("== speedup", flush=True)
+            sections.append(speedup(t))
+        if "calibrate" in parts:
             print("== calibrate", flush=True)
             res, fit = calibrate(t)
             sections.append(res)
             print(json.dumps(fit, indent=1), flush=True)
-        if not args.skip_paper:
+        if "paper" in parts:
             print("== paper fraction", flush=True)
             sections.append(check_paper(t))
     sections.append(estimates())
