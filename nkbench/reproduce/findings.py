@@ -156,7 +156,7 @@ def _paper_value(
 
 def build_claims(cfg: dict[str, Any], idx: RunIndex) -> list[Claim]:
     """The paper's claims as effects over the plan's variants (roles from ``[findings]``)."""
-    from nkbench.report.tables import load_paper_tables
+    from nkbench.report.leaderboard import load_paper_tables
 
     roles = cfg["roles"]
     metric = roles.get("metric", "sr")
@@ -463,7 +463,7 @@ def write_findings(cfg: dict[str, Any], out: Path) -> Path:
     """findings.json / findings.md, and ``seed-<s>`` links to each seed's leaderboards."""
     import os
 
-    from nkbench.reproduce.store import atomic_write
+    from nkbench.atomic import write_text as atomic_write
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

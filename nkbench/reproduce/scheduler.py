@@ -15,11 +15,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from nkbench.atomic import write_text as atomic_write
 from nkbench.errors import NkbenchError
 from nkbench.reproduce.backends import make_backend
 from nkbench.reproduce.jobs import Job, JobGraph
 from nkbench.reproduce.plan import Plan
-from nkbench.reproduce.store import atomic_write, link_report, read_done
+from nkbench.reproduce.store import link_report, read_done
 
 STATES = ("queued", "running", "done", "cached", "failed", "skipped")
 

@@ -29,6 +29,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from nkbench.atomic import write_text as atomic_write
 from nkbench.reproduce.jobs import OUTPUT_NAMES, Job
 
 DONE = "done.json"
@@ -37,14 +38,6 @@ JOB_JSON = "job.json"
 # Fields of the files jobs write whose values are wall-clock measurements, not results; the
 # store's comparisons (and the tests) leave them out (data_specs/reproduce.md).
 VOLATILE_KEYS = frozenset({"seconds", "cpu_seconds", "train_seconds", "elapsed_s"})
-
-
-def atomic_write(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary sibling and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def sha256_file(path: Path) -> str:
@@ -191,10 +184,17 @@ def _run_train(cfg: dict[str, Any], out: Path) -> None:
     train(train_config_from_sets(base, dict(cfg["sets"] or {})))
 
 
+_EVAL_CACHES: Any = None  # one per worker process: its evals share scenes and batches
+
+
 def _run_eval(cfg: dict[str, Any], out: Path) -> None:
+    global _EVAL_CACHES
     from nkbench.dataset import Dataset
-    from nkbench.eval import EvalConfig, evaluate
+    from nkbench.eval import EvalCaches, EvalConfig, evaluate
     from nkbench.sim.kinematic import SimConfig
+
+    if _EVAL_CACHES is None:
+        _EVAL_CACHES = EvalCaches()
 
     data = Path(_data_path(cfg["data"]))
     sim = None
@@ -216,7 +216,8 @@ def _run_eval(cfg: dict[str, Any], out: Path) -> None:
             overwrite=True,
             model_config=cfg["model_config"],
             sim=sim,
-        )
+        ),
+        caches=_EVAL_CACHES,
     )
 
 

@@ -29,20 +29,21 @@ from nkbench.geometry import (
     resample_path,
     yaw_from_quat,
 )
-from nkbench.spec import HINT_WORDS
+from nkbench.spec import FLY, HINT_WORDS, LOOKAHEAD_K
 from nkbench.synth.instructions import make_instruction
 from nkbench.synth.planner import PlanningMaps, distance_field, flight_path
 from nkbench.synth.presets import SEEN_STYLES, SPLITS, UNSEEN_MAP_STYLES, Preset, get_preset
 from nkbench.synth.scenes import SceneBundle, SceneSpec, generate_scene
 from nkbench.synth.vocabulary import SEEN_CATEGORIES, UNSEEN_CATEGORIES
-from nkbench.world.assistant import pad_paths, reference_hint
-from nkbench.world.noise import splitmix64
+from nkbench.world.assistant_hints import pad_paths, reference_hint
+from nkbench.world.counter_rng import splitmix64
 from nkbench.world.render import RenderConfig, render_views, view_layout
-from nkbench.world.scene import SceneSet, save_scene
+from nkbench.world.scene_io import save_scene
+from nkbench.world.scene_stack import SceneSet
 
 GENERATOR_VERSION = "nkbench-synth-v1"
 STEP_M = 10.0
-LOOKAHEAD_K, FLY, SPACING_M = 7, 5, 2.0
+SPACING_M = 2.0
 SPEED_MPS = 3.0
 UNIT_EPISODES = 32
 PER_FIELD = 2  # starts per difficulty drawn from one wavefront (target, altitude)
@@ -344,7 +345,7 @@ def generate_unit(unit: Unit, config: RenderConfig | None = None) -> list[Episod
 
 def _observe(recs: list[EpisodeRecord], sset: SceneSet, cfg: RenderConfig) -> None:
     """Render every step of the unit in one call and compute the L1 hints."""
-    from nkbench.world.noise import frame_noise_keys  # noqa: PLC0415
+    from nkbench.world.counter_rng import frame_noise_keys  # noqa: PLC0415
 
     n = [r.n_steps for r in recs]
     pos = np.concatenate([r.positions for r in recs])
@@ -484,15 +485,8 @@ def write_synth_logs(
     dataset: str | Path, kind: str, logs_out: str | Path | None = None
 ) -> list[Path]:
     """Write a generated dataset's episodes as raw flight logs (``mcap`` or ``traveluav``)."""
-    try:
-        from nkbench.synth.logs import write_logs  # noqa: PLC0415
-    except ModuleNotFoundError as e:
-        if e.name != "nkbench.synth.logs":
-            raise
-        raise NkbenchError(
-            "raw-log writers are not available (nkbench.synth.logs is missing)"
-        ) from None
     from nkbench.dataset import Dataset  # noqa: PLC0415
+    from nkbench.synth.logs import write_logs  # noqa: PLC0415
 
     ds_path = Path(dataset)
     target = Path(logs_out) if logs_out else ds_path.parent / f"{ds_path.name}_logs_{kind}"

@@ -1,5 +1,6 @@
 """Teacher-forced training of nkbench models, subsets of the paper's protocols, checkpoints."""
 
+from nkbench.errors import TrainError
 from nkbench.train.batching import (
     heading_displacements,
     sequence_batch,
@@ -8,6 +9,7 @@ from nkbench.train.batching import (
     trim_steps,
     with_observed_pose,
 )
+from nkbench.train.localization_noise import NOISE_MODES, PositionNoise, perturb_positions
 from nkbench.train.loop import (
     TrainConfig,
     sequence_loss,
@@ -15,8 +17,7 @@ from nkbench.train.loop import (
     train,
     train_config_from_sets,
 )
-from nkbench.train.noise import NOISE_MODES, PositionNoise, perturb_positions
-from nkbench.train.subsets import TrainError, select_subset, subset_digest
+from nkbench.train.subsets import select_subset, subset_digest
 
 __all__ = [
     "NOISE_MODES",

@@ -11,10 +11,11 @@ from typer.testing import CliRunner
 
 from nkbench.cli.app import app
 from nkbench.convert import convert_logs
-from nkbench.convert.msgdefs import msgdef
+from nkbench.convert.sources.mcap.msgdefs import msgdef
+from nkbench.convert.sources.mcap.writer import write_pose_mcap
+from nkbench.convert.sources.text import write_tum
 from nkbench.dataset import Dataset
 from nkbench.errors import ConvertError
-from nkbench.synth.logs import write_pose_mcap, write_tum
 from tests.convert.conftest import assert_valid
 
 
@@ -46,7 +47,7 @@ def test_truncated_mcap_fails_then_salvages(tmp_path, traj):
 
 
 def _flip_in_chunk(src, dst):
-    from nkbench.convert.mcap_records import OP_CHUNK, ReadReport, iter_records
+    from nkbench.convert.sources.mcap.records import OP_CHUNK, ReadReport, iter_records
 
     data = bytearray(src.read_bytes())
     with open(src, "rb") as f:
