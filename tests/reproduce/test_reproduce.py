@@ -279,3 +279,17 @@ set = {{ no_such_key = 1 }}
     assert len(logs) == 1 and "Traceback" in logs[0].read_text()
     done = list((tmp_path / "o" / "jobs" / "eval").glob("*/done.json"))
     assert len(done) == 1 and "eval expert" in done[0].read_text()
+
+
+def test_cost_estimate_schedules_the_graph():
+    from nkbench.reproduce.cost import estimate
+
+    g = expand_plan(load_plan(PLANS / "small.toml"))
+    one, two = estimate(g, 1), estimate(g, 2)
+    assert one.cpu_seconds == pytest.approx(two.cpu_seconds)
+    assert one.wall_seconds == pytest.approx(one.cpu_seconds)
+    # Two slots at most halve it; the chain synth -> train -> fine-tune -> eval bounds it below.
+    assert one.cpu_seconds / 2 <= two.wall_seconds < one.wall_seconds
+    done = {j.id for j in g.jobs if j.kind == "synth"}
+    assert estimate(g, 2, skip=done).cpu_seconds < two.cpu_seconds
+    assert sum(n for n, _ in two.by_kind.values()) == len(g.jobs)
