@@ -10,6 +10,13 @@ float64, batched over episodes. The waypoints are then re-derived: each waypoint
 by the anchor's correction scaled by (j + 1) / (anchor + 1) (capped at 1), so the path bends
 smoothly from the drone towards the filtered point. The first decision initialises the filter
 at its measurement with zero velocity and passes the waypoints through unchanged.
+
+The covariance of a linear Kalman filter does not depend on the measurements: every episode
+that starts from the same P0 has, after n updates, the same P and the same gain K_n. So the
+batched filter runs the covariance recursion once, on one filter, into a table of gains (the same
+float64 operations filterpy runs per episode), and per episode only updates its state with the
+gain of its own update count: a (B, 6) state instead of a (B, 6, 6) covariance, no batched
+inverse and no Joseph products per decision.
 """
 
 from __future__ import annotations
@@ -70,16 +77,115 @@ def kf_predict(x: torch.Tensor, p: torch.Tensor, f: torch.Tensor, q: torch.Tenso
     return x, p
 
 
-def kf_update(x: torch.Tensor, p: torch.Tensor, z: torch.Tensor, h: torch.Tensor, r: torch.Tensor):
-    """filterpy ``KalmanFilter.update`` batched, with its Joseph-form covariance update."""
-    y = z - x @ h.T
+def kf_update_covariance(
+    p: torch.Tensor, h: torch.Tensor, r: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The gain and the Joseph-form covariance of filterpy's ``update`` (they need no z)."""
     pht = p @ h.T
     s = h @ pht + r
     gain = pht @ torch.linalg.inv(s)
-    x = x + (gain @ y[..., None])[..., 0]
     i_kh = torch.eye(p.shape[-1], dtype=p.dtype, device=p.device) - gain @ h
     p = i_kh @ p @ i_kh.transpose(-1, -2) + gain @ r @ gain.transpose(-1, -2)
+    return gain, p
+
+
+def kf_update(x: torch.Tensor, p: torch.Tensor, z: torch.Tensor, h: torch.Tensor, r: torch.Tensor):
+    """filterpy ``KalmanFilter.update`` batched, with its Joseph-form covariance update."""
+    y = z - x @ h.T
+    gain, p = kf_update_covariance(p, h, r)
+    x = x + (gain @ y[..., None])[..., 0]
     return x, p
+
+
+def kf_gain_table(
+    f: torch.Tensor,
+    h: torch.Tensor,
+    q: torch.Tensor,
+    r: torch.Tensor,
+    p0: torch.Tensor,
+    n: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gains K_1..K_n (n, 6, 3) and covariances P_0..P_n (n + 1, 6, 6) of one filter from P0.
+
+    Row k - 1 of the gains is the gain of an episode's k-th update. The recursion runs the
+    operations of ``kf_predict`` + ``kf_update`` on one (1, 6, 6) filter, so the values equal
+    those of the per-episode batched recursion bit for bit (the tests check it) and filterpy's
+    within rounding.
+    """
+    p = p0.reshape(1, *p0.shape[-2:])
+    gains, covs = [], [p[0]]
+    for _ in range(n):
+        p = f @ p @ f.T + q
+        gain, p = kf_update_covariance(p, h, r)
+        gains.append(gain[0])
+        covs.append(p[0])
+    if not gains:
+        return p.new_zeros(0, p.shape[-1], h.shape[0]), torch.stack(covs)
+    return torch.stack(gains), torch.stack(covs)
+
+
+def kf_step_gain(
+    x: torch.Tensor, z: torch.Tensor, f: torch.Tensor, h: torch.Tensor, gain: torch.Tensor
+) -> torch.Tensor:
+    """Predict + update of the state x (B, n) with precomputed gains (B, n, m)."""
+    x = x @ f.T
+    y = z - x @ h.T
+    return x + torch.einsum("...ij,...j->...i", gain, y)
+
+
+def _axis_blocks(gains: torch.Tensor) -> torch.Tensor | None:
+    """The gains as (n, 6) per-axis factors when every other entry is exactly zero, else None.
+
+    A constant-velocity filter with isotropic noise keeps each axis separate: K[i, i] and
+    K[i + 3, i] are its only non-zero entries, and K @ y then equals factor * [y, y] exactly
+    (the dropped products are exact zeros), at a fraction of a batched matrix product's cost.
+    """
+    m = gains.shape[-1]
+    if gains.shape[-2] != 2 * m:
+        return None
+    idx = torch.arange(m, device=gains.device)
+    keep = torch.zeros(gains.shape[-2:], dtype=torch.bool, device=gains.device)
+    keep[idx, idx] = True
+    keep[idx + m, idx] = True
+    if bool((gains[:, ~keep] != 0).any()):
+        return None
+    return torch.cat([gains[:, idx, idx], gains[:, idx + m, idx]], dim=1)
+
+
+class GainTable:
+    """Gains of one filter by update count, grown on demand (one per model and device)."""
+
+    def __init__(self, f, h, q, r, p0) -> None:
+        self.mats = (f, h, q, r)
+        self.p_last = p0  # covariance after the last tabulated update
+        self.gains = p0.new_zeros(0, f.shape[0], h.shape[0])
+        self.blocks: torch.Tensor | None = None
+
+    def _grow(self, need: int) -> None:
+        # Continue the recursion from the last covariance: the same values as one long run.
+        more, covs = kf_gain_table(*self.mats, self.p_last, max(need - len(self.gains), 16))
+        self.gains = torch.cat([self.gains, more])
+        self.p_last = covs[-1]
+        self.blocks = _axis_blocks(self.gains)
+
+    def __call__(self, counts: torch.Tensor) -> torch.Tensor:
+        """Gain of each episode's next update (B, 6, 3): counts (B,) updates done so far."""
+        need = int(counts.max()) + 1 if counts.numel() else 0
+        if need > len(self.gains):
+            self._grow(need)
+        return self.gains.index_select(0, counts)  # much faster than gains[counts] on CPU
+
+    def step(self, x: torch.Tensor, z: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+        """``kf_step_gain`` with each episode's gain, by per-axis factors where they apply."""
+        f, h = self.mats[0], self.mats[1]
+        need = int(counts.max()) + 1 if counts.numel() else 0
+        if need > len(self.gains):
+            self._grow(need)
+        if self.blocks is None:
+            return kf_step_gain(x, z, f, h, self.gains.index_select(0, counts))
+        x = x @ f.T
+        y = z - x @ h.T
+        return x + self.blocks.index_select(0, counts) * torch.cat([y, y], dim=-1)
 
 
 def _to_world(wp: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
@@ -117,6 +223,7 @@ class PostKF(NavModule):
         f, h, q, r = cv_matrices(config.dt, config.process_var, config.measurement_var)
         for n, m in (("kf_F", f), ("kf_H", h), ("kf_Q", q), ("kf_R", r)):
             self.register_buffer(n, m, persistent=False)
+        self._gains: dict[torch.device, GainTable] = {}
 
     @property
     def trainable(self) -> bool:  # type: ignore[override]
@@ -133,23 +240,32 @@ class PostKF(NavModule):
     def fit_to_data(self, features) -> None:
         self.inner.fit_to_data(features)
 
-    def _p0(self, b: int) -> torch.Tensor:
+    def _p0(self) -> torch.Tensor:
         c = self.config
         d = torch.tensor(
             [c.initial_position_var] * 3 + [c.initial_velocity_var] * 3,
             dtype=torch.float64,
             device=self.device,
         )
-        return torch.diag(d).expand(b, 6, 6).clone()
+        return torch.diag(d)
 
-    def init_state(self, context: EpisodeContext) -> State:
-        b = len(context)
+    def _gain_table(self) -> GainTable:
+        table = self._gains.get(self.device)
+        if table is None:
+            mats = (self.kf_F, self.kf_H, self.kf_Q, self.kf_R, self._p0())
+            table = self._gains[self.device] = GainTable(*mats)
+        return table
+
+    def _filter_state(self, b: int) -> State:
         return {
-            "inner": self.inner.init_state(context),
             "kf_x": torch.zeros(b, 6, dtype=torch.float64, device=self.device),
-            "kf_P": self._p0(b),
+            # Updates done since the first measurement; the covariance is a function of it.
+            "kf_n": torch.zeros(b, dtype=torch.long, device=self.device),
             "kf_started": torch.zeros(b, dtype=torch.bool, device=self.device),
         }
+
+    def init_state(self, context: EpisodeContext) -> State:
+        return {"inner": self.inner.init_state(context), **self._filter_state(len(context))}
 
     def filter_step(
         self,
@@ -164,13 +280,10 @@ class PostKF(NavModule):
         pos = position.to(self.device, torch.float64)
         yw = yaw.to(self.device, torch.float64)
         z = pos + _to_world(wp[:, a].detach().double(), yw)
-        x, p, started = state["kf_x"], state["kf_P"], state["kf_started"]
-        xp, pp = kf_predict(x, p, self.kf_F, self.kf_Q)
-        xu, pu = kf_update(xp, pp, z, self.kf_H, self.kf_R)
+        x, n, started = state["kf_x"], state["kf_n"], state["kf_started"]
+        xu = self._gain_table().step(x, z, n)
         x0 = torch.cat([z, torch.zeros_like(z)], dim=-1)
-        s = started[:, None]
-        x_new = torch.where(s, xu, x0)
-        p_new = torch.where(s[..., None], pu, self._p0(len(z)))
+        x_new = torch.where(started[:, None], xu, x0)
         corr_world = x_new[:, :3] - z
         corr = _to_heading(corr_world, yw)
         j = torch.arange(wp.shape[1], dtype=torch.float64, device=self.device)
@@ -179,7 +292,7 @@ class PostKF(NavModule):
         act = torch.ones_like(started) if active is None else active.to(self.device)
         new = dict(state)
         new["kf_x"] = torch.where(act[:, None], x_new, x)
-        new["kf_P"] = torch.where(act[:, None, None], p_new, p)
+        new["kf_n"] = n + (act & started).long()
         new["kf_started"] = started | act
         return out, new, corr_world.norm(dim=-1).float()
 
@@ -192,11 +305,7 @@ class PostKF(NavModule):
     def forward_sequence(self, batch: SequenceBatch) -> SequenceOutput:
         out = self.inner.forward_sequence(batch)
         b, t = batch.position.shape[:2]
-        state = {
-            "kf_x": torch.zeros(b, 6, dtype=torch.float64, device=self.device),
-            "kf_P": self._p0(b),
-            "kf_started": torch.zeros(b, dtype=torch.bool, device=self.device),
-        }
+        state = self._filter_state(b)
         wps, corrs = [], []
         for i in range(t):
             wp, state, corr = self.filter_step(

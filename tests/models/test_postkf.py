@@ -9,7 +9,15 @@ from filterpy.kalman import KalmanFilter
 
 from nkbench.models import build_model
 from nkbench.models.contract import synthetic_sequence_batch
-from nkbench.models.postkf import _to_world, cv_matrices, kf_predict, kf_update
+from nkbench.models.postkf import (
+    GainTable,
+    _to_world,
+    cv_matrices,
+    kf_gain_table,
+    kf_predict,
+    kf_step_gain,
+    kf_update,
+)
 
 
 def test_q_is_filterpys_discrete_white_noise():
@@ -74,3 +82,47 @@ def test_wrapper_filters_the_commanded_anchor_like_filterpy():
     assert torch.allclose(out.waypoints[:, 0], raw[:, 0], atol=1e-5)
     shift = (out.waypoints - raw).norm(dim=-1)[batch.mask]
     assert bool((shift[:, 0] <= shift[:, 4] + 1e-5).all())
+
+
+def test_gain_table_is_the_covariance_recursion_and_the_state_update_is_exact():
+    """The tabulated gains equal the per-episode (B, 6, 6) recursion's bit for bit, and so do
+    the states: gains by update count, incl. episodes that skip decisions (inactive)."""
+    rng = np.random.default_rng(1)
+    b, t = 5, 30
+    f, h, q, r = cv_matrices(0.7, 2.5, 3.0)
+    p0 = torch.diag(torch.tensor([9.0] * 3 + [100.0] * 3, dtype=torch.float64))
+    gains, covs = kf_gain_table(f, h, q, r, p0, t)
+    z = torch.as_tensor(np.cumsum(rng.normal(0, 5, (b, t, 3)), axis=1))
+    active = torch.as_tensor(rng.random((b, t)) > 0.3)
+    x = torch.zeros(b, 6, dtype=torch.float64)
+    x[:, :3] = z[:, 0]
+    p = p0.expand(b, 6, 6).clone()
+    xt, n = x.clone(), torch.zeros(b, dtype=torch.long)
+    table = GainTable(f, h, q, r, p0)
+    for k in range(1, t):
+        xp, pp = kf_predict(x, p, f, q)
+        pht = pp @ h.T
+        gain = pht @ torch.linalg.inv(h @ pht + r)
+        xu, pu = kf_update(xp, pp, z[:, k], h, r)
+        a = active[:, k]
+        assert torch.equal(gain[a], gains[n[a]])
+        assert torch.equal(pu[a], covs[n[a] + 1])
+        x = torch.where(a[:, None], xu, x)
+        p = torch.where(a[:, None, None], pu, p)
+        # Both update paths of the table: per-axis factors and the general product.
+        fast = table.step(xt, z[:, k], n)
+        general = kf_step_gain(xt, z[:, k], f, h, table(n))
+        assert torch.equal(fast, general)
+        xt = torch.where(a[:, None], fast, xt)
+        n = n + a.long()
+        assert torch.equal(xt, x)
+    assert table.blocks is not None  # the per-axis path was the one tested
+
+
+def test_gain_table_grows_like_one_long_run():
+    f, h, q, r = cv_matrices(1.0, 4.0, 9.0)
+    p0 = torch.diag(torch.tensor([9.0] * 3 + [100.0] * 3, dtype=torch.float64))
+    table = GainTable(f, h, q, r, p0)
+    table(torch.tensor([3]))
+    table(torch.tensor([40, 0]))
+    assert torch.equal(table.gains[:41], kf_gain_table(f, h, q, r, p0, 41)[0])
