@@ -1,14 +1,16 @@
 """``convert_logs``: many flight logs in, one episode dataset out.
 
 Each source file (or TravelUAV folder) is detected, read into a pose track, cleaned, split
-into episodes and resampled. All episodes are collected before writing because the
-lookahead spacing is one value for the whole dataset (``distance:M`` gives M / fly, other
-rules the median step distance / fly). Writing goes through :class:`DatasetWriter`, which is
-atomic: an error leaves no partial dataset behind.
+into episodes and resampled. Episodes are written as they are built, source by source, after a
+first pass that finds what the whole dataset shares: the lookahead spacing is one value for the
+dataset (``distance:M`` gives M / fly, other rules the median step distance / fly), and so are
+the view layout and the optional columns. Writing goes through :class:`DatasetWriter`, which
+is atomic: an error leaves no partial dataset behind.
 """
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import hashlib
 import json
@@ -24,7 +26,6 @@ import numpy as np
 from nkbench.convert.episodes import (
     build_episodes,
     clean_track,
-    median_step_m,
     parse_resample,
 )
 from nkbench.convert.sources import SOURCES, load_all
@@ -314,21 +315,48 @@ def convert_logs(
         )
 
 
+# Tracks kept in memory between the two passes of a multi-source conversion (poses, all
+# sources together); sources beyond it are read again in the writing pass.
+CACHE_POSES = 1_000_000
+
+
+@dataclass
+class _Read:
+    """One readable source after the first pass."""
+
+    unit: _Unit
+    fo: FileOutcome
+    track: LogTrack | None  # None: dropped after pass 1, read again when writing
+    records: list | None = None  # built in pass 1 with ``built_views``; final if those match
+    built_views: list[str] | None = None
+    warnings: list[str] = field(default_factory=list)  # the track's, before building
+
+
 def _convert(
     sources, out, opts, rule, gap, format, split, keep_going, overwrite, progress, resample
 ) -> ConvertResult:
-    salvage = opts.salvage
+    """Two passes, so episodes are written as they are read and memory stays bounded.
+
+    Pass 1 reads and cleans every source for what the dataset-wide header needs (view layout,
+    image views, velocity column and, unless ``distance:M`` fixes the lookahead spacing, the
+    median step distance). Pass 2 builds each source's episodes and writes them one by one;
+    a source whose track was not kept (beyond ``CACHE_POSES``) is read again. A single source
+    is read once.
+    """
     units, outcomes = expand_sources(sources)
     if outcomes and not keep_going:
         raise ConvertError(outcomes[0].error)
     if not units and not outcomes:
         raise ConvertError("no sources given")
-    records = []
-    ids: set[str] = set()
     tracks_views: dict[str, Any] | None = None
     image_views: list[str] = []
     formats: set[str] = set()
-    pending = []
+    has_velocity = False
+    need_median = rule.kind != "distance"
+    step_d: list[np.ndarray] = []
+    ids: set[str] = set()
+    read: list[_Read] = []
+    held = n_read = 0
     total = len(units)
     for i, unit in enumerate(units):
         if progress:
@@ -343,7 +371,7 @@ def _convert(
             fmt, track = read_track(unit.path, format, opts)
             fo.format = fmt
             fo.poses = track.n
-            track = clean_track(track, salvage)
+            track = clean_track(track, opts.salvage)
             if track.views is not None:
                 if tracks_views is None:
                     tracks_views = track.views
@@ -352,12 +380,40 @@ def _convert(
                         f"{unit.path}: view feature layout {_layout(track.views)} differs from "
                         f"the first file's {_layout(tracks_views)}"
                     )
-            pending.append((unit, fo, track))
+            n_read += 1
             fo.details = dict(track.meta)
             formats.add(fmt)
             for v in track.images:
                 if v not in image_views:
                     image_views.append(v)
+            entry = _Read(unit, fo, track, warnings=list(track.warnings))
+            if need_median:
+                # Episodes as pass 2 will build them (positions do not depend on the views).
+                try:
+                    recs = _episodes(unit, track, split, rule, gap, list(image_views))
+                except ConvertError as e:
+                    if not keep_going:
+                        raise
+                    fo.status, fo.error = "failed", str(e)
+                    outcomes.append(fo)
+                    continue
+                for r in recs:
+                    if r.episode_id not in ids and r.n_steps > 1:
+                        d = np.linalg.norm(np.diff(r.positions, axis=0), axis=1)
+                        if len(d):
+                            step_d.append(d)
+                    ids.add(r.episode_id)
+                entry.records, entry.built_views = recs, list(image_views)
+            has_velocity |= track.velocities is not None
+            held += track.n
+            read.append(entry)
+            # Keep recent tracks while they fit; a dropped one is read again when writing.
+            while held > CACHE_POSES and len(read) > 1:
+                old = next((e for e in read if e.track is not None), None)
+                if old is None or old is entry:
+                    break
+                held -= old.track.n
+                old.track, old.records = None, None
         except ConvertError as e:
             if not keep_going:
                 raise
@@ -366,43 +422,12 @@ def _convert(
         outcomes.append(fo)
     if progress:
         progress(total, total, "writing")
-    for unit, fo, track in pending:
-        try:
-            recs = build_episodes(
-                track,
-                split=split,
-                rule=rule,
-                gap_s=gap,
-                source=unit.name,
-                source_hash=content_hash(unit.path),
-                view_names=image_views,
-            )
-        except ConvertError as e:
-            if not keep_going:
-                raise
-            fo.status, fo.error = "failed", str(e)
-            continue
-        kept = []
-        for r in recs:
-            if r.episode_id in ids:
-                track.warnings.append(f"episode {r.episode_id} duplicates an earlier one; skipped")
-                continue
-            ids.add(r.episode_id)
-            kept.append(r)
-        fo.episodes = len(kept)
-        fo.steps = sum(r.n_steps for r in kept)
-        fo.warnings = list(track.warnings)
-        records.extend(kept)
     result = ConvertResult(out=None, files=outcomes)
-    if not records:
-        errs = [f.error for f in outcomes if f.status == "failed"]
-        detail = f": {errs[0]}" if errs else ""
-        raise ConvertError(f"no episodes converted from {len(units)} source(s){detail}")
     if rule.kind == "distance":
         spacing = rule.value / FLY
         basis = f"distance {rule.value:g} m / fly {FLY}"
     else:
-        med = median_step_m(records)
+        med = float(np.median(np.concatenate(step_d))) if step_d else 0.0
         spacing = med / FLY if med > 0 else 1.0 / FLY
         basis = f"median step distance {med:.6g} m / fly {FLY}"
     step_rule = {
@@ -411,15 +436,15 @@ def _convert(
         "description": f"{rule.describe()}; lookahead spacing_m = {basis}",
     }
     step_columns = []
-    if any(r.velocities is not None for r in records):
+    if has_velocity:
         step_columns.append("velocity")
     if image_views:
         step_columns.append("image_refs")
     source_info = {
         "kind": "convert",
-        "description": f"converted from {len(pending)} log(s)",
+        "description": f"converted from {n_read} log(s)",
         "formats": sorted(formats),
-        "files": len(pending),
+        "files": n_read,
         "resample": resample,
     }
     views = None
@@ -427,7 +452,7 @@ def _convert(
         views = dict(tracks_views)
     if image_views:
         source_info["image_views"] = image_views
-    with DatasetWriter(
+    writer = DatasetWriter(
         out,
         lookahead_k=LOOKAHEAD_K,
         fly=FLY,
@@ -437,17 +462,75 @@ def _convert(
         source=source_info,
         step_columns=tuple(step_columns),
         overwrite=overwrite,
-    ) as w:
-        if opts.images == "files":
-            _copy_images(records, image_views, w.asset_dir("images"))
-        for r in records:
-            w.add_episode(r)
+    )
+    episodes = steps = 0
+    ids = set()
+    with contextlib.ExitStack() as stack:
+        stack.callback(writer.abort)  # dropped on success by pop_all below
+        while read:
+            entry = read.pop(0)  # released as soon as its episodes are written
+            unit, fo = entry.unit, entry.fo
+            if entry.records is not None and entry.built_views == image_views:
+                recs, track = entry.records, entry.track
+            else:
+                track = entry.track
+                if track is None:
+                    _fmt, track = read_track(unit.path, format, opts)
+                    track = clean_track(track, opts.salvage)
+                else:
+                    track.warnings = list(entry.warnings)  # as before pass 1 built from it
+                try:
+                    recs = _episodes(unit, track, split, rule, gap, image_views)
+                except ConvertError as e:
+                    if not keep_going:
+                        raise
+                    fo.status, fo.error = "failed", str(e)
+                    continue
+            del entry
+            kept = []
+            for r in recs:
+                if r.episode_id in ids:
+                    track.warnings.append(
+                        f"episode {r.episode_id} duplicates an earlier one; skipped"
+                    )
+                    continue
+                ids.add(r.episode_id)
+                kept.append(r)
+            del recs
+            fo.episodes = len(kept)
+            fo.steps = sum(r.n_steps for r in kept)
+            fo.warnings = list(track.warnings)
+            del track
+            if opts.images == "files":
+                _copy_images(kept, image_views, writer.asset_dir("images"))
+            while kept:
+                writer.add_episode(kept.pop(0))
+            episodes += fo.episodes
+            steps += fo.steps
+        if not episodes:
+            errs = [f.error for f in outcomes if f.status == "failed"]
+            detail = f": {errs[0]}" if errs else ""
+            raise ConvertError(f"no episodes converted from {len(units)} source(s){detail}")
+        stack.pop_all()
+    writer.close()
     result.out = out
-    result.episodes = len(records)
-    result.steps = int(sum(r.n_steps for r in records))
+    result.episodes = episodes
+    result.steps = steps
     result.spacing_m = spacing
     result.step_rule = step_rule
     return result
+
+
+def _episodes(unit: _Unit, track: LogTrack, split, rule, gap, view_names: list[str]) -> list:
+    return build_episodes(
+        track,
+        split=split,
+        rule=rule,
+        gap_s=gap,
+        source=unit.name,
+        source_hash=content_hash(unit.path),
+        view_names=view_names,
+    )
 
 
 def _copy_images(records, views: list[str], asset: Path) -> None:

@@ -89,6 +89,12 @@ def clean_track(track: LogTrack, salvage: bool) -> LogTrack:
     if track.orientations is None:
         track.orientations = yaw_from_motion(track.positions)
         track.warnings.append("no orientation in the source: heading from the direction of travel")
+    # Readers may hand out column views of one wide array; own contiguous copies let that array
+    # go and let the writer use them without another copy (same values).
+    for name in ("positions", "orientations", "velocities"):
+        a = getattr(track, name)
+        if a is not None and not a.flags.c_contiguous:
+            setattr(track, name, np.ascontiguousarray(a))
     return track
 
 
@@ -188,10 +194,12 @@ def build_episodes(
     out = []
     segments = split_track(track, gap_s)
     dropped = 0
-    for seg in segments:
-        if len(seg) < MIN_POSES:
+    for idx_seg in segments:
+        if len(idx_seg) < MIN_POSES:
             dropped += 1
             continue
+        # Segments are contiguous: slices are views, no copy of a long log's arrays.
+        seg = slice(int(idx_seg[0]), int(idx_seg[-1]) + 1)
         t_ns = track.t_ns[seg]
         t = t_ns.astype(np.float64) / 1e9
         pos = track.positions[seg]

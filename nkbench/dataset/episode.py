@@ -119,6 +119,9 @@ def project_onto_path(
     return np.maximum.accumulate(out) if len(out) else out
 
 
+LABEL_CHUNK = 8_192  # steps per block of label work: bounded temporaries on long episodes
+
+
 def lookahead_labels(
     positions: NDArray[np.float64],
     orientations: NDArray[np.float64],
@@ -128,12 +131,22 @@ def lookahead_labels(
     spacing_m: float,
     ref_s: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float32]:
-    """K label waypoints per step in the heading frame: reference points at s_t + (k+1)*spacing."""
-    s = step_arclength[:, None] + spacing_m * np.arange(1, k + 1)[None, :]
-    pts = interpolate_along(reference_path, s, ref_s)  # (T, K, 3)
-    yaw = yaw_from_quat(orientations)
-    rel = pts - positions[:, None, :]
-    return yaw_rotate_to_body(rel, np.broadcast_to(yaw[:, None], rel.shape[:2])).astype(np.float32)
+    """K label waypoints per step in the heading frame: reference points at s_t + (k+1)*spacing.
+
+    Computed in blocks of steps (every value depends on its own step only, so the result is
+    the same as in one block) so a million-step episode needs no (T, K, 3) float64 temporaries.
+    """
+    ref_s = cumulative_arclength(reference_path) if ref_s is None else ref_s
+    offsets = spacing_m * np.arange(1, k + 1)[None, :]
+    out = np.empty((len(positions), k, 3), dtype=np.float32)
+    for i in range(0, len(positions), LABEL_CHUNK):
+        j = slice(i, i + LABEL_CHUNK)
+        s = step_arclength[j, None] + offsets
+        pts = interpolate_along(reference_path, s, ref_s)  # (T, K, 3)
+        yaw = yaw_from_quat(orientations[j])
+        rel = pts - positions[j, None, :]
+        out[j] = yaw_rotate_to_body(rel, np.broadcast_to(yaw[:, None], rel.shape[:2]))
+    return out
 
 
 def step_waypoints(
@@ -143,4 +156,8 @@ def step_waypoints(
     d = np.zeros_like(positions)
     if len(positions) > 1:
         d[:-1] = positions[1:] - positions[:-1]
-    return yaw_rotate_to_body(d, yaw_from_quat(orientations)).astype(np.float32)
+    out = np.empty(d.shape, dtype=np.float32)
+    for i in range(0, len(d), LABEL_CHUNK):  # per-step values: blocks give the same result
+        j = slice(i, i + LABEL_CHUNK)
+        out[j] = yaw_rotate_to_body(d[j], yaw_from_quat(orientations[j]))
+    return out

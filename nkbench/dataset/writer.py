@@ -37,6 +37,12 @@ FRAMES = {
 STEP_OPTIONAL = ("velocity", "features", "image_refs", "hint")
 EPISODE_OPTIONAL = ("target_description", "render_seed")
 ROWS_PER_STEPS_FILE = 250_000
+# Rows per chunk handed to the parquet writer inside an episode's one row group: the writer
+# builds its repetition/definition levels per chunk, so a long episode needs no levels for
+# all its list values at once. Shorter episodes are written in one chunk, as before: chunking
+# moves page boundaries (same values, different bytes), so only episodes longer than this
+# (converted logs) are written in chunks.
+WRITE_CHUNK_ROWS = 262_144
 _EPISODE_BATCH = 256
 
 
@@ -169,6 +175,8 @@ class DatasetWriter:
         idx = self._n_episodes
         table = self._steps_table(rec, idx)
         writer, rel, rows, groups = self._writer_for(rec.split, t)
+        if t > WRITE_CHUNK_ROWS:
+            table = pa.Table.from_batches(table.to_batches(max_chunksize=WRITE_CHUNK_ROWS))
         writer.write_table(table, row_group_size=t)
         self._split_writers[rec.split] = (writer, rel, rows + t, groups + 1)
         counts = self._split_counts.setdefault(rec.split, {"episodes": 0, "steps": 0, "files": []})
