@@ -428,6 +428,7 @@ def _convert(
         basis = f"distance {rule.value:g} m / fly {FLY}"
     else:
         med = float(np.median(np.concatenate(step_d))) if step_d else 0.0
+        del step_d
         spacing = med / FLY if med > 0 else 1.0 / FLY
         basis = f"median step distance {med:.6g} m / fly {FLY}"
     step_rule = {

@@ -42,7 +42,7 @@ ROWS_PER_STEPS_FILE = 250_000
 # all its list values at once. Shorter episodes are written in one chunk, as before: chunking
 # moves page boundaries (same values, different bytes), so only episodes longer than this
 # (converted logs) are written in chunks.
-WRITE_CHUNK_ROWS = 262_144
+WRITE_CHUNK_ROWS = 65_536
 _EPISODE_BATCH = 256
 
 
