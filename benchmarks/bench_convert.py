@@ -1,4 +1,4 @@
-"""MCAP decode throughput: the vectorised CDR fast path against generic mcap_ros2 decoding.
+"""convert: nkbench against evo (the tool users reach for) on the same ROS 2 MCAP pose log.
 
     python benchmarks/bench_convert.py [--rate-messages 200000] [--memory-messages 1000000]
 
@@ -6,26 +6,29 @@ Generates zstd-chunked MCAP logs of ``geometry_msgs/msg/PoseStamped`` on one top
 payloads packed with struct, frame ids of varying length so the layouts differ), then on the
 same file, side by side:
 
-- fast: ``McapSource.read`` (nkbench's reader: linear record pass, per-chunk vectorised
-  decode, frame handling) -> arrays of times, positions, orientations;
-- generic: the standard library route, ``make_reader(...).iter_decoded_messages()`` with
-  ``mcap_ros2.decoder.DecoderFactory`` plus pulling the same fields out of each object;
-- generic (nkbench): ``McapSource.read(fast=False)``, the converter's own fallback path.
+- nkbench: ``McapSource.read`` (the converter's reader: linear record pass, per-chunk
+  vectorised CDR decode, frame handling) -> arrays of times, positions, orientations;
+- evo: ``rosbags.rosbag2.Reader`` + ``evo.tools.file_interface.read_bag_trajectory``, what
+  ``evo_traj bag2 LOG TOPIC`` runs -> a ``PoseTrajectory3D`` (the `bench` extra installs both);
+- generic: ``mcap_ros2``'s dynamic decoder, and nkbench's own fallback (``fast=False``).
 
-Memory: peak traced allocations (tracemalloc: Python objects and numpy buffers) of the fast
-read on the large log and on a log a quarter of its size. The reader holds one chunk plus
-the extracted arrays (7 float64 + 2 int64 per message, preallocated from the summary's
-message counts), so the peak is the output arrays plus a constant.
+All decoders must give the same times, positions and orientations (checked). Memory: the
+end-to-end conversion (read, label, write the parquet dataset) of a 1,000,000-message
+single-episode log in a fresh process, its peak RSS read from the child's own ``wait4``.
+Scaling: messages/s of the nkbench reader, of a whole conversion and of evo against the log
+size, written to ``scaling_convert.csv`` / ``.png``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import statistics
 import struct
+import sys
 import tempfile
 import time
-import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +40,8 @@ from nkbench.convert.track import SourceOptions
 TOPIC = "/mavros/local_position/pose"
 SCHEMA = "geometry_msgs/msg/PoseStamped"
 _FRAMES = [b"map", b"odom", b"world_enu"]
+SIZES = (10_000, 30_000, 100_000, 200_000, 1_000_000)
+EVO_MAX = 200_000  # evo is run on logs up to this size in the scaling curve (it is slow)
 
 
 def write_posestamped_mcap(path: Path, n: int, seed: int = 0) -> Path:
@@ -70,6 +75,15 @@ def write_posestamped_mcap(path: Path, n: int, seed: int = 0) -> Path:
     return path
 
 
+def evo_load(path: Path):
+    """Load the pose topic with evo's own bag loader, as ``evo_traj bag2`` does."""
+    from evo.tools import file_interface
+    from rosbags.rosbag2 import Reader
+
+    with Reader(path) as reader:
+        return file_interface.read_bag_trajectory(reader, TOPIC)
+
+
 def generic_mcap_ros2(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Decode with mcap_ros2's dynamic decoder, the way a user script would."""
     from mcap.reader import make_reader
@@ -101,94 +115,104 @@ def _generic_nk(path: Path):
     return McapSource.read(path, SourceOptions(fast=False))
 
 
-def _peak_mib(fn, *args) -> tuple[float, object]:
-    tracemalloc.start()
-    out = fn(*args)
-    _cur, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-    return peak / 2**20, out
-
-
 _E2E = """
-import json, resource, sys, time
+import json, sys, time
 from pathlib import Path
 from nkbench.convert import convert_logs
 t0 = time.perf_counter()
 r = convert_logs([Path(sys.argv[1])], Path(sys.argv[2]), resample=sys.argv[3])
-print(json.dumps({"s": time.perf_counter() - t0, "steps": r.steps,
-                  "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+print(json.dumps({"s": time.perf_counter() - t0, "steps": r.steps}))
 """
 
 
 def end_to_end(path: Path, out: Path, resample: str) -> dict:
-    """convert_logs on one log in a fresh process: wall time, steps and peak RSS (MiB)."""
-    import json
-    import subprocess
-    import sys
+    """convert_logs on one log in a fresh process: time, steps, peak RSS (MiB, from wait4)."""
+    from child import run_measured
 
-    res = subprocess.run(
-        [sys.executable, "-c", _E2E, str(path), str(out), resample],
-        check=True,
-        capture_output=True,
-        text=True,
-    )
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    log = out.parent / f"{out.name}.log"
+    res = run_measured([sys.executable, "-c", _E2E, str(path), str(out), resample], log)
+    text = log.read_text()
+    if res["rc"] != 0:
+        raise RuntimeError(f"convert failed:\n{text[-2000:]}")
+    out_res = json.loads(text.strip().splitlines()[-1])
+    out_res["rss"] = res["peak_rss_mib"]
+    return out_res
 
 
-def run(rate_messages: int = 200_000, memory_messages: int = 1_000_000) -> dict:
-    """Measure and return ``{"title", "rows", "notes"}`` for benchmarks/run.py."""
+def _same_poses(a, b_t_ns, b_pos, b_q, t_tol_ns: int = 0) -> None:
+    """The nkbench track equals another decoder's times, positions and orientations."""
+    assert np.abs(a.t_ns - b_t_ns).max() <= t_tol_ns
+    np.testing.assert_array_equal(a.positions, b_pos)
+    # nkbench keeps w >= 0 (q and -q are one rotation).
+    np.testing.assert_allclose(a.orientations, b_q * np.where(b_q[:, :1] < 0, -1, 1), atol=1e-12)
+
+
+def _evo_arrays(traj) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # evo keeps stamps as float64 seconds, which resolve ~0.24 us at 1.7e9 s.
+    t_ns = np.round(traj.timestamps * 1e9).astype(np.int64)
+    return t_ns, traj.positions_xyz, traj.orientations_quat_wxyz
+
+
+def run(
+    rate_messages: int = 200_000,
+    memory_messages: int = 1_000_000,
+    repeats: int = 3,
+    sizes: tuple[int, ...] = SIZES,
+    curves: bool = True,
+) -> dict:
+    """Measure and return ``{"title", "rows", "notes", "results", "targets"}`` for run.py."""
+    from nkbench.convert import convert_logs
+
+    med = statistics.median
     rows, notes = [], []
+    results: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         small, t_gen = _timed(write_posestamped_mcap, tmp / "rate.mcap", rate_messages)
         notes.append(
             f"rate log: {rate_messages:,} PoseStamped, {small.stat().st_size / 2**20:.1f} MiB "
-            f"(written in {t_gen:.1f} s)"
+            f"(written in {t_gen:.1f} s); nkbench and evo interleaved {repeats} times, medians"
         )
-        fast, t_fast = _timed(_fast, small)  # first read also warms the page cache
-        fast, t_fast = _timed(_fast, small)
+        fast = _fast(small)  # warms the page cache and the imports of both
+        evo_load(small)
+        t_fast, t_evo, ratios = [], [], []
+        for _ in range(repeats):
+            fast, tf = _timed(_fast, small)
+            traj, te = _timed(evo_load, small)
+            t_fast.append(tf)
+            t_evo.append(te)
+            ratios.append(te / tf)
+        _same_poses(fast, *_evo_arrays(traj), t_tol_ns=1000)
         (gt, gp, gq), t_gen_ros2 = _timed(generic_mcap_ros2, small)
         slow, t_slow = _timed(_generic_nk, small)
         assert fast.meta["decoder"] == "fast" and slow.meta["decoder"] == "generic"
-        np.testing.assert_array_equal(fast.t_ns, gt)
-        np.testing.assert_array_equal(fast.positions, gp)
+        _same_poses(fast, gt, gp, gq)
         np.testing.assert_array_equal(slow.positions, gp)
-        np.testing.assert_allclose(
-            fast.orientations, gq / np.where(gq[:, :1] < 0, -1, 1), atol=1e-12
-        )
-        r_fast = rate_messages / t_fast
-        r_gen = rate_messages / t_gen_ros2
-        r_slow = rate_messages / t_slow
+        e2e_small, t_e2e = _timed(convert_logs, [small], tmp / "ds_rate")
+        n = rate_messages
+        results["convert_speedup_vs_evo"] = med(ratios)
         rows += [
-            ("fast path (nkbench McapSource)", r_fast, "messages/s"),
-            ("generic mcap_ros2 iter_decoded_messages", r_gen, "messages/s"),
-            ("generic fallback (nkbench, fast=False)", r_slow, "messages/s"),
-            ("speed-up fast / generic mcap_ros2", r_fast / r_gen, "x"),
-            ("speed-up fast / generic fallback", r_fast / r_slow, "x"),
+            ("nkbench McapSource.read", n / med(t_fast), "messages/s"),
+            ("evo read_bag_trajectory (rosbags Reader)", n / med(t_evo), "messages/s"),
+            ("speed-up nkbench / evo (median of runs)", med(ratios), "x"),
+            ("generic mcap_ros2 iter_decoded_messages", n / t_gen_ros2, "messages/s"),
+            ("nkbench generic fallback (fast=False)", n / t_slow, "messages/s"),
+            ("speed-up nkbench / generic mcap_ros2", t_gen_ros2 / med(t_fast), "x"),
+            ("nkbench full convert to a dataset (read, label, write)", n / t_e2e, "messages/s"),
+            ("speed-up nkbench full convert / evo load alone", med(t_evo) / t_e2e, "x"),
         ]
-        notes.append("all three decoders gave identical times, positions and orientations")
+        assert e2e_small.steps == n
+        notes.append(
+            "evo, mcap_ros2 and both nkbench decoders gave identical poses (evo's float "
+            "second stamps within 1 us)"
+        )
         os.remove(small)
         if memory_messages:
             big, t_big = _timed(write_posestamped_mcap, tmp / "big.mcap", memory_messages)
-            quarter = write_posestamped_mcap(tmp / "quarter.mcap", memory_messages // 4)
-            (track, t_read) = _timed(_fast, big)
-            n_read = track.n
-            del track
-            peak_big, tr = _peak_mib(_fast, big)
-            del tr
-            peak_q, tr = _peak_mib(_fast, quarter)
-            del tr
-            out_bytes = (7 * 8 + 2 * 8) * memory_messages / 2**20
-            rows += [
-                (f"fast read of {memory_messages:,} messages", t_read, "s"),
-                (f"fast path rate on {memory_messages:,} messages", n_read / t_read, "messages/s"),
-                (f"peak traced memory, {memory_messages:,} messages", peak_big, "MiB"),
-                (f"peak traced memory, {memory_messages // 4:,} messages", peak_q, "MiB"),
-                ("peak memory per message (large log)", peak_big * 2**20 / memory_messages, "B"),
-                ("file size of the large log", big.stat().st_size / 2**20, "MiB"),
-            ]
             for rs in ("none", "distance:1"):
                 e2e = end_to_end(big, tmp / f"ds_{rs.replace(':', '_')}", rs)
+                if rs == "none":
+                    results["convert_peak_rss_mib_1m"] = e2e["rss"]
                 rows += [
                     (
                         f"end-to-end convert, {memory_messages:,} msgs, --resample {rs}",
@@ -202,20 +226,76 @@ def run(rate_messages: int = 200_000, memory_messages: int = 1_000_000) -> dict:
                     ),
                 ]
             notes.append(
-                "end-to-end = read, clean, label (reference path, K=7 lookahead) and write the "
-                "parquet dataset, in a fresh process; its peak RSS is dominated by the one "
-                "episode's step table and labels held while writing it"
+                f"memory log: {memory_messages:,} messages, one episode, "
+                f"{big.stat().st_size / 2**20:.0f} MiB (written in {t_big:.1f} s); end-to-end = "
+                "read, clean, label (reference path, K=7 lookahead) and write the parquet "
+                "dataset in a fresh process (imports included), peak RSS from its wait4"
             )
+        if curves:
+            pts = []
+            for size in sizes:
+                log = write_posestamped_mcap(tmp / f"s{size}.mcap", size)
+                reps = 3 if size <= 200_000 else 1
+                t_read = med([_timed(_fast, log)[1] for _ in range(reps)])
+                _, t_conv = _timed(convert_logs, [log], tmp / f"ds{size}")
+                point = {
+                    "messages": size,
+                    "nkbench_read_msgs_per_s": size / t_read,
+                    "nkbench_convert_msgs_per_s": size / t_conv,
+                    "evo_read_msgs_per_s": None,
+                }
+                if size <= EVO_MAX:
+                    point["evo_read_msgs_per_s"] = size / _timed(evo_load, log)[1]
+                pts.append(point)
+                os.remove(log)
+            from curves import write_curve
+
+            paths = write_curve(
+                "convert",
+                "messages",
+                pts,
+                ["nkbench_read_msgs_per_s", "nkbench_convert_msgs_per_s", "evo_read_msgs_per_s"],
+                title="convert: messages/s against log size (PoseStamped MCAP, 1 process)",
+                x_label="messages in the log",
+                y_label="messages/s",
+            )
+            for p in pts:
+                rows.append(
+                    (
+                        f"scaling: {p['messages']:,} msgs, read / convert"
+                        + (" / evo" if p["evo_read_msgs_per_s"] else ""),
+                        " / ".join(
+                            f"{v:,.0f}"
+                            for v in (
+                                p["nkbench_read_msgs_per_s"],
+                                p["nkbench_convert_msgs_per_s"],
+                                p["evo_read_msgs_per_s"],
+                            )
+                            if v
+                        ),
+                        "messages/s",
+                    )
+                )
             notes.append(
-                f"large log written in {t_big:.1f} s; the result arrays alone take "
-                f"{out_bytes:.0f} MiB (7 float64 + 2 int64 per message); the rest of the peak "
-                "is one decompressed chunk and its decode temporaries, independent of the log "
-                "length"
+                "scaling curve: "
+                + ", ".join(f"[{p.name}]({p.name})" for p in paths)
+                + f" (evo up to {EVO_MAX:,} messages)"
             )
     return {
-        "title": "convert: MCAP PoseStamped decoding (fast path vs generic)",
+        "title": "convert: nkbench vs evo on a ROS 2 MCAP pose log",
         "rows": rows,
         "notes": notes,
+        "results": results,
+        "targets": [
+            ("convert vs evo (same MCAP, read)", "convert_speedup_vs_evo", ">=", 10.0, "x"),
+            (
+                f"convert peak RSS, {memory_messages:,}-message single-episode log",
+                "convert_peak_rss_mib_1m",
+                "<",
+                400.0,
+                "MiB",
+            ),
+        ],
     }
 
 
