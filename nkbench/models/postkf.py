@@ -159,19 +159,21 @@ class GainTable:
         self.mats = (f, h, q, r)
         self.p_last = p0  # covariance after the last tabulated update
         self.gains = p0.new_zeros(0, f.shape[0], h.shape[0])
+        self.size = 0
         self.blocks: torch.Tensor | None = None
 
     def _grow(self, need: int) -> None:
         # Continue the recursion from the last covariance: the same values as one long run.
-        more, covs = kf_gain_table(*self.mats, self.p_last, max(need - len(self.gains), 16))
+        more, covs = kf_gain_table(*self.mats, self.p_last, max(need - self.size, 16))
         self.gains = torch.cat([self.gains, more])
+        self.size = int(self.gains.shape[0])
         self.p_last = covs[-1]
         self.blocks = _axis_blocks(self.gains)
 
     def __call__(self, counts: torch.Tensor) -> torch.Tensor:
         """Gain of each episode's next update (B, 6, 3): counts (B,) updates done so far."""
         need = int(counts.max()) + 1 if counts.numel() else 0
-        if need > len(self.gains):
+        if need > self.size:
             self._grow(need)
         return self.gains.index_select(0, counts)  # much faster than gains[counts] on CPU
 
@@ -179,7 +181,7 @@ class GainTable:
         """``kf_step_gain`` with each episode's gain, by per-axis factors where they apply."""
         f, h = self.mats[0], self.mats[1]
         need = int(counts.max()) + 1 if counts.numel() else 0
-        if need > len(self.gains):
+        if need > self.size:
             self._grow(need)
         if self.blocks is None:
             return kf_step_gain(x, z, f, h, self.gains.index_select(0, counts))
