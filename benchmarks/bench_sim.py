@@ -146,10 +146,46 @@ def measure_two_processes(model, scenes: SceneSet, batch: int, steps: int) -> di
     }
 
 
+def gru_ceiling(model, b: int, iters: int = 100, repeats: int = 5) -> dict:
+    """Rows/s of a bare torch GRUCell with the model's recurrent sizes at batch ``b``.
+
+    The physical reference of an eval step: one recurrent cell update per env-step, no views,
+    no sim. Forward only, under no_grad, like eval. Best of ``repeats`` (a ceiling: the run
+    least slowed by other work on the machine).
+    """
+    cell = getattr(model, "prior_gru", None)
+    if cell is None:
+        cell = torch.nn.GRUCell(67, 64)
+    cell = torch.nn.GRUCell(cell.input_size, cell.hidden_size)
+    x = torch.randn(b, cell.input_size)
+    h = torch.zeros(b, cell.hidden_size)
+    rates = []
+    with torch.no_grad():
+        for _ in range(3):
+            h = cell(x, h)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(iters):
+                h = cell(x, h)
+            rates.append(b * iters / (time.perf_counter() - t0))
+    return {
+        "rows_per_s": sorted(rates)[len(rates) // 2],
+        "input": cell.input_size,
+        "hidden": cell.hidden_size,
+    }
+
+
+CURVE_BATCHES = (1, 10, 100, 1410, 5000)
+
+
 def run(
-    batch: int = PAPER_TEST_SEEN, steps: int = 60, checkpoint: str | None = None, threads: int = 1
+    batch: int = PAPER_TEST_SEEN,
+    steps: int = 60,
+    checkpoint: str | None = None,
+    threads: int = 1,
+    curve: tuple[int, ...] = CURVE_BATCHES,
 ) -> dict:
-    """Both measurements; returns the benchmarks/run.py result dict."""
+    """All measurements; returns the benchmarks/run.py result dict."""
     torch.set_num_threads(threads)
     scenes = _scenes()
     if checkpoint:
@@ -161,11 +197,25 @@ def run(
     model.eval()
     measure(model, scenes, 8, 3)  # warm-up (allocations, torch kernels)
     big = measure(model, scenes, batch, steps)
+    ceiling = gru_ceiling(model, batch)
     one_eps = []
     for i in range(3):
         one_eps.append(measure(model, scenes, 1, steps, seed=i))
     one_rate = sum(m["env_steps"] for m in one_eps) / sum(m["wall_s"] for m in one_eps)
     two = measure_two_processes(model, scenes, batch, steps)
+    points = []
+    for b in curve:
+        if b == 1:
+            rate = one_rate
+        elif b == batch:
+            rate = big["rate"]
+        else:
+            rate = measure(model, scenes, b, steps)["rate"]
+        points.append({"batch": b, "env_steps_per_s": rate, "ceiling_rows_per_s": None})
+    for p in points:  # the ceiling at each batch, after the eval points (same run)
+        p["ceiling_rows_per_s"] = gru_ceiling(
+            model, p["batch"], iters=max(20, 20_000 // p["batch"])
+        )["rows_per_s"]
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     t = big["timing"]
     total = sum(t.values())
@@ -179,6 +229,12 @@ def run(
             "steps/s",
         ),
         (f"speed-up B = {batch} vs B = 1", round(big["rate"] / one_rate, 1), "x"),
+        (
+            f"ceiling: torch GRUCell({ceiling['input']}, {ceiling['hidden']}) rows/s, B = {batch}",
+            round(ceiling["rows_per_s"]),
+            "rows/s",
+        ),
+        ("eval / ceiling", round(big["rate"] / ceiling["rows_per_s"], 3), "ratio"),
         ("share in renderer", round(100 * shares["render"], 1), "%"),
         ("share in model", round(100 * shares["model"], 1), "%"),
         ("share in sim (flight, collisions, localisation)", round(100 * shares["sim"], 1), "%"),
@@ -186,8 +242,27 @@ def run(
         ("share in recording", round(100 * shares["record"], 1), "%"),
         (f"wall time B = {batch} ({big['env_steps']} env-steps)", round(big["wall_s"], 2), "s"),
     ]
+    for p in points:
+        rows.append(
+            (
+                f"scaling: B = {p['batch']:,} env-steps/s (ceiling rows/s)",
+                f"{p['env_steps_per_s']:,.0f} ({p['ceiling_rows_per_s']:,.0f})",
+                "steps/s",
+            )
+        )
+    from curves import write_curve
+
+    paths = write_curve(
+        "eval",
+        "batch",
+        points,
+        ["env_steps_per_s", "ceiling_rows_per_s"],
+        title="closed-loop eval: env-steps/s against batch size B (NeuroKalman, 1 process)",
+        x_label="episodes stepped as one batch (B)",
+        y_label="env-steps/s (ceiling: GRUCell rows/s)",
+    )
     return {
-        "title": "Closed-loop sim throughput (nkbench.replay.closed_loop)",
+        "title": "Closed-loop eval throughput (nkbench.replay.closed_loop)",
         "rows": rows,
         "notes": [
             f"model: {label}; {threads} torch threads; max {steps} decisions per episode",
@@ -195,11 +270,18 @@ def run(
             "B = 1 is the same engine on 3 single episodes, run one after another",
             "time shares are of the single-process B run; one process uses 1 torch thread and "
             "the renderer's default threads, each of the 2 processes 1 of each",
+            "ceiling: a bare GRUCell with the model's recurrent sizes, forward under no_grad, "
+            "the same batch, same run: one cell update per env-step and nothing else",
             f"1-minute load average at the end: {load:.1f} (other work on the machine slows "
             "every row alike; compare rows of one run, not runs)",
-            "targets: B = 1410 at least 20x B = 1; at least 30k env-steps/s on 2 cores",
+            "scaling curve: " + ", ".join(f"[{p.name}]({p.name})" for p in paths),
         ],
-        "raw": {"big": big, "one": one_eps, "two_processes": two},
+        "results": {
+            "eval_env_steps_per_s": big["rate"],
+            "eval_ceiling_rows_per_s": ceiling["rows_per_s"],
+            "eval_share_outside_model": 1.0 - shares["model"],
+        },
+        "raw": {"big": big, "one": one_eps, "two_processes": two, "curve": points},
     }
 
 
