@@ -125,6 +125,24 @@ def sequence_loss(
     return {"loss": loss, "wp_l1": wp_l1, "stop_bce": stop, "aux_l1": aux, "ade": ade}
 
 
+def optimisation_step(
+    model: NavModule,
+    opt: torch.optim.Optimizer,
+    params: list[torch.nn.Parameter],
+    batch: SequenceBatch,
+    cfg: TrainConfig,
+) -> dict[str, float]:
+    """One optimiser step on one batch: forward, loss, backward, clip, Adam; the loss parts."""
+    out = model.forward_sequence(batch)
+    parts = sequence_loss(out, batch, cfg)
+    opt.zero_grad(set_to_none=True)
+    parts["loss"].backward()
+    if cfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+    opt.step()
+    return {k: float(v.detach()) for k, v in parts.items()}
+
+
 def _window(batch: SequenceBatch, window: int, rng: np.random.Generator) -> SequenceBatch:
     """Random ``window``-step crop of each episode (episodes shorter than it stay whole)."""
     t = batch.position.shape[1]
@@ -270,14 +288,7 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
                 )
                 batch = with_observed_pose(batch, pos, yaw)
             batch = to_device(batch, cfg.device)
-            out = model.forward_sequence(batch)
-            parts = sequence_loss(out, batch, cfg)
-            opt.zero_grad(set_to_none=True)
-            parts["loss"].backward()
-            if cfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-            opt.step()
-            vals = {k: float(v.detach()) for k, v in parts.items()}
+            vals = optimisation_step(model, opt, params, batch, cfg)
             for k, v in vals.items():
                 running[k] = running.get(k, 0.0) + v
             elapsed = time.perf_counter() - t_start
