@@ -67,6 +67,27 @@ TARGETS: dict[str, tuple[str, str, str | None, float | None, str]] = {
         None,
         "ratio",
     ),
+    "train_speedup_neurokalman": (
+        "train",
+        "NeuroKalman optimisation step vs its per-step reference",
+        ">=",
+        2.0,
+        "x",
+    ),
+    "train_speedup_traveluav": (
+        "train",
+        "TravelUAV optimisation step vs its per-step reference",
+        ">=",
+        2.0,
+        "x",
+    ),
+    "train_speedup_cma": (
+        "train",
+        "CMA optimisation step vs its per-step reference",
+        ">=",
+        2.0,
+        "x",
+    ),
     "postkf_speedup_vs_filterpy": ("postkf", "batched post-KF vs filterpy", ">=", 100.0, "x"),
     "convert_speedup_vs_evo": ("convert", "MCAP pose log read vs evo", ">=", 10.0, "x"),
     "convert_peak_rss_mib_1m": (
@@ -79,6 +100,8 @@ TARGETS: dict[str, tuple[str, str, str | None, float | None, str]] = {
     "demo_wall_s": ("demo", "`nkbench demo` wall time", "<=", 240.0, "s"),
     "demo_peak_rss_mib": ("demo", "`nkbench demo` peak RSS", "<", 1536.0, "MiB"),
 }
+# Shown in the targets table, not written to results.json (which holds the keys only).
+TABLE_ONLY = {"train_speedup_neurokalman", "train_speedup_traveluav", "train_speedup_cma"}
 BEGIN, END = "<!-- nkbench-bench:begin -->", "<!-- nkbench-bench:end -->"
 _SECTION = re.compile(r"<!-- section:(\w+) -->\n(.*?)<!-- /section:\1 -->\n", re.S)
 
@@ -174,6 +197,11 @@ def main() -> int:
     results: dict[str, float] = {}
     if jpath.exists() and args.only:
         results = {k: v for k, v in json.loads(jpath.read_text()).items() if k in TARGETS}
+        # Table-only numbers of earlier runs are read back from the old targets table.
+        for key in TABLE_ONLY:
+            m = re.search(rf"\| `{key}` \| [^|]* \| ([0-9.,]+) \|", old_text)
+            if m:
+                results[key] = float(m.group(1).replace(",", ""))
     measured: set[str] = set()
     sections: dict[str, str] = {}
     for name in names:
@@ -213,7 +241,7 @@ def main() -> int:
     else:
         text = new + "\n"
     out.write_text(text)
-    ordered = {k: results[k] for k in TARGETS if k in results}
+    ordered = {k: results[k] for k in TARGETS if k in results and k not in TABLE_ONLY}
     jpath.write_text(json.dumps(ordered, indent=2) + "\n")
     print(f"wrote {out} and {jpath}")
     for key in TARGETS:

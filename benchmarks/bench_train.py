@@ -1,0 +1,220 @@
+"""Training throughput: optimisation steps/s of NeuroKalman, TravelUAV and CMA at the demo's
+settings, against the step-by-step reference and a same-run GRU forward+backward ceiling.
+
+    python benchmarks/bench_train.py [--data DATASET]
+
+The dataset is the demo's (`small` preset, seed 0, generated into a temporary folder unless
+--data names one). One optimisation step is ``nkbench.train.loop.optimisation_step`` (forward
+over whole episodes, the loss, backward, gradient clipping, Adam) on a batch of 32 training
+episodes drawn as the loop draws them. Each model's ``forward_sequence`` (fused over the
+episode's steps where the model allows it) is timed against its ``forward_sequence_reference``
+(the per-step form, kept as the tests' oracle), interleaved, medians of repeats.
+
+Ceiling: ``torch.nn.GRU`` with NeuroKalman's recurrent sizes over the same (B, T), forward and
+backward of a sum: the cost of one fused recurrent layer through time and nothing else.
+Scaling: steps/s against the batch size, to ``scaling_train.csv`` / ``.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+MODELS = ("neurokalman", "traveluav", "cma")
+CURVE_BATCHES = (8, 16, 32, 64, 128)
+
+
+def _setup(name: str, ds, subset: list[int], full, seed: int = 0):
+    from nkbench.models import build_model
+    from nkbench.train.loop import TrainConfig
+
+    torch.manual_seed(seed)
+    model = build_model(name, {}, ds, episodes=subset)
+    model.train()
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=1e-3)
+    cfg = TrainConfig(model=name, data=str(ds.root), out="-")
+    return model, opt, params, cfg
+
+
+def _time_steps(model, opt, params, cfg, full, batch: int, n: int, rng, reference: bool) -> float:
+    """Seconds per optimisation step over ``n`` steps (after one warm-up step)."""
+    from nkbench.train.batching import take_rows
+    from nkbench.train.loop import optimisation_step
+
+    fwd = getattr(model, "forward_sequence_reference", None) if reference else None
+    if fwd is not None:
+        model.forward_sequence = fwd  # instance attribute: the reference form for this run
+    try:
+        rows_all = [rng.choice(len(full.mask), batch, replace=False).tolist() for _ in range(n + 1)]
+        optimisation_step(model, opt, params, take_rows(full, rows_all[0]), cfg)
+        t0 = time.perf_counter()
+        for rows in rows_all[1:]:
+            optimisation_step(model, opt, params, take_rows(full, rows), cfg)
+        return (time.perf_counter() - t0) / n
+    finally:
+        if fwd is not None:
+            del model.forward_sequence
+
+
+def gru_ceiling(b: int, t: int, input_size: int, hidden: int, n: int = 10) -> float:
+    """Forward+backward passes/s of one nn.GRU layer over (b, t) (best of 3 blocks)."""
+    gru = torch.nn.GRU(input_size, hidden, batch_first=True)
+    x = torch.randn(b, t, input_size, requires_grad=True)
+    best = 0.0
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            out, _h = gru(x)
+            out.sum().backward()
+        best = max(best, n / (time.perf_counter() - t0))
+    return best
+
+
+def _dataset(data: str | None, tmp: Path):
+    from nkbench.dataset import Dataset
+
+    if data is None:
+        from nkbench.synth import generate_benchmark
+
+        data = str(tmp / "small")
+        generate_benchmark(data, preset="small", seed=0)
+    return Dataset(data)
+
+
+def run(
+    data: str | None = None,
+    batch: int = 32,
+    repeats: int = 3,
+    steps: dict[str, int] | None = None,
+    curve: tuple[int, ...] = CURVE_BATCHES,
+    threads: int = 1,
+) -> dict:
+    """Measure and return the benchmarks/run.py result dict."""
+    from nkbench.train.batching import sequence_batch
+    from nkbench.train.loop import with_stop_radius
+
+    torch.set_num_threads(threads)
+    steps = steps or {"neurokalman": 6, "traveluav": 20, "cma": 10}
+    med = statistics.median
+    rows, notes, points = [], [], []
+    results: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        ds = _dataset(data, Path(tmp))
+        t_data = time.perf_counter() - t0
+        eps = ds.episodes("train")
+        subset = [int(i) for i in eps["episode_index"]]
+        full = with_stop_radius(sequence_batch(ds.load_batch(subset), "cpu", seed=0), 10.0)
+        b_all, t_max = full.mask.shape
+        notes.append(
+            f"data: {len(subset)} training episodes of the `small` preset (T up to {t_max} "
+            f"steps, {full.views.shape[-2] if full.views is not None else 0} views)"
+            + (f", generated in {t_data:.0f} s" if data is None else "")
+        )
+        rng = np.random.default_rng(0)
+        rates: dict[str, float] = {}
+        for name in MODELS:
+            model, opt, params, cfg = _setup(name, ds, subset, full)
+            has_ref = hasattr(model, "forward_sequence_reference")
+            fused, ref = [], []
+            for _ in range(repeats):  # interleaved, so other load hits both alike
+                fused.append(
+                    _time_steps(model, opt, params, cfg, full, batch, steps[name], rng, False)
+                )
+                if has_ref:
+                    ref.append(
+                        _time_steps(model, opt, params, cfg, full, batch, steps[name], rng, True)
+                    )
+            rates[name] = 1.0 / med(fused)
+            rows.append((f"{name}: optimisation steps/s (B = {batch})", rates[name], "steps/s"))
+            if has_ref:
+                rows.append((f"{name}: reference (per-step) steps/s", 1.0 / med(ref), "steps/s"))
+                rows.append((f"{name}: speed-up over the reference", med(ref) / med(fused), "x"))
+            results[f"train_speedup_{name}"] = med(ref) / med(fused) if has_ref else 1.0
+        nk_cell = (67, 64)
+        ceiling = gru_ceiling(batch, t_max, *nk_cell)
+        results["train_speedup_vs_ceiling"] = rates["neurokalman"] / ceiling
+        rows += [
+            (
+                f"ceiling: nn.GRU{nk_cell} forward+backward over ({batch}, {t_max})",
+                ceiling,
+                "steps/s",
+            ),
+            ("neurokalman steps/s / ceiling", rates["neurokalman"] / ceiling, "ratio"),
+            ("traveluav steps/s / ceiling", rates["traveluav"] / ceiling, "ratio"),
+            ("cma steps/s / ceiling", rates["cma"] / ceiling, "ratio"),
+        ]
+        for b in curve:
+            point = {"batch": b}
+            for name in MODELS:
+                model, opt, params, cfg = _setup(name, ds, subset, full)
+                n = max(2, steps[name] // 2)
+                point[f"{name}_steps_per_s"] = 1.0 / _time_steps(
+                    model, opt, params, cfg, full, min(b, b_all), n, rng, False
+                )
+            point["gru_ceiling_steps_per_s"] = gru_ceiling(b, t_max, *nk_cell, n=4)
+            points.append(point)
+            rows.append(
+                (
+                    f"scaling: B = {b} steps/s (NK / TU / CMA / ceiling)",
+                    " / ".join(
+                        f"{point[k]:.3g}"
+                        for k in (
+                            "neurokalman_steps_per_s",
+                            "traveluav_steps_per_s",
+                            "cma_steps_per_s",
+                            "gru_ceiling_steps_per_s",
+                        )
+                    ),
+                    "steps/s",
+                )
+            )
+    from curves import write_curve
+
+    paths = write_curve(
+        "train",
+        "batch",
+        points,
+        [f"{m}_steps_per_s" for m in MODELS] + ["gru_ceiling_steps_per_s"],
+        title="training: optimisation steps/s against batch size (whole episodes, 1 thread)",
+        x_label="episodes per optimisation step",
+        y_label="optimisation steps/s",
+    )
+    notes += [
+        f"{threads} torch thread(s), {repeats} interleaved repeats of {steps} steps, medians",
+        "target: each model >= 2x its per-step reference per optimisation step",
+        "scaling curve: " + ", ".join(f"[{p.name}]({p.name})" for p in paths),
+    ]
+    return {
+        "title": "Training throughput (optimisation steps at the demo's settings)",
+        "rows": rows,
+        "notes": notes,
+        "results": results,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--data", default=None, help="dataset (default: generate the small preset)")
+    ap.add_argument("--batch", type=int, default=32)
+    args = ap.parse_args()
+    res = run(args.data, args.batch)
+    print(res["title"])
+    for name, val, unit in res["rows"]:
+        print(
+            f"  {name}: {val:,.4g} {unit}" if isinstance(val, float) else f"  {name}: {val} {unit}"
+        )
+    for n in res["notes"]:
+        print(f"  - {n}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
