@@ -20,6 +20,7 @@ import re
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -71,6 +72,18 @@ def fit_vocabulary(instructions: Iterable[str], min_count: int = 1) -> list[str]
     return [*SPECIALS, *words]
 
 
+@lru_cache(maxsize=65_536)
+def _parsed(text: str) -> tuple[tuple[str, ...], tuple[float, float, float]]:
+    """Tokens and angle features of one instruction (cached: training sees each many times)."""
+    deg = parse_yaw_degrees(text)
+    if deg is None:
+        angle = (0.0, 0.0, 0.0)
+    else:
+        a = -math.radians(deg)
+        angle = (math.cos(a), math.sin(a), 1.0)
+    return tuple(tokenize(text)), angle
+
+
 def encode_instructions(
     instructions: Sequence[str], vocab: Sequence[str], device: torch.device | str = "cpu"
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -81,19 +94,16 @@ def encode_instructions(
     """
     index = {w: i for i, w in enumerate(vocab)}
     unk = index.get(UNK, 1)
-    toks = [[index.get(t, unk) for t in tokenize(s)] or [unk] for s in instructions]
+    parsed = [_parsed(str(s)) for s in instructions]
+    toks = [[index.get(t, unk) for t in p[0]] or [unk] for p in parsed]
     length = max(len(t) for t in toks) if toks else 1
-    ids = torch.zeros((len(toks), length), dtype=torch.long)
+    ids = np.zeros((len(toks), length), dtype=np.int64)
     for i, t in enumerate(toks):
-        ids[i, : len(t)] = torch.tensor(t, dtype=torch.long)
-    mask = ids != 0
-    ang = torch.zeros((len(toks), 3))
-    for i, s in enumerate(instructions):
-        deg = parse_yaw_degrees(s)
-        if deg is not None:
-            a = -math.radians(deg)
-            ang[i] = torch.tensor([math.cos(a), math.sin(a), 1.0])
-    return ids.to(device), mask.to(device), ang.to(device)
+        ids[i, : len(t)] = t
+    ids_t = torch.from_numpy(ids)
+    mask = ids_t != 0
+    ang = torch.tensor([p[1] for p in parsed], dtype=torch.float32).reshape(len(parsed), 3)
+    return ids_t.to(device), mask.to(device), ang.to(device)
 
 
 @dataclass

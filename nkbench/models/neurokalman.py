@@ -275,7 +275,174 @@ class NeuroKalman(NavModule):
         diag = {k: out[k] for k in ("gain_mean", "sigma", "memory_size", "innovation_norm")}
         return action, state, diag
 
+    def _memory_pass(
+        self, pre_all: torch.Tensor, f_all: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Which step's f fills each memory slot before each step, without gradients.
+
+        The bank holds detached snapshots and an insertion depends on sigma only through a
+        threshold, so no gradient flows through the bank's contents: running the measurement
+        once without autograd fixes them. Returns the source step of each slot (B, T, M; -1 =
+        empty), the bank count before each step (B, T) and after it (B, T).
+        """
+        c = self.config
+        b, t = mask.shape
+        m = c.memory_size
+        dev = f_all.device
+        src = torch.full((b, t, m), -1, dtype=torch.long, device=dev)
+        before = torch.zeros(b, t, dtype=torch.long, device=dev)
+        after = torch.zeros(b, t, dtype=torch.long, device=dev)
+        if m == 0:
+            return src, before, after
+        lin1, act1 = self.measure[2], self.measure[3]
+        assert isinstance(lin1, nn.Linear) and isinstance(act1, nn.ReLU) and len(self.measure) == 4
+        w_e = self.measure[0].weight[:, c.visual_dim : 2 * c.visual_dim]
+        slots = torch.arange(m, device=dev)[None, :]
+        # sigmoid(x) > threshold  <=>  x > logit(threshold): the decision without the sigmoid.
+        thr = c.memory_threshold
+        logit_thr = math.inf if thr >= 1 else (-math.inf if thr <= 0 else math.log(thr / (1 - thr)))
+        scale = 1.0 / math.sqrt(c.visual_dim)
+        with torch.no_grad():
+            f_d, pre_d = f_all.detach(), pre_all.detach()
+            mem = torch.zeros(b, m, c.visual_dim, device=dev)
+            cur = torch.full((b, m), -1, dtype=torch.long, device=dev)
+            count = torch.zeros(b, dtype=torch.long, device=dev)
+            w_s, b_s = self.sigma_head.weight[0], self.sigma_head.bias[0]
+            for i in range(t):
+                src[:, i] = cur
+                before[:, i] = count
+                f = f_d[:, i]
+                x = pre_d[:, i]
+                if i > 0 and bool((count > 0).any()):
+                    # retrieve(): softmax over the valid entries (rows with none get zero).
+                    scores = torch.bmm(mem, f[:, :, None]).squeeze(-1) * scale
+                    scores = scores.masked_fill(slots >= count[:, None], -math.inf)
+                    z_evi = torch.bmm(torch.softmax(scores, 1)[:, None, :], mem).squeeze(1)
+                    z_evi = torch.where((count > 0)[:, None], z_evi, 0.0)
+                    x = torch.addmm(x, z_evi, w_e.T)
+                hm = torch.relu(lin1(torch.relu(x)))
+                insert = (torch.mv(hm, w_s) + b_s > logit_thr) & mask[:, i]
+                if bool(insert.any()):
+                    hit = (slots == torch.remainder(count, m)[:, None]) & insert[:, None]
+                    mem = torch.where(hit[..., None], f[:, None, :], mem)
+                    cur = torch.where(hit, i, cur)
+                    count = count + insert.long()
+                after[:, i] = count
+        return src, before, after
+
+    def _retrieve_all(self, f_all: torch.Tensor, src: torch.Tensor) -> torch.Tensor:
+        """``retrieve`` for every step at once from the slots' source steps (B, T, d_f)."""
+        b, t, dv = f_all.shape
+        m = src.shape[-1]
+        if m == 0:
+            return torch.zeros_like(f_all)
+        flat = f_all.detach().reshape(b * t, dv)
+        rows = (src.clamp(min=0) + torch.arange(b, device=src.device)[:, None, None] * t).reshape(
+            -1
+        )
+        mem = flat.index_select(0, rows).reshape(b, t, m, dv)
+        valid = src >= 0  # the slots filled before the step (count.clamp(max=M) of them)
+        # retrieve() over (B, T) at once, with products and sums instead of tiny batched
+        # matrix products: softmax over the valid entries, zero where the bank is empty.
+        scores = (mem * f_all[:, :, None, :]).sum(-1) / math.sqrt(dv)
+        scores = scores.masked_fill(~valid, float("-inf"))
+        has = valid.any(-1, keepdim=True)
+        scores = torch.where(has, scores, torch.zeros_like(scores))
+        alpha = torch.softmax(scores, dim=-1) * has
+        return (alpha[..., None] * mem).sum(-2)
+
     def forward_sequence(self, batch: SequenceBatch) -> SequenceOutput:
+        """All steps of a batch with the per-step work of the recursion only.
+
+        Views, context, memory retrieval, the measurement network, the gain's sigma branch and
+        the heads run over all (B, T) at once; the loop keeps what depends on the previous
+        belief: the prior GRU and MLP, the gain on the innovation and the correction. The
+        outputs equal ``forward_sequence_reference`` within float rounding (tests).
+        """
+        self._check_batch(batch)
+        c = self.config
+        state = self.init_state(batch.context)
+        lead = tuple(batch.position.shape[:2])
+        b, t = lead
+        mask = batch.mask
+        f_all = self.views_enc(batch.views, lead)
+        ctx_all = self._context(
+            batch.hint, batch.position, batch.yaw, batch.prev_waypoint, state, lead
+        )
+        pre_all = self._measure_pre(f_all, ctx_all)
+        src, _count_before, count_after = self._memory_pass(pre_all, f_all, mask)
+        z_evi = self._retrieve_all(f_all, src)
+        w_e = self.measure[0].weight[:, c.visual_dim : 2 * c.visual_dim]
+        hm = self.measure[2:](torch.relu(pre_all + z_evi @ w_e.T))
+        r_all = self.r_head(hm)
+        sigma_all = torch.sigmoid(self.sigma_head(hm)).squeeze(-1)
+        h_init = torch.tanh(self.h0(r_all))  # h_0 of an episode starting at each step
+        learnable = c.gain == "learnable"
+        if learnable:
+            # gain_net([innovation, phi(sigma)]) = W_i innovation + (W_p phi(sigma) + b).
+            w_i, w_p = self.gain_net.weight[:, : c.d], self.gain_net.weight[:, c.d :]
+            gain_pre = self.phi(sigma_all[..., None]) @ w_p.T + self.gain_net.bias
+        x_w = batch.prev_waypoint.float() / c.wp_scale
+        # An episode has started at t when it was active at some earlier step.
+        started = torch.zeros_like(mask)
+        started[:, 1:] = torch.cummax(mask.long(), dim=1).values[:, :-1].bool()
+        # With prefix masks (every episode active from t = 0 until it ends, as batches are
+        # built) a finished episode's state only feeds its own later, masked-out steps, so it
+        # need not be frozen: the outputs of active steps are the same either way.
+        prefix = bool((mask[:, 1:] <= mask[:, :-1]).all()) and bool(mask[:, 0].all())
+        flags = torch.stack([started.any(0), started.all(0), mask.all(0)], 1).tolist()
+        z_state = torch.zeros(b, c.d, device=r_all.device)
+        h_state = torch.zeros(b, c.gru_hidden, device=r_all.device)
+        zs, priors, gains = [], [], []
+        for i in range(t):
+            any_started, all_started, all_active = flags[i]
+            r = r_all[:, i]
+            if not any_started:
+                h, z_prior, z = h_init[:, i], r, r
+                k = torch.ones_like(r)
+            else:
+                h = self.prior_gru(torch.cat([z_state, x_w[:, i]], dim=-1), h_state)
+                z_prior = self.prior_mlp(h)
+                innov = r - z_prior
+                if learnable:
+                    k = torch.sigmoid(torch.addmm(gain_pre[:, i], innov, w_i.T))
+                else:
+                    k = torch.full_like(r, c.gain_value)
+                z = torch.addcmul(z_prior, k, innov)
+                if not all_started:
+                    s = started[:, i, None]
+                    h = torch.where(s, h, h_init[:, i])
+                    z_prior = torch.where(s, z_prior, r)
+                    k = torch.where(s, k, torch.ones_like(k))
+                    z = torch.where(s, z, r)
+            zs.append(z)
+            priors.append(z_prior)
+            gains.append(k)
+            if all_active or prefix:
+                z_state, h_state = z, h
+            else:
+                a = mask[:, i, None]
+                z_state = torch.where(a, z, z_state)
+                h_state = torch.where(a, h, h_state)
+        z_all = torch.stack(zs, 1)
+        prior_all = torch.stack(priors, 1)
+        k_all = torch.stack(gains, 1)
+        # One decoder call for the posterior, prior and measurement beliefs.
+        wp_z, wp_prior, wp_r = self._decode(torch.stack([z_all, prior_all, r_all])).unbind(0)
+        return SequenceOutput(
+            waypoints=wp_z,
+            stop_logit=self.stop_head(z_all).squeeze(-1),
+            aux={"prior_waypoints": wp_prior, "measurement_waypoints": wp_r},
+            diag={
+                "gain_mean": k_all.mean(-1),
+                "sigma": sigma_all,
+                "memory_size": count_after.clamp(max=c.memory_size).float(),
+                "innovation_norm": (r_all - prior_all).norm(dim=-1),
+            },
+        )
+
+    def forward_sequence_reference(self, batch: SequenceBatch) -> SequenceOutput:
+        """``forward_sequence`` one ``_cell`` per step, as ``step`` runs (the tests' oracle)."""
         self._check_batch(batch)
         state = self.init_state(batch.context)
         lead = tuple(batch.position.shape[:2])
