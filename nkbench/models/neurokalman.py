@@ -276,14 +276,19 @@ class NeuroKalman(NavModule):
         return action, state, diag
 
     def _memory_pass(
-        self, pre_all: torch.Tensor, f_all: torch.Tensor, mask: torch.Tensor
+        self,
+        pre_all: torch.Tensor,
+        f_all: torch.Tensor,
+        mask: torch.Tensor,
+        active_rows: list[int] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Which step's f fills each memory slot before each step, without gradients.
 
         The bank holds detached snapshots and an insertion depends on sigma only through a
         threshold, so no gradient flows through the bank's contents: running the measurement
         once without autograd fixes them. Returns the source step of each slot (B, T, M; -1 =
-        empty), the bank count before each step (B, T) and after it (B, T).
+        empty), the bank count before each step (B, T) and after it (B, T). ``active_rows``:
+        rows sorted by length with prefix masks, step t touches only its first n_t rows.
         """
         c = self.config
         b, t = mask.shape
@@ -309,24 +314,30 @@ class NeuroKalman(NavModule):
             count = torch.zeros(b, dtype=torch.long, device=dev)
             w_s, b_s = self.sigma_head.weight[0], self.sigma_head.bias[0]
             for i in range(t):
+                n = b if active_rows is None else active_rows[i]
                 src[:, i] = cur
                 before[:, i] = count
-                f = f_d[:, i]
-                x = pre_d[:, i]
-                if i > 0 and bool((count > 0).any()):
+                if n == 0:
+                    after[:, i] = count
+                    continue
+                f = f_d[:n, i]
+                x = pre_d[:n, i]
+                cn = count[:n]
+                if i > 0 and bool((cn > 0).any()):
                     # retrieve(): softmax over the valid entries (rows with none get zero).
-                    scores = torch.bmm(mem, f[:, :, None]).squeeze(-1) * scale
-                    scores = scores.masked_fill(slots >= count[:, None], -math.inf)
-                    z_evi = torch.bmm(torch.softmax(scores, 1)[:, None, :], mem).squeeze(1)
-                    z_evi = torch.where((count > 0)[:, None], z_evi, 0.0)
+                    mn = mem[:n]
+                    scores = torch.bmm(mn, f[:, :, None]).squeeze(-1) * scale
+                    scores = scores.masked_fill(slots >= cn[:, None], -math.inf)
+                    z_evi = torch.bmm(torch.softmax(scores, 1)[:, None, :], mn).squeeze(1)
+                    z_evi = torch.where((cn > 0)[:, None], z_evi, 0.0)
                     x = torch.addmm(x, z_evi, w_e.T)
                 hm = torch.relu(lin1(torch.relu(x)))
-                insert = (torch.mv(hm, w_s) + b_s > logit_thr) & mask[:, i]
+                insert = (torch.mv(hm, w_s) + b_s > logit_thr) & mask[:n, i]
                 if bool(insert.any()):
-                    hit = (slots == torch.remainder(count, m)[:, None]) & insert[:, None]
-                    mem = torch.where(hit[..., None], f[:, None, :], mem)
-                    cur = torch.where(hit, i, cur)
-                    count = count + insert.long()
+                    hit = (slots == torch.remainder(cn, m)[:, None]) & insert[:, None]
+                    mem[:n] = torch.where(hit[..., None], f[:, None, :], mem[:n])
+                    cur[:n] = torch.where(hit, i, cur[:n])
+                    count[:n] = cn + insert.long()
                 after[:, i] = count
         return src, before, after
 
@@ -370,63 +381,47 @@ class NeuroKalman(NavModule):
             batch.hint, batch.position, batch.yaw, batch.prev_waypoint, state, lead
         )
         pre_all = self._measure_pre(f_all, ctx_all)
-        src, _count_before, count_after = self._memory_pass(pre_all, f_all, mask)
+        # Batches are built with prefix masks (each episode active from t = 0 until it ends).
+        # Then rows sorted by length let step t work on its n_t still-active rows only; a
+        # finished episode's later outputs are masked out wherever they are used.
+        prefix = bool(mask[:, 0].all()) and bool((mask[:, 1:] <= mask[:, :-1]).all())
+        order = active_rows = None
+        if prefix:
+            lengths = mask.sum(1)
+            order = torch.argsort(lengths, descending=True, stable=True)
+            lsorted = lengths[order]
+            active_rows = lsorted[None, :] > torch.arange(t, device=mask.device)[:, None]
+            active_rows = active_rows.sum(1).tolist()
+            src_p, _before, after_p = self._memory_pass(
+                pre_all.index_select(0, order),
+                f_all.index_select(0, order),
+                mask.index_select(0, order),
+                active_rows,
+            )
+            inv = torch.argsort(order)
+            src, count_after = src_p.index_select(0, inv), after_p.index_select(0, inv)
+        else:
+            src, _before, count_after = self._memory_pass(pre_all, f_all, mask)
         z_evi = self._retrieve_all(f_all, src)
         w_e = self.measure[0].weight[:, c.visual_dim : 2 * c.visual_dim]
         hm = self.measure[2:](torch.relu(pre_all + z_evi @ w_e.T))
         r_all = self.r_head(hm)
         sigma_all = torch.sigmoid(self.sigma_head(hm)).squeeze(-1)
         h_init = torch.tanh(self.h0(r_all))  # h_0 of an episode starting at each step
-        learnable = c.gain == "learnable"
-        if learnable:
+        if c.gain == "learnable":
             # gain_net([innovation, phi(sigma)]) = W_i innovation + (W_p phi(sigma) + b).
-            w_i, w_p = self.gain_net.weight[:, : c.d], self.gain_net.weight[:, c.d :]
-            gain_pre = self.phi(sigma_all[..., None]) @ w_p.T + self.gain_net.bias
+            gain_pre = self.phi(sigma_all[..., None]) @ self.gain_net.weight[:, c.d :].T
+            gain_pre = gain_pre + self.gain_net.bias
+        else:
+            gain_pre = None
         x_w = batch.prev_waypoint.float() / c.wp_scale
-        # An episode has started at t when it was active at some earlier step.
-        started = torch.zeros_like(mask)
-        started[:, 1:] = torch.cummax(mask.long(), dim=1).values[:, :-1].bool()
-        # With prefix masks (every episode active from t = 0 until it ends, as batches are
-        # built) a finished episode's state only feeds its own later, masked-out steps, so it
-        # need not be frozen: the outputs of active steps are the same either way.
-        prefix = bool((mask[:, 1:] <= mask[:, :-1]).all()) and bool(mask[:, 0].all())
-        flags = torch.stack([started.any(0), started.all(0), mask.all(0)], 1).tolist()
-        z_state = torch.zeros(b, c.d, device=r_all.device)
-        h_state = torch.zeros(b, c.gru_hidden, device=r_all.device)
-        zs, priors, gains = [], [], []
-        for i in range(t):
-            any_started, all_started, all_active = flags[i]
-            r = r_all[:, i]
-            if not any_started:
-                h, z_prior, z = h_init[:, i], r, r
-                k = torch.ones_like(r)
-            else:
-                h = self.prior_gru(torch.cat([z_state, x_w[:, i]], dim=-1), h_state)
-                z_prior = self.prior_mlp(h)
-                innov = r - z_prior
-                if learnable:
-                    k = torch.sigmoid(torch.addmm(gain_pre[:, i], innov, w_i.T))
-                else:
-                    k = torch.full_like(r, c.gain_value)
-                z = torch.addcmul(z_prior, k, innov)
-                if not all_started:
-                    s = started[:, i, None]
-                    h = torch.where(s, h, h_init[:, i])
-                    z_prior = torch.where(s, z_prior, r)
-                    k = torch.where(s, k, torch.ones_like(k))
-                    z = torch.where(s, z, r)
-            zs.append(z)
-            priors.append(z_prior)
-            gains.append(k)
-            if all_active or prefix:
-                z_state, h_state = z, h
-            else:
-                a = mask[:, i, None]
-                z_state = torch.where(a, z, z_state)
-                h_state = torch.where(a, h, h_state)
-        z_all = torch.stack(zs, 1)
-        prior_all = torch.stack(priors, 1)
-        k_all = torch.stack(gains, 1)
+        if prefix:
+            assert order is not None and active_rows is not None
+            z_all, prior_all, k_all = self._prior_sorted(
+                r_all, h_init, gain_pre, x_w, order, active_rows
+            )
+        else:
+            z_all, prior_all, k_all = self._prior_masked(r_all, h_init, gain_pre, x_w, mask)
         # One decoder call for the posterior, prior and measurement beliefs.
         wp_z, wp_prior, wp_r = self._decode(torch.stack([z_all, prior_all, r_all])).unbind(0)
         return SequenceOutput(
@@ -440,6 +435,86 @@ class NeuroKalman(NavModule):
                 "innovation_norm": (r_all - prior_all).norm(dim=-1),
             },
         )
+
+    def _prior_step(self, z_state, h_state, x_w, r, gain_pre):
+        """One step of the recursion: prior GRU + MLP, gain on the innovation, correction."""
+        c = self.config
+        h = self.prior_gru(torch.cat([z_state, x_w], dim=-1), h_state)
+        z_prior = self.prior_mlp(h)
+        innov = r - z_prior
+        if gain_pre is not None:
+            k = torch.sigmoid(torch.addmm(gain_pre, innov, self.gain_net.weight[:, : c.d].T))
+        else:
+            k = torch.full_like(r, c.gain_value)
+        return h, z_prior, k, torch.addcmul(z_prior, k, innov)
+
+    def _prior_sorted(self, r_all, h_init, gain_pre, x_w, order, active_rows):
+        """The recursion over rows sorted by length, step t on its first n_t rows only.
+
+        Outputs are scattered back to (B, T) in the original row order, zeros on padding.
+        """
+        b, t, d = r_all.shape
+        r_p, h_p, x_p = (x.index_select(0, order) for x in (r_all, h_init, x_w))
+        g_p = None if gain_pre is None else gain_pre.index_select(0, order)
+        zs, priors, gains, flat = [], [], [], []
+        z_state = h_state = None
+        for i in range(t):
+            n = active_rows[i]
+            if n == 0:
+                break
+            r = r_p[:n, i]
+            if i == 0:  # every row starts here: z_0 = r_0, h_0 = tanh(MLP(r_0))
+                h, z_prior, k, z = h_p[:n, 0], r, torch.ones_like(r), r
+            else:
+                h, z_prior, k, z = self._prior_step(
+                    z_state[:n], h_state[:n], x_p[:n, i], r, None if g_p is None else g_p[:n, i]
+                )
+            zs.append(z)
+            priors.append(z_prior)
+            gains.append(k)
+            flat.append(order[:n] * t + i)
+            z_state, h_state = z, h
+        idx = torch.cat(flat)
+
+        def scatter(parts):
+            out = r_all.new_zeros(b * t, d)
+            return out.index_copy(0, idx, torch.cat(parts)).view(b, t, d)
+
+        return scatter(zs), scatter(priors), scatter(gains)
+
+    def _prior_masked(self, r_all, h_init, gain_pre, x_w, mask):
+        """The recursion for any masks: all rows every step, inactive rows frozen."""
+        b, t, d = r_all.shape
+        started = torch.zeros_like(mask)
+        started[:, 1:] = torch.cummax(mask.long(), dim=1).values[:, :-1].bool()
+        flags = torch.stack([started.any(0), started.all(0), mask.all(0)], 1).tolist()
+        z_state = r_all.new_zeros(b, d)
+        h_state = r_all.new_zeros(b, self.config.gru_hidden)
+        zs, priors, gains = [], [], []
+        for i in range(t):
+            any_started, all_started, all_active = flags[i]
+            r = r_all[:, i]
+            if not any_started:
+                h, z_prior, k, z = h_init[:, i], r, torch.ones_like(r), r
+            else:
+                g = None if gain_pre is None else gain_pre[:, i]
+                h, z_prior, k, z = self._prior_step(z_state, h_state, x_w[:, i], r, g)
+                if not all_started:
+                    s = started[:, i, None]
+                    h = torch.where(s, h, h_init[:, i])
+                    z_prior = torch.where(s, z_prior, r)
+                    k = torch.where(s, k, torch.ones_like(k))
+                    z = torch.where(s, z, r)
+            zs.append(z)
+            priors.append(z_prior)
+            gains.append(k)
+            if all_active:
+                z_state, h_state = z, h
+            else:
+                a = mask[:, i, None]
+                z_state = torch.where(a, z, z_state)
+                h_state = torch.where(a, h, h_state)
+        return torch.stack(zs, 1), torch.stack(priors, 1), torch.stack(gains, 1)
 
     def forward_sequence_reference(self, batch: SequenceBatch) -> SequenceOutput:
         """``forward_sequence`` one ``_cell`` per step, as ``step`` runs (the tests' oracle)."""
