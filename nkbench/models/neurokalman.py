@@ -436,17 +436,24 @@ class NeuroKalman(NavModule):
             },
         )
 
-    def _prior_step(self, z_state, h_state, x_w, r, gain_pre):
-        """One step of the recursion: prior GRU + MLP, gain on the innovation, correction."""
-        c = self.config
+    def _prior_step(self, z_state, h_state, x_w, r, gain_pre, w_i_t):
+        """One step of the recursion: prior GRU + MLP, gain on the innovation, correction.
+
+        ``w_i_t``: the innovation part of the gain weights, transposed once per forward.
+        """
         h = self.prior_gru(torch.cat([z_state, x_w], dim=-1), h_state)
         z_prior = self.prior_mlp(h)
         innov = r - z_prior
         if gain_pre is not None:
-            k = torch.sigmoid(torch.addmm(gain_pre, innov, self.gain_net.weight[:, : c.d].T))
+            k = torch.sigmoid(torch.addmm(gain_pre, innov, w_i_t))
         else:
-            k = torch.full_like(r, c.gain_value)
+            k = torch.full_like(r, self.config.gain_value)
         return h, z_prior, k, torch.addcmul(z_prior, k, innov)
+
+    @staticmethod
+    def _steps(x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        # One unbind (one backward node) instead of a slice per step and input.
+        return x.unbind(1)
 
     def _prior_sorted(self, r_all, h_init, gain_pre, x_w, order, active_rows):
         """The recursion over rows sorted by length, step t on its first n_t rows only.
@@ -454,20 +461,22 @@ class NeuroKalman(NavModule):
         Outputs are scattered back to (B, T) in the original row order, zeros on padding.
         """
         b, t, d = r_all.shape
-        r_p, h_p, x_p = (x.index_select(0, order) for x in (r_all, h_init, x_w))
-        g_p = None if gain_pre is None else gain_pre.index_select(0, order)
+        r_p, h_p, x_p = (self._steps(x.index_select(0, order)) for x in (r_all, h_init, x_w))
+        g_p = None if gain_pre is None else self._steps(gain_pre.index_select(0, order))
+        w_i_t = self.gain_net.weight[:, :d].T
         zs, priors, gains, flat = [], [], [], []
         z_state = h_state = None
         for i in range(t):
             n = active_rows[i]
             if n == 0:
                 break
-            r = r_p[:n, i]
+            r = r_p[i][:n]
             if i == 0:  # every row starts here: z_0 = r_0, h_0 = tanh(MLP(r_0))
-                h, z_prior, k, z = h_p[:n, 0], r, torch.ones_like(r), r
+                h, z_prior, k, z = h_p[0][:n], r, torch.ones_like(r), r
             else:
+                g = None if g_p is None else g_p[i][:n]
                 h, z_prior, k, z = self._prior_step(
-                    z_state[:n], h_state[:n], x_p[:n, i], r, None if g_p is None else g_p[:n, i]
+                    z_state[:n], h_state[:n], x_p[i][:n], r, g, w_i_t
                 )
             zs.append(z)
             priors.append(z_prior)
@@ -488,20 +497,23 @@ class NeuroKalman(NavModule):
         started = torch.zeros_like(mask)
         started[:, 1:] = torch.cummax(mask.long(), dim=1).values[:, :-1].bool()
         flags = torch.stack([started.any(0), started.all(0), mask.all(0)], 1).tolist()
+        r_s, h_s, x_s = (self._steps(x) for x in (r_all, h_init, x_w))
+        g_s = None if gain_pre is None else self._steps(gain_pre)
+        w_i_t = self.gain_net.weight[:, :d].T
         z_state = r_all.new_zeros(b, d)
         h_state = r_all.new_zeros(b, self.config.gru_hidden)
         zs, priors, gains = [], [], []
         for i in range(t):
             any_started, all_started, all_active = flags[i]
-            r = r_all[:, i]
+            r = r_s[i]
             if not any_started:
-                h, z_prior, k, z = h_init[:, i], r, torch.ones_like(r), r
+                h, z_prior, k, z = h_s[i], r, torch.ones_like(r), r
             else:
-                g = None if gain_pre is None else gain_pre[:, i]
-                h, z_prior, k, z = self._prior_step(z_state, h_state, x_w[:, i], r, g)
+                g = None if g_s is None else g_s[i]
+                h, z_prior, k, z = self._prior_step(z_state, h_state, x_s[i], r, g, w_i_t)
                 if not all_started:
                     s = started[:, i, None]
-                    h = torch.where(s, h, h_init[:, i])
+                    h = torch.where(s, h, h_s[i])
                     z_prior = torch.where(s, z_prior, r)
                     k = torch.where(s, k, torch.ones_like(k))
                     z = torch.where(s, z, r)
