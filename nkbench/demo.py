@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from nkbench.errors import NkbenchError
+from nkbench.sim.assistant_levels import LEVELS
 
 
 class DemoReporter(Protocol):
@@ -46,7 +47,7 @@ class DemoPlan:
     log_episodes: int
     eval_episodes: int | None
     finetune_steps: int = 0
-    levels: tuple[str, ...] = ("L1", "L2", "L3")
+    levels: tuple[str, ...] = LEVELS
     unseen_splits: tuple[str, ...] = ("test_unseen_map", "test_unseen_object")
     baselines: tuple[str, ...] = ("random", "fixed", "expert")
     # The paper reports Random/Fixed Action at L1 only; hints do not change what they do.
@@ -104,7 +105,7 @@ def run_demo(
     from nkbench.convert import convert_logs
     from nkbench.dataset import Dataset
     from nkbench.dataset.validate import validate
-    from nkbench.eval import EvalConfig, evaluate
+    from nkbench.eval import EvalCaches, EvalConfig, evaluate
     from nkbench.report import build_report
     from nkbench.synth import generate_benchmark
     from nkbench.synth.logs import write_logs
@@ -208,6 +209,7 @@ def run_demo(
                 )
             )
     runs: list[Path] = []
+    caches = EvalCaches()  # every run evaluates the same dataset's scenes and batches
     adv = rep.stage("eval", len(jobs))
     t0 = time.perf_counter()
     for i, job in enumerate(jobs):
@@ -216,7 +218,7 @@ def run_demo(
         cfg = EvalConfig(
             data=data, out=run_dir, seed=seed, overwrite=True, episodes=plan.eval_episodes, **job
         )
-        runs.append(evaluate(cfg))
+        runs.append(evaluate(cfg, caches=caches))
         adv(i + 1, len(jobs))
     timings["eval"] = time.perf_counter() - t0
     rep.done("eval", f"{len(runs)} runs in {out / 'runs'} ({timings['eval']:.1f} s)")

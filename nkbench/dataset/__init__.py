@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from nkbench.dataset.episode import EpisodeRecord, difficulty_of
+from nkbench.dataset.episode_record import EpisodeRecord, difficulty_of
 from nkbench.dataset.fingerprint import dataset_fingerprint, file_sha256
 from nkbench.dataset.writer import DatasetWriter, replace_dir
 

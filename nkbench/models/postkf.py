@@ -36,7 +36,8 @@ from nkbench.models.base import (
     SequenceOutput,
     State,
 )
-from nkbench.models.core import NavModule
+from nkbench.models.core import NavModule, heading_to_world, world_to_heading
+from nkbench.spec import LOOKAHEAD_K
 
 
 @dataclass
@@ -45,7 +46,7 @@ class PostKFConfig:
 
     inner: str = "traveluav"
     inner_config: dict[str, Any] = field(default_factory=dict)
-    k: int = 7
+    k: int = LOOKAHEAD_K
     anchor: int = 4
     dt: float = 1.0
     process_var: float = 4.0
@@ -190,20 +191,6 @@ class GainTable:
         return x + self.blocks.index_select(0, counts) * torch.cat([y, y], dim=-1)
 
 
-def _to_world(wp: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    return torch.stack(
-        [c * wp[..., 0] - s * wp[..., 1], s * wp[..., 0] + c * wp[..., 1], wp[..., 2]], dim=-1
-    )
-
-
-def _to_heading(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    return torch.stack(
-        [c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1], v[..., 2]], dim=-1
-    )
-
-
 @MODELS.register("postkf", "Any model + an online constant-velocity Kalman filter on its commands")
 class PostKF(NavModule):
     """Wraps an inner model; its weights live under ``inner.`` in checkpoints."""
@@ -281,13 +268,13 @@ class PostKF(NavModule):
         a = min(max(self.config.anchor, 0), wp.shape[1] - 1)
         pos = position.to(self.device, torch.float64)
         yw = yaw.to(self.device, torch.float64)
-        z = pos + _to_world(wp[:, a].detach().double(), yw)
+        z = pos + heading_to_world(wp[:, a].detach().double(), yw)
         x, n, started = state["kf_x"], state["kf_n"], state["kf_started"]
         xu = self._gain_table().step(x, z, n)
         x0 = torch.cat([z, torch.zeros_like(z)], dim=-1)
         x_new = torch.where(started[:, None], xu, x0)
         corr_world = x_new[:, :3] - z
-        corr = _to_heading(corr_world, yw)
+        corr = world_to_heading(corr_world, yw)
         j = torch.arange(wp.shape[1], dtype=torch.float64, device=self.device)
         scale = torch.clamp((j + 1) / (a + 1), max=1.0)
         out = (wp.detach().double() + scale[None, :, None] * corr[:, None, :]).float()

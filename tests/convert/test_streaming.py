@@ -10,10 +10,10 @@ import pyarrow.parquet as pq
 import pytest
 
 import nkbench.convert.api as api
-import nkbench.dataset.episode as episode
+import nkbench.dataset.episode_record as episode
 import nkbench.dataset.writer as writer
 from nkbench.convert import convert_logs
-from nkbench.synth.logs import write_euroc, write_tum
+from nkbench.convert.sources.text import write_euroc, write_tum
 
 from .conftest import assert_valid, flight
 
