@@ -458,32 +458,39 @@ class NeuroKalman(NavModule):
     def _prior_sorted(self, r_all, h_init, gain_pre, x_w, order, active_rows):
         """The recursion over rows sorted by length, step t on its first n_t rows only.
 
-        Outputs are scattered back to (B, T) in the original row order, zeros on padding.
+        Inputs are gathered once into per-step packed chunks and outputs scattered back to
+        (B, T) in the original row order (zeros on padding): two gathers and one scatter per
+        tensor instead of a slice per step.
         """
         b, t, d = r_all.shape
-        r_p, h_p, x_p = (self._steps(x.index_select(0, order)) for x in (r_all, h_init, x_w))
-        g_p = None if gain_pre is None else self._steps(gain_pre.index_select(0, order))
+        sizes = [n for n in active_rows if n > 0]
+        steps = len(sizes)
+        idx = torch.cat([order[:n] * t + i for i, n in enumerate(sizes)])
+
+        def packed(x):
+            return x.reshape(b * t, x.shape[-1]).index_select(0, idx).split(sizes)
+
+        r_p, x_p = packed(r_all), packed(x_w)
+        g_p = None if gain_pre is None else packed(gain_pre)
         w_i_t = self.gain_net.weight[:, :d].T
-        zs, priors, gains, flat = [], [], [], []
-        z_state = h_state = None
-        for i in range(t):
-            n = active_rows[i]
-            if n == 0:
-                break
-            r = r_p[i][:n]
-            if i == 0:  # every row starts here: z_0 = r_0, h_0 = tanh(MLP(r_0))
-                h, z_prior, k, z = h_p[0][:n], r, torch.ones_like(r), r
-            else:
-                g = None if g_p is None else g_p[i][:n]
-                h, z_prior, k, z = self._prior_step(
-                    z_state[:n], h_state[:n], x_p[i][:n], r, g, w_i_t
-                )
-            zs.append(z)
+        zs, priors, gains = [], [], []
+        # Step 0: every row starts, z_0 = r_0 and h_0 = tanh(MLP(r_0)).
+        z_state = r_p[0]
+        h_state = h_init[:, 0].index_select(0, order)
+        zs.append(z_state)
+        priors.append(z_state)
+        gains.append(torch.ones_like(z_state))
+        for i in range(1, steps):
+            n = sizes[i]
+            if n != z_state.shape[0]:  # episodes ended: keep the still-active rows
+                z_state, h_state = z_state[:n], h_state[:n]
+            g = None if g_p is None else g_p[i]
+            h_state, z_prior, k, z_state = self._prior_step(
+                z_state, h_state, x_p[i], r_p[i], g, w_i_t
+            )
+            zs.append(z_state)
             priors.append(z_prior)
             gains.append(k)
-            flat.append(order[:n] * t + i)
-            z_state, h_state = z, h
-        idx = torch.cat(flat)
 
         def scatter(parts):
             out = r_all.new_zeros(b * t, d)
