@@ -8,7 +8,9 @@ The dataset is the demo's (`small` preset, seed 0, generated into a temporary fo
 over whole episodes, the loss, backward, gradient clipping, Adam) on a batch of 32 training
 episodes drawn as the loop draws them. Each model's ``forward_sequence`` (fused over the
 episode's steps where the model allows it) is timed against its ``forward_sequence_reference``
-(the per-step form, kept as the tests' oracle), interleaved, medians of repeats.
+(the per-step form, kept as the tests' oracle) with the optimiser and instruction parsing as
+they were (per-tensor Adam, no parse cache): the optimisation step before the training-speed
+work against the one now, interleaved, medians of repeats.
 
 Ceiling: ``torch.nn.GRU`` with NeuroKalman's recurrent sizes over the same (B, T), forward and
 backward of a sum: the cost of one fused recurrent layer through time and nothing else.
@@ -31,36 +33,31 @@ CURVE_BATCHES = (8, 16, 32, 64, 128)
 
 
 def _setup(name: str, ds, subset: list[int], full, seed: int = 0):
+    """Model, both optimisers (current and reference form), parameters and config."""
     from nkbench.models import build_model
-    from nkbench.train.loop import TrainConfig
+    from nkbench.train.loop import TrainConfig, make_optimizer
 
     torch.manual_seed(seed)
     model = build_model(name, {}, ds, episodes=subset)
     model.train()
     params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.Adam(params, lr=1e-3)
     cfg = TrainConfig(model=name, data=str(ds.root), out="-")
-    return model, opt, params, cfg
+    opts = {False: make_optimizer(params, cfg), True: make_optimizer(params, cfg, reference=True)}
+    return model, opts, params, cfg
 
 
-def _time_steps(model, opt, params, cfg, full, batch: int, n: int, rng, reference: bool) -> float:
+def _time_steps(model, opts, params, cfg, full, batch: int, n: int, rng, reference: bool) -> float:
     """Seconds per optimisation step over ``n`` steps (after one warm-up step)."""
     from nkbench.train.batching import take_rows
     from nkbench.train.loop import optimisation_step
 
-    fwd = getattr(model, "forward_sequence_reference", None) if reference else None
-    if fwd is not None:
-        model.forward_sequence = fwd  # instance attribute: the reference form for this run
-    try:
-        rows_all = [rng.choice(len(full.mask), batch, replace=False).tolist() for _ in range(n + 1)]
-        optimisation_step(model, opt, params, take_rows(full, rows_all[0]), cfg)
-        t0 = time.perf_counter()
-        for rows in rows_all[1:]:
-            optimisation_step(model, opt, params, take_rows(full, rows), cfg)
-        return (time.perf_counter() - t0) / n
-    finally:
-        if fwd is not None:
-            del model.forward_sequence
+    opt = opts[reference]
+    rows_all = [rng.choice(len(full.mask), batch, replace=False).tolist() for _ in range(n + 1)]
+    optimisation_step(model, opt, params, take_rows(full, rows_all[0]), cfg, reference)
+    t0 = time.perf_counter()
+    for rows in rows_all[1:]:
+        optimisation_step(model, opt, params, take_rows(full, rows), cfg, reference)
+    return (time.perf_counter() - t0) / n
 
 
 def gru_ceiling(b: int, t: int, input_size: int, hidden: int, n: int = 10) -> float:
@@ -121,16 +118,16 @@ def run(
         rng = np.random.default_rng(0)
         rates: dict[str, float] = {}
         for name in MODELS:
-            model, opt, params, cfg = _setup(name, ds, subset, full)
-            has_ref = hasattr(model, "forward_sequence_reference")
+            model, opts, params, cfg = _setup(name, ds, subset, full)
+            has_ref = True
             fused, ref = [], []
             for _ in range(repeats):  # interleaved, so other load hits both alike
                 fused.append(
-                    _time_steps(model, opt, params, cfg, full, batch, steps[name], rng, False)
+                    _time_steps(model, opts, params, cfg, full, batch, steps[name], rng, False)
                 )
                 if has_ref:
                     ref.append(
-                        _time_steps(model, opt, params, cfg, full, batch, steps[name], rng, True)
+                        _time_steps(model, opts, params, cfg, full, batch, steps[name], rng, True)
                     )
             rates[name] = 1.0 / med(fused)
             rows.append((f"{name}: optimisation steps/s (B = {batch})", rates[name], "steps/s"))
@@ -154,10 +151,10 @@ def run(
         for b in curve:
             point = {"batch": b}
             for name in MODELS:
-                model, opt, params, cfg = _setup(name, ds, subset, full)
+                model, opts, params, cfg = _setup(name, ds, subset, full)
                 n = max(2, steps[name] // 2)
                 point[f"{name}_steps_per_s"] = 1.0 / _time_steps(
-                    model, opt, params, cfg, full, min(b, b_all), n, rng, False
+                    model, opts, params, cfg, full, min(b, b_all), n, rng, False
                 )
             point["gru_ceiling_steps_per_s"] = gru_ceiling(b, t_max, *nk_cell, n=4)
             points.append(point)

@@ -74,23 +74,56 @@ class CMA(NavModule):
         self.wp_head = mlp([c.hidden, c.hidden, c.k * 3])
         self.stop_head = nn.Linear(c.hidden, 1)
 
-    def init_state(self, context: EpisodeContext) -> State:
+    def init_state(self, context: EpisodeContext, padded_lstm: bool = False) -> State:
         c = self.config
         ep = self.episode_inputs(context)
         b, dev = len(context), self.device
         ids, mask = ep["tokens"], ep["token_mask"]
-        lengths = mask.sum(1).clamp(min=1).cpu()
-        packed = nn.utils.rnn.pack_padded_sequence(
-            self.embed(ids), lengths, batch_first=True, enforce_sorted=False
-        )
-        out, _ = self.bilstm(packed)
-        tok, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=ids.shape[1])
+        lengths = mask.sum(1).clamp(min=1)
+        if padded_lstm:
+            tok = self._bilstm_padded(self.embed(ids), lengths)
+        else:
+            packed = nn.utils.rnn.pack_padded_sequence(
+                self.embed(ids), lengths.cpu(), batch_first=True, enforce_sorted=False
+            )
+            out, _ = self.bilstm(packed)
+            tok, _ = nn.utils.rnn.pad_packed_sequence(
+                out, batch_first=True, total_length=ids.shape[1]
+            )
         # The stated bearing joins the tokens as one extra attendable entry.
         ep["text_tokens"] = torch.cat([tok, self.angle_proj(ep["angle"])[:, None]], dim=1)
         ep["text_mask"] = torch.cat([mask, torch.ones(b, 1, dtype=torch.bool, device=dev)], 1)
         ep["h1"] = torch.zeros(1, b, c.hidden, device=dev)
         ep["h2"] = torch.zeros(1, b, c.hidden, device=dev)
         return ep
+
+    def _bilstm_padded(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """The BiLSTM of packed sequences, computed as two runs over padded ones.
+
+        The forward direction reads each instruction from its start, so padding after it
+        changes nothing; the backward direction runs over each sequence reversed within its
+        length (padding still after it) and is reversed back. Padded runs take torch's fused
+        CPU kernel, several times faster through backward than the packed path; outputs equal
+        the packed ones within float rounding (tests), zeros on padding as there.
+        """
+        lstm = self.bilstm
+        b, t, _ = x.shape
+        ar = torch.arange(t, device=x.device)[None, :]
+        valid = ar < lengths[:, None]
+        rev = torch.where(valid, lengths[:, None] - 1 - ar, ar)[..., None]
+        zeros = x.new_zeros(1, b, lstm.hidden_size)
+
+        def run(inp: torch.Tensor, suffix: str) -> torch.Tensor:
+            w = [getattr(lstm, f"{n}_l0{suffix}") for n in ("weight_ih", "weight_hh")]
+            w += [getattr(lstm, f"{n}_l0{suffix}") for n in ("bias_ih", "bias_hh")]
+            return torch._VF.lstm(inp, (zeros, zeros), w, True, 1, 0.0, self.training, False, True)[
+                0
+            ]
+
+        fw = run(x, "")
+        bw = run(torch.gather(x, 1, rev.expand(-1, -1, x.shape[-1])), "_reverse")
+        bw = torch.gather(bw, 1, rev.expand(-1, -1, bw.shape[-1]))
+        return torch.cat([fw, bw], dim=-1) * valid[..., None]
 
     @staticmethod
     def _attend(q: torch.Tensor, keys: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -151,8 +184,16 @@ class CMA(NavModule):
         return Action(wp[:, 0], stop[:, 0]), new, {}
 
     def forward_sequence(self, batch: SequenceBatch) -> SequenceOutput:
+        """Teacher-forced outputs, the instruction BiLSTM on padded runs (``_bilstm_padded``)."""
+        return self._sequence(batch, padded_lstm=True)
+
+    def forward_sequence_reference(self, batch: SequenceBatch) -> SequenceOutput:
+        """Teacher-forced outputs with the packed BiLSTM that ``step`` uses."""
+        return self._sequence(batch, padded_lstm=False)
+
+    def _sequence(self, batch: SequenceBatch, padded_lstm: bool) -> SequenceOutput:
         self._check_batch(batch)
-        state = self.init_state(batch.context)
+        state = self.init_state(batch.context, padded_lstm=padded_lstm)
         lead = tuple(batch.position.shape[:2])
         # Padding sits after each episode's last step, so it cannot affect real steps.
         wp, stop, _, _ = self._run(

@@ -123,6 +123,13 @@ class NavModule(nn.Module):
             "start_yaw": context.start_yaw.to(dev, torch.float32),
         }
 
+    def forward_sequence_reference(self, batch: SequenceBatch) -> SequenceOutput:
+        """The reference form of ``forward_sequence``: the same outputs, computed as before any
+        training-speed restructuring (models that restructure override it). Teacher-forced
+        replay uses it so its results do not move with such changes; tests compare the two.
+        """
+        return self.forward_sequence(batch)
+
     def forward_by_steps(self, batch: SequenceBatch) -> SequenceOutput:
         """``forward_sequence`` as ``step`` over every t (for models without a parallel form)."""
         return step_through(self, batch)

@@ -84,6 +84,11 @@ def _parsed(text: str) -> tuple[tuple[str, ...], tuple[float, float, float]]:
     return tuple(tokenize(text)), angle
 
 
+def clear_instruction_cache() -> None:
+    """Forget cached instruction parses (benchmarks time the uncached path with it)."""
+    _parsed.cache_clear()
+
+
 def encode_instructions(
     instructions: Sequence[str], vocab: Sequence[str], device: torch.device | str = "cpu"
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -292,7 +292,12 @@ class PostKF(NavModule):
         return Action(wp, action.stop_logit), new, {**diag, "kf_correction": corr}
 
     def forward_sequence(self, batch: SequenceBatch) -> SequenceOutput:
-        out = self.inner.forward_sequence(batch)
+        return self._filtered(self.inner.forward_sequence(batch), batch)
+
+    def forward_sequence_reference(self, batch: SequenceBatch) -> SequenceOutput:
+        return self._filtered(self.inner.forward_sequence_reference(batch), batch)
+
+    def _filtered(self, out: SequenceOutput, batch: SequenceBatch) -> SequenceOutput:
         b, t = batch.position.shape[:2]
         state = self._filter_state(b)
         wps, corrs = [], []

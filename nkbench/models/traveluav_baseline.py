@@ -103,6 +103,38 @@ class TravelUAV(NavModule):
         return Action(wp, stop), state, {}
 
     def forward_sequence(self, batch: SequenceBatch) -> SequenceOutput:
+        """The real (masked-in) steps only, as one flat batch; padding gets zeros.
+
+        The model is memoryless, so each step is independent: gathering the real steps of
+        all episodes skips the padding (a third to a half of a batch of whole episodes).
+        Outputs on real steps equal ``forward_sequence_reference`` within float rounding.
+        """
+        self._check_batch(batch)
+        state = self.init_state(batch.context)
+        b, t = batch.position.shape[:2]
+        rows = batch.mask.reshape(-1).nonzero().squeeze(1)
+        ep = torch.div(rows, t, rounding_mode="floor")
+        flat = {k: state[k].index_select(0, ep) for k in ("start_position", "start_yaw", "angle")}
+        flat["text"] = state["text"].index_select(0, ep)
+
+        def pick(x):
+            return None if x is None else x.reshape(b * t, *x.shape[2:]).index_select(0, rows)
+
+        wp_n, stop_n = self._decide(
+            pick(batch.views),
+            pick(batch.position),
+            pick(batch.yaw),
+            pick(batch.hint),
+            pick(batch.prev_waypoint),
+            flat,
+            (len(rows),),
+        )
+        wp = wp_n.new_zeros(b * t, *wp_n.shape[1:]).index_copy(0, rows, wp_n)
+        stop = stop_n.new_zeros(b * t).index_copy(0, rows, stop_n)
+        return SequenceOutput(wp.view(b, t, *wp_n.shape[1:]), stop.view(b, t))
+
+    def forward_sequence_reference(self, batch: SequenceBatch) -> SequenceOutput:
+        """Every (B, T) step, padding included, as ``step`` computes each."""
         self._check_batch(batch)
         state = self.init_state(batch.context)
         lead = tuple(batch.position.shape[:2])

@@ -104,7 +104,9 @@ def teacher_forced(
             logit = torch.stack(stops, 1)
             diag_out = {n: torch.stack(v, 1) for n, v in diags.items()}
         else:
-            out = model.forward_sequence(seq)
+            # The reference form: replay results stay those of the per-step computation.
+            fwd = getattr(model, "forward_sequence_reference", model.forward_sequence)
+            out = fwd(seq)
             wp, logit, diag_out = out.waypoints, out.stop_logit, out.diag
     pred = wp.detach().float().cpu().numpy()[:, :, :k]
     stop_prob = torch.sigmoid(logit.detach().float()).cpu().numpy()

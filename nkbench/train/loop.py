@@ -125,15 +125,40 @@ def sequence_loss(
     return {"loss": loss, "wp_l1": wp_l1, "stop_bce": stop, "aux_l1": aux, "ade": ade}
 
 
+def make_optimizer(
+    params: list[torch.nn.Parameter], cfg: TrainConfig, reference: bool = False
+) -> torch.optim.Optimizer:
+    """Adam over ``params``: torch's fused kernel where it exists (one call for all tensors
+    instead of a loop of small ones; the same update within float rounding), the per-tensor
+    loop when ``reference``."""
+    if not reference:
+        try:
+            return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
+        except (RuntimeError, ValueError, TypeError):  # a device or torch without it
+            pass
+    return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=False)
+
+
 def optimisation_step(
     model: NavModule,
     opt: torch.optim.Optimizer,
     params: list[torch.nn.Parameter],
     batch: SequenceBatch,
     cfg: TrainConfig,
+    reference: bool = False,
 ) -> dict[str, float]:
-    """One optimiser step on one batch: forward, loss, backward, clip, Adam; the loss parts."""
-    out = model.forward_sequence(batch)
+    """One optimiser step on one batch: forward, loss, backward, clip, Adam; the loss parts.
+
+    ``reference``: the model's per-step reference forward and no cached instruction parsing,
+    i.e. the step as it ran before the training-speed work (benchmarks and tests compare).
+    """
+    if reference:
+        from nkbench.models.encoders import clear_instruction_cache
+
+        clear_instruction_cache()
+        out = model.forward_sequence_reference(batch)
+    else:
+        out = model.forward_sequence(batch)
     parts = sequence_loss(out, batch, cfg)
     opt.zero_grad(set_to_none=True)
     parts["loss"].backward()
@@ -265,7 +290,7 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
         full = with_stop_radius(
             sequence_batch(ds.load_batch(subset), "cpu", seed=cfg.seed), cfg.stop_radius_m
         )
-        opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        opt = make_optimizer(params, cfg)
         order = rng.permutation(len(subset))
         cursor, epoch = 0, 0
         running: dict[str, float] = {}
