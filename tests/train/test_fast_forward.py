@@ -1,0 +1,98 @@
+"""The training forms (fused over steps, real steps only, padded LSTM runs, fused Adam) give
+the reference forms' outputs, gradients and loss curve within float rounding."""
+
+from __future__ import annotations
+
+import csv
+import functools
+
+import pytest
+import torch
+
+import nkbench.train.loop as loop
+from nkbench.models import build_model
+from nkbench.train import TrainConfig, train
+from nkbench.train.batching import sequence_batch
+
+
+def _pair(model, batch):
+    outs = {}
+    for name in ("forward_sequence", "forward_sequence_reference"):
+        model.zero_grad()
+        out = getattr(model, name)(batch)
+        m = batch.mask
+        loss = out.waypoints[m].abs().mean() + out.stop_logit[m].sigmoid().mean()
+        for v in out.aux.values():
+            loss = loss + v[m].abs().mean()
+        loss.backward()
+        grads = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+        outs[name] = (out, grads)
+    return outs["forward_sequence"], outs["forward_sequence_reference"]
+
+
+def _close(a, b, m, tol=2e-5):
+    assert torch.allclose(a[m], b[m], atol=tol, rtol=1e-4), float((a[m] - b[m]).abs().max())
+
+
+@pytest.mark.parametrize(
+    "name,config",
+    [
+        ("neurokalman", {}),
+        ("neurokalman", {"memory_size": 3, "memory_threshold": 0.0}),
+        ("neurokalman", {"gain": "fixed"}),
+        ("traveluav", {}),
+        ("cma", {}),
+        ("postkf", {"inner": "neurokalman"}),
+    ],
+)
+def test_training_forward_equals_the_reference(dataset, name, config):
+    torch.manual_seed(0)
+    ep = [int(i) for i in dataset.episodes("train")["episode_index"]][:12]
+    model = build_model(name, config, dataset, episodes=ep).train()
+    batch = sequence_batch(dataset.load_batch(ep), "cpu")
+    assert not bool(batch.mask.all())  # episodes of different lengths: padding is exercised
+    (fast, g_fast), (ref, g_ref) = _pair(model, batch)
+    m = batch.mask
+    _close(fast.waypoints, ref.waypoints, m)
+    _close(fast.stop_logit, ref.stop_logit, m)
+    for key in ref.aux:
+        _close(fast.aux[key], ref.aux[key], m)
+    for key in ref.diag:
+        _close(fast.diag[key].float(), ref.diag[key].float(), m)
+    assert g_fast.keys() == g_ref.keys()
+    for key in g_ref:
+        assert torch.allclose(g_fast[key], g_ref[key], atol=1e-6, rtol=1e-3), key
+
+
+def test_neurokalman_masks_with_gaps_take_the_general_path(dataset):
+    """Steps inactive in the middle (not how batches are built) still give the reference."""
+    torch.manual_seed(1)
+    ep = [int(i) for i in dataset.episodes("train")["episode_index"]][:6]
+    model = build_model("neurokalman", {"memory_threshold": 0.0}, dataset, episodes=ep).train()
+    batch = sequence_batch(dataset.load_batch(ep), "cpu")
+    batch.mask[0, 2:4] = False
+    batch.mask[1, 0] = False
+    (fast, _), (ref, _) = _pair(model, batch)
+    _close(fast.waypoints, ref.waypoints, batch.mask)
+    _close(fast.diag["memory_size"], ref.diag["memory_size"], batch.mask)
+
+
+def _losses(path):
+    return [float(r["loss"]) for r in csv.DictReader(open(path / "history.csv"))]
+
+
+@pytest.mark.parametrize("name", ["neurokalman", "traveluav", "cma"])
+def test_same_loss_curve_as_the_reference_step(name, dataset_path, tmp_path, monkeypatch):
+    cfg = dict(model=name, data=dataset_path, steps=12, batch_size=8, log_every=1, seed=3)
+    fast = train(TrainConfig(out=tmp_path / "fast", **cfg, dagger_rounds=0))
+    monkeypatch.setattr(
+        loop, "optimisation_step", functools.partial(loop.optimisation_step, reference=True)
+    )
+    monkeypatch.setattr(
+        loop, "make_optimizer", functools.partial(loop.make_optimizer, reference=True)
+    )
+    ref = train(TrainConfig(out=tmp_path / "ref", **cfg, dagger_rounds=0))
+    a, b = _losses(fast), _losses(ref)
+    assert len(a) == len(b) == 12
+    # Float rounding (fused Adam, reordered sums) only: the curves agree to ~1e-4.
+    assert max(abs(x - y) / abs(y) for x, y in zip(a, b, strict=True)) < 1e-3, (a, b)
