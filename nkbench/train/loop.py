@@ -26,7 +26,7 @@ import torch.nn.functional as F
 
 from nkbench.dataset import Dataset
 from nkbench.dataset.layout import data_layout
-from nkbench.errors import CheckpointError, DatasetError, TrainError
+from nkbench.errors import DatasetError, TrainError
 from nkbench.models import (
     NavModule,
     SequenceBatch,
@@ -128,6 +128,49 @@ def sequence_loss(
     loss = wp_l1 + cfg.stop_weight * stop + cfg.aux_weight * aux
     ade = (wp - target).norm(dim=-1)[m].mean()
     return {"loss": loss, "wp_l1": wp_l1, "stop_bce": stop, "aux_l1": aux, "ade": ade}
+
+
+def make_optimizer(
+    params: list[torch.nn.Parameter], cfg: TrainConfig, reference: bool = False
+) -> torch.optim.Optimizer:
+    """Adam over ``params``: torch's fused kernel where it exists (one call for all tensors
+    instead of a loop of small ones; the same update within float rounding), the per-tensor
+    loop when ``reference``."""
+    if not reference:
+        try:
+            return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
+        except (RuntimeError, ValueError, TypeError):  # a device or torch without it
+            pass
+    return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=False)
+
+
+def optimisation_step(
+    model: NavModule,
+    opt: torch.optim.Optimizer,
+    params: list[torch.nn.Parameter],
+    batch: SequenceBatch,
+    cfg: TrainConfig,
+    reference: bool = False,
+) -> dict[str, float]:
+    """One optimiser step on one batch: forward, loss, backward, clip, Adam; the loss parts.
+
+    ``reference``: the model's per-step reference forward and no cached instruction parsing,
+    i.e. the step as it ran before the training-speed work (benchmarks and tests compare).
+    """
+    if reference:
+        from nkbench.models.encoders import clear_instruction_cache
+
+        clear_instruction_cache()
+        out = model.forward_sequence_reference(batch)
+    else:
+        out = model.forward_sequence(batch)
+    parts = sequence_loss(out, batch, cfg)
+    opt.zero_grad(set_to_none=True)
+    parts["loss"].backward()
+    if cfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+    opt.step()
+    return {k: float(v.detach()) for k, v in parts.items()}
 
 
 def _window(batch: SequenceBatch, window: int, rng: np.random.Generator) -> SequenceBatch:
@@ -258,7 +301,7 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
         full = with_stop_radius(
             sequence_batch(ds.load_batch(subset), "cpu", seed=cfg.seed), cfg.stop_radius_m
         )
-        opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        opt = make_optimizer(params, cfg)
         order = rng.permutation(len(subset))
         cursor, epoch = 0, 0
         running: dict[str, float] = {}
@@ -281,14 +324,7 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
                 )
                 batch = with_observed_pose(batch, pos, yaw)
             batch = to_device(batch, cfg.device)
-            out = model.forward_sequence(batch)
-            parts = sequence_loss(out, batch, cfg)
-            opt.zero_grad(set_to_none=True)
-            parts["loss"].backward()
-            if cfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-            opt.step()
-            vals = {k: float(v.detach()) for k, v in parts.items()}
+            vals = optimisation_step(model, opt, params, batch, cfg)
             for k, v in vals.items():
                 running[k] = running.get(k, 0.0) + v
             elapsed = time.perf_counter() - t_start
