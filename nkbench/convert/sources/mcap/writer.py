@@ -38,73 +38,14 @@ def _quat(q) -> dict[str, float]:
 
 
 def foxglove_proto_class(name: str):
-    """A protobuf message class for ``foxglove.PoseInFrame`` or ``foxglove.LocationFix``.
+    """The protobuf message class of ``foxglove.PoseInFrame`` or ``foxglove.LocationFix``.
 
-    Built from a descriptor (field numbers as in foxglove's published .proto files) so no
-    generated code or extra package is needed.
+    From Foxglove's published schema package, so logs carry the same descriptors a Foxglove
+    stack writes (and no second copy of them lands in protobuf's default pool).
     """
-    from google.protobuf import (
-        descriptor_pb2,
-        descriptor_pool,
-        message_factory,
-        timestamp_pb2,  # noqa: F401  (registers Timestamp)
-    )
+    import importlib
 
-    pool = descriptor_pool.Default()
-    fname = "nkbench/foxglove_subset.proto"
-    try:
-        pool.FindFileByName(fname)
-    except KeyError:
-        fdp = descriptor_pb2.FileDescriptorProto(
-            name=fname,
-            package="foxglove",
-            syntax="proto3",
-            dependency=["google/protobuf/timestamp.proto"],
-        )
-        dbl = descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE
-        msg = descriptor_pb2.FieldDescriptorProto.TYPE_MESSAGE
-        stt = descriptor_pb2.FieldDescriptorProto.TYPE_STRING
-        opt = descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL
-
-        def add(mname, fields):
-            m = fdp.message_type.add(name=mname)
-            for fnm, num, typ, tname in fields:
-                f = m.field.add(name=fnm, number=num, type=typ, label=opt)
-                if tname:
-                    f.type_name = tname
-
-        add("Vector3", [("x", 1, dbl, None), ("y", 2, dbl, None), ("z", 3, dbl, None)])
-        add(
-            "Quaternion",
-            [("x", 1, dbl, None), ("y", 2, dbl, None), ("z", 3, dbl, None), ("w", 4, dbl, None)],
-        )
-        add(
-            "Pose",
-            [
-                ("position", 1, msg, ".foxglove.Vector3"),
-                ("orientation", 2, msg, ".foxglove.Quaternion"),
-            ],
-        )
-        add(
-            "PoseInFrame",
-            [
-                ("timestamp", 1, msg, ".google.protobuf.Timestamp"),
-                ("frame_id", 2, stt, None),
-                ("pose", 3, msg, ".foxglove.Pose"),
-            ],
-        )
-        add(
-            "LocationFix",
-            [
-                ("latitude", 1, dbl, None),
-                ("longitude", 2, dbl, None),
-                ("altitude", 3, dbl, None),
-                ("timestamp", 6, msg, ".google.protobuf.Timestamp"),
-                ("frame_id", 7, stt, None),
-            ],
-        )
-        pool.Add(fdp)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(f"foxglove.{name}"))
+    return getattr(importlib.import_module(f"foxglove_schemas_protobuf.{name}_pb2"), name)
 
 
 MCAP_MESSAGES = (
