@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "report",
     "export",
     "demo",
+    "reproduce",
     "info",
     "validate",
     "listing",

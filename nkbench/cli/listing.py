@@ -6,9 +6,9 @@ import importlib
 from enum import Enum
 
 import typer
-from rich.table import Table
 
-from nkbench.cli.common import console, handle_errors
+from nkbench.cli.common import console, err_console, handle_errors
+from nkbench.cli.terminal import TextTable, print_table
 
 
 class What(str, Enum):
@@ -41,20 +41,43 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """List registered log sources, models and metrics."""
         for w in what or list(What):
-            reg = registry_of(w)
-            t = Table(title=w.value)
-            t.add_column("name")
-            if w is What.models:
-                t.add_column("in tables")  # the card's row name and rank
-                t.add_column("rank", justify="right")
-            t.add_column("description")
-            for name in reg.names():
-                if w is What.models:
-                    card = reg.get(name).card
-                    shown = (card.paper_name or card.display_name).replace("{inner}", "<model>")
-                    if card.privileged:
-                        shown += " (privileged)"
-                    t.add_row(name, shown, str(card.rank), reg.describe(name))
-                else:
-                    t.add_row(name, reg.describe(name))
-            console.print(t)
+            try:
+                reg = registry_of(w)
+            except (ImportError, AttributeError):
+                console.print(f"[yellow]{w.value}: not available in this install[/]")
+                continue
+            if w == What.models:
+                print_table(_models_table(), console)
+                continue
+            rows = [[name, reg.describe(name)] for name in reg.names()]
+            print_table(
+                TextTable(title=w.value, header=["name", "description"], rows=rows, wrap=(1,)),
+                console,
+            )
+
+
+def _models_table() -> TextTable:
+    """Models with their card (table name, rank) and origin: built in, an installed package's
+    entry point, an import."""
+    from nkbench.model_card import DEFAULT_RANK
+    from nkbench.models import MODELS, load_entry_points, model_origin
+
+    problems = load_entry_points()
+    for p in problems:
+        err_console.print(f"[yellow]warning:[/] {p}", soft_wrap=True)
+    rows = []
+    for n in MODELS.names():
+        card = getattr(MODELS.get(n), "card", None)
+        if card is None:  # a class from elsewhere without a card reads as its name
+            shown, rank = n, str(DEFAULT_RANK)
+        else:
+            shown = (card.paper_name or card.display_name).replace("{inner}", "<model>")
+            shown += " (privileged)" if card.privileged else ""
+            rank = str(card.rank)
+        rows.append([n, shown, rank, model_origin(n), MODELS.describe(n)])
+    return TextTable(
+        title="models",
+        header=["name", "in tables", "rank", "origin", "description"],
+        rows=rows,
+        wrap=(1, 3, 4),
+    )

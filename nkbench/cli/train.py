@@ -15,7 +15,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from nkbench.cli.common import console, handle_errors, parse_sets
+from nkbench.cli.common import console, handle_errors, parse_sets, progress_console
 
 
 def register(app: typer.Typer) -> None:
@@ -41,6 +41,9 @@ def register(app: typer.Typer) -> None:
         device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
         batch_size: int = typer.Option(32, "--batch-size", help="Episodes per optimiser step."),
         lr: float = typer.Option(1e-3, "--lr", help="Adam learning rate."),
+        label: str | None = typer.Option(
+            None, "--label", help="Row label of this checkpoint's runs in reports."
+        ),
         sets: list[str] = typer.Option(
             None,
             "--set",
@@ -65,6 +68,7 @@ def register(app: typer.Typer) -> None:
             device=device,
             batch_size=batch_size,
             lr=lr,
+            label=label,
         )
         cfg = train_config_from_sets(base, parse_sets(sets))
         columns = (
@@ -76,7 +80,7 @@ def register(app: typer.Typer) -> None:
             TimeElapsedColumn(),
             TimeRemainingColumn(),
         )
-        with Progress(*columns, console=console, transient=False) as bar:
+        with Progress(*columns, console=progress_console(), transient=False) as bar:
             task = bar.add_task("train", total=None, model=model, loss=0.0, l1=0.0, rate=0.0)
 
             def progress(step: int, total: int, metrics: dict[str, float]) -> None:

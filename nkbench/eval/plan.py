@@ -94,6 +94,7 @@ def _build_model(cfg: EvalConfig, ds: Dataset) -> tuple[Any, dict[str, Any]]:
     model_info = {
         "name": cfg.model,
         "label": info.get("label") or cfg.model,
+        "source": models_pkg.model_source(cfg.model),
         "config": jsonable(conf),
         "checkpoint": None if cfg.checkpoint is None else str(cfg.checkpoint),
         "checkpoint_hash": ck_hash,

@@ -10,6 +10,7 @@ an uninterrupted run's byte for byte.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -144,7 +145,10 @@ def evaluate(
 
 
 def _evaluate(config: EvalConfig, progress: Progress | None, caches: EvalCaches) -> Path:
-    cfg = config
+    from nkbench.models import model_name
+
+    # `pkg.module:Class` and entry-point models run under their registered name.
+    cfg = dataclasses.replace(config, model=model_name(config.model))
     plan = make_plan(cfg, caches)  # every input check happens here, before anything is written
     identity = {
         **cfg.identity(),

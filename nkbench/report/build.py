@@ -27,7 +27,7 @@ from nkbench.report.leaderboard import (
 from nkbench.report.runs import Run, load_run
 from nkbench.spec import RESULTS_SPEC_VERSION
 
-FORMATS = ("md", "csv", "tex")
+FORMATS = ("md", "csv", "tex", "html")
 
 
 @dataclass
@@ -81,19 +81,24 @@ def build_report(
     *,
     figures: bool = True,
     md_ci: bool = False,
+    findings: Path | str | None = None,
 ) -> ReportResult:
     """Build the leaderboard of eval runs.
 
     Args:
         runs: Run directories (each with run.json, episodes.parquet, steps.parquet).
         out: Output directory (created; files in it are replaced atomically).
-        formats: Any of ``md``, ``csv``, ``tex``.
+        formats: Any of ``md``, ``csv``, ``tex``, ``html`` (``report.html``: one
+            self-contained page with the tables, the findings of ``out/findings.json`` when
+            present, the figures inline and the provenance).
         paper_rows: Add the paper's published numbers as separate, unranked reference rows.
         allow_mixed: Allow one table to mix dataset fingerprints, sim or metric versions.
         ci: Compute seeded 95% bootstrap CIs (SR, SPL, NE; ADE/FDE) into the CSV.
         seed: Bootstrap seed.
         figures: Write figures/*.png and their CSVs.
         md_ci: Show the CIs in the markdown too.
+        findings: A ``findings.json`` (``nkbench reproduce``) for report.html; default the
+            report folder's own ``findings.json`` when there is one.
 
     Raises:
         ReportError: no runs, an unknown format, incompatible runs in one table.
@@ -139,6 +144,7 @@ def build_report(
     if "tex" in formats:
         files["tex"] = write_text(out / "leaderboard.tex", render_latex(tables))
     figs = make_figures_safe(tables, out, warnings) if figures else []
+    html_file = {"html": "report.html"} if "html" in formats else {}
     report = {
         "nkbench_version": __version__,
         "results_spec_version": RESULTS_SPEC_VERSION,
@@ -160,12 +166,18 @@ def build_report(
         "duplicates": duplicates,
         "warnings": warnings,
         "tables": [table_json(t) for t in tables],
-        "files": {k: v.name for k, v in files.items()},
+        "files": {**{k: v.name for k, v in files.items()}, **html_file},
         "figures": [str(p.relative_to(out)) for p in figs],
     }
     files["json"] = write_text(
         out / "report.json", json.dumps(report, indent=2, default=str) + "\n"
     )
+    if "html" in formats:
+        from nkbench.report.html_report import load_findings, render_html
+
+        found = load_findings(out, Path(findings) if findings is not None else None)
+        page = render_html(tables, notes, report, out, figs, found)
+        files["html"] = write_text(out / "report.html", page)
     return ReportResult(out, files, figs, tables, loaded, duplicates, warnings)
 
 

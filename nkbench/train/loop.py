@@ -25,7 +25,8 @@ import torch
 import torch.nn.functional as F
 
 from nkbench.dataset import Dataset
-from nkbench.errors import CheckpointError, DatasetError, TrainError
+from nkbench.dataset.layout import data_layout
+from nkbench.errors import DatasetError, TrainError
 from nkbench.models import (
     NavModule,
     SequenceBatch,
@@ -33,6 +34,7 @@ from nkbench.models import (
     build_model,
     load_weights,
     model_class,
+    model_name,
     read_checkpoint_config,
     save_checkpoint,
 )
@@ -75,6 +77,8 @@ class TrainConfig:
         threads: torch intra-op threads while training (0 = torch's default). These networks
             are small: one thread avoids synchronisation costs that dominate on shared cores.
         model_config: Overrides of the model's config.
+        label: Row label of the checkpoint's runs in reports (None: the paper's name of the
+            model, with "-FT" when fine-tuned on a fraction from another checkpoint).
     """
 
     model: str
@@ -103,6 +107,7 @@ class TrainConfig:
     dagger_rounds: int = 3
     dagger_episodes: int = 192
     model_config: dict[str, Any] = field(default_factory=dict)
+    label: str | None = None
 
 
 def sequence_loss(
@@ -124,6 +129,49 @@ def sequence_loss(
     loss = wp_l1 + cfg.stop_weight * stop + cfg.aux_weight * aux
     ade = (wp - target).norm(dim=-1)[m].mean()
     return {"loss": loss, "wp_l1": wp_l1, "stop_bce": stop, "aux_l1": aux, "ade": ade}
+
+
+def make_optimizer(
+    params: list[torch.nn.Parameter], cfg: TrainConfig, reference: bool = False
+) -> torch.optim.Optimizer:
+    """Adam over ``params``: torch's fused kernel where it exists (one call for all tensors
+    instead of a loop of small ones; the same update within float rounding), the per-tensor
+    loop when ``reference``."""
+    if not reference:
+        try:
+            return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
+        except (RuntimeError, ValueError, TypeError):  # a device or torch without it
+            pass
+    return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=False)
+
+
+def optimisation_step(
+    model: NavModule,
+    opt: torch.optim.Optimizer,
+    params: list[torch.nn.Parameter],
+    batch: SequenceBatch,
+    cfg: TrainConfig,
+    reference: bool = False,
+) -> dict[str, float]:
+    """One optimiser step on one batch: forward, loss, backward, clip, Adam; the loss parts.
+
+    ``reference``: the model's per-step reference forward and no cached instruction parsing,
+    i.e. the step as it ran before the training-speed work (benchmarks and tests compare).
+    """
+    if reference:
+        from nkbench.models.encoders import clear_instruction_cache
+
+        clear_instruction_cache()
+        out = model.forward_sequence_reference(batch)
+    else:
+        out = model.forward_sequence(batch)
+    parts = sequence_loss(out, batch, cfg)
+    opt.zero_grad(set_to_none=True)
+    parts["loss"].backward()
+    if cfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+    opt.step()
+    return {k: float(v.detach()) for k, v in parts.items()}
 
 
 def _window(batch: SequenceBatch, window: int, rng: np.random.Generator) -> SequenceBatch:
@@ -175,9 +223,14 @@ def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule,
         load_weights(model.inner, cfg.init)  # type: ignore[attr-defined]
         return model, init_meta
     if init_name != cfg.model:
-        raise CheckpointError(
-            f"{cfg.init}: --init checkpoint is for model {init_name!r}, not {cfg.model!r}"
-        )
+        # Another model sharing parts (TravelUAV's encoders into NeuroKalman): by name and shape.
+        from nkbench.models.transfer import shared_config, transfer_weights
+
+        src = dict(init_cfg.get("config") or {})
+        taken = shared_config(src, cls.config_class, cfg.model_config)
+        model = build_model(cfg.model, {**taken, **cfg.model_config}, ds, episodes=subset)
+        record = transfer_weights(model, cfg.init, str(init_name))
+        return model, {**init_meta, **record, "config_from_init": sorted(taken)}
     values = {**(init_cfg.get("config") or {}), **cfg.model_config}
     model = cls.from_config(values)
     load_weights(model, cfg.init)
@@ -219,7 +272,8 @@ def train(config: TrainConfig, progress: Progress | None = None) -> Path:
 
 
 def _train(config: TrainConfig, progress: Progress | None) -> Path:
-    cfg = config
+    # `pkg.module:Class` and entry-point models are trained under their registered name.
+    cfg = dataclasses.replace(config, model=model_name(config.model))
     if cfg.noise.mode not in NOISE_MODES:
         raise TrainError(
             f"noise mode must be one of {', '.join(NOISE_MODES)}, not {cfg.noise.mode!r}"
@@ -248,7 +302,7 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
         full = with_stop_radius(
             sequence_batch(ds.load_batch(subset), seed=cfg.seed), cfg.stop_radius_m
         )
-        opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        opt = make_optimizer(params, cfg)
         order = rng.permutation(len(subset))
         cursor, epoch = 0, 0
         running: dict[str, float] = {}
@@ -271,14 +325,7 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
                 )
                 batch = with_observed_pose(batch, pos, yaw)
             batch = to_device(batch, cfg.device)
-            out = model.forward_sequence(batch)
-            parts = sequence_loss(out, batch, cfg)
-            opt.zero_grad(set_to_none=True)
-            parts["loss"].backward()
-            if cfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-            opt.step()
-            vals = {k: float(v.detach()) for k, v in parts.items()}
+            vals = optimisation_step(model, opt, params, batch, cfg)
             for k, v in vals.items():
                 running[k] = running.get(k, 0.0) + v
             elapsed = time.perf_counter() - t_start
@@ -307,6 +354,7 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
         "fraction": cfg.fraction,
         "subset_seed": cfg.subset_seed if cfg.fraction < 1.0 else None,
         "init": str(cfg.init) if cfg.init is not None else None,
+        "label": cfg.label,
         "data": {
             "path": str(ds.root),
             "fingerprint": ds.fingerprint,
@@ -318,6 +366,8 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
                 str(k): int(v) for k, v in sub_eps["difficulty"].value_counts().sort_index().items()
             },
             "episode_ids_sha256": subset_digest(sub_eps["episode_id"].astype(str).tolist()),
+            # What eval compares with the dataset it is given (nkbench.dataset.layout).
+            "layout": data_layout(ds.info),
         },
         "init_checkpoint": init_meta or None,
         "train": {**_jsonable(dataclasses.asdict(cfg)), "total_steps": n_total},

@@ -86,11 +86,11 @@ def test_usage_error_exits_2():
 
 
 def _rows(output: str) -> dict[str, list[str]]:
-    """First column -> the other cells of each rich table row."""
+    """First column -> the other cells of each table row (markdown or box-drawn)."""
     rows = {}
     for line in output.splitlines():
-        cells = [c.strip() for c in line.strip("│ ").split("│")]
-        if len(cells) > 1 and cells[0]:
+        cells = [c.strip() for c in line.strip().strip("|│").replace("│", "|").split("|")]
+        if len(cells) > 1 and cells[0] and set(cells[0]) != {"-"}:
             rows[cells[0]] = cells[1:]
     return rows
 
@@ -111,8 +111,8 @@ def test_list_models_sources_metrics():
         assert rows[name][0] == METRICS.describe(name)
     models = _rows(runner.invoke(app, ["list", "models"], env={"COLUMNS": "200"}).output)
     assert set(MODELS.names()) <= set(models)
-    assert models["random"][:2] == ["Random Action", "10"]
-    assert models["expert"][:2] == ["Expert (privileged)", "80"]
+    assert models["random"][:3] == ["Random Action", "10", "built-in"]
+    assert models["expert"][:3] == ["Expert (privileged)", "80", "built-in"]
     assert models["postkf"][0] == "<model> + Post-KF"
     ranks = [int(models[n][1]) for n in ("random", "fixed", "cma", "traveluav", "neurokalman")]
     assert ranks == sorted(ranks)  # the paper's row order

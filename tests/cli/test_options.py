@@ -27,6 +27,10 @@ class _Stop(NkbenchError):
     pass
 
 
+# Options that change only what a command prints, not what it computes or writes.
+PRESENTATION = {"as_json"}
+
+
 def _params(command: str) -> dict[str, object]:
     return {p.name: p for p in get_command(app).commands[command].params if p.name != "help"}
 
@@ -92,7 +96,7 @@ def test_eval_options_set_every_eval_config_field(ds, tmp_path, monkeypatch):
 def test_eval_options_map_back_to_fields():
     fields = {f.name for f in dataclasses.fields(EvalConfig)}
     renamed = {"sets": "model_config", "sim_sets": "sim"}
-    assert {renamed.get(p, p) for p in _params("eval")} == fields
+    assert {renamed.get(p, p) for p in _params("eval")} - PRESENTATION == fields
 
 
 def test_train_options_and_sets_reach_every_train_config_field(ds, tmp_path, monkeypatch):
@@ -110,6 +114,7 @@ def test_train_options_and_sets_reach_every_train_config_field(ds, tmp_path, mon
         "device": ["--device", "cuda"],
         "batch_size": ["--batch-size", "8"],
         "lr": ["--lr", "0.01"],
+        "label": ["--label", "Mine"],
     }
     # Every other field is reached through --set (noise.<field>, the model's config keys).
     sets = {
@@ -143,7 +148,7 @@ def test_train_options_and_sets_reach_every_train_config_field(ds, tmp_path, mon
 
 def test_train_options_map_back_to_fields():
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
-    assert set(_params("train")) - {"sets"} <= fields  # --set reaches the rest
+    assert set(_params("train")) - {"sets"} - PRESENTATION <= fields  # --set reaches the rest
 
 
 def test_report_options_set_every_build_report_parameter(tmp_path, monkeypatch):
@@ -157,6 +162,7 @@ def test_report_options_set_every_build_report_parameter(tmp_path, monkeypatch):
         "seed": (["--seed", "3"], 3),
         "figures": (["--no-figures"], False),
         "md_ci": (["--md-ci"], True),
+        "findings": (["--findings", str(tmp_path / "f.json")], tmp_path / "f.json"),
     }
     sig = inspect.signature(nkbench.report.build_report)
     params = sig.parameters
@@ -169,7 +175,7 @@ def test_report_options_set_every_build_report_parameter(tmp_path, monkeypatch):
         assert got.arguments[name] == want, name
         assert want != params[name].default, f"{name}: the case sets the default"
     inverted = {"fmt": "formats", "no_ci": "ci", "no_figures": "figures"}
-    assert {inverted.get(p, p) for p in _params("report")} == set(params)
+    assert {inverted.get(p, p) for p in _params("report")} - PRESENTATION == set(params)
 
 
 def _helps() -> list[tuple[str, str]]:

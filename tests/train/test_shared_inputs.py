@@ -21,6 +21,10 @@ class Recorder(TravelUAV):
         SEEN.setdefault("batches", []).append(batch)
         return super().forward_sequence(batch)
 
+    def forward_sequence_reference(self, batch):  # replay's per-step reference form
+        SEEN.setdefault("batches", []).append(batch)
+        return super().forward_sequence_reference(batch)
+
 
 def _per_episode(batch) -> dict[int, dict[str, object]]:
     """Each episode's inputs, cut to its real steps (batches differ in padding and order)."""
