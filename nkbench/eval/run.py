@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
@@ -25,7 +27,7 @@ from nkbench.eval.caches import EvalCaches
 from nkbench.eval.chunks import chunk_paths, finalize, prepare_out, write_chunk
 from nkbench.eval.config import EvalConfig
 from nkbench.eval.plan import Plan, jsonable, make_plan
-from nkbench.eval.provenance import hash_list
+from nkbench.eval.provenance import hash_list, load_run
 from nkbench.eval.run_tables import closed_loop_tables, teacher_forced_tables
 from nkbench.replay import closed_loop, context_of, goal_positions, teacher_forced
 from nkbench.sim.assistant_levels import RunTimeAssistant
@@ -124,6 +126,23 @@ def _run_chunk_teacher(cfg: EvalConfig, plan: Plan, caches: EvalCaches, idxs: li
     return tables, res
 
 
+@dataclass
+class EvalResult:
+    """A finished run: where it is and what it holds, in memory.
+
+    Attributes:
+        path: The run directory (run.json, episodes.parquet, steps.parquet).
+        run: The run.json record.
+        episodes: Per-episode metrics (episodes.parquet) as a pandas DataFrame.
+        steps: Per-step trace (steps.parquet) as a pyarrow Table (``.to_pandas()`` for pandas).
+    """
+
+    path: Path
+    run: dict[str, Any]
+    episodes: pd.DataFrame
+    steps: pa.Table
+
+
 def evaluate(
     config: EvalConfig, progress: Progress | None = None, caches: EvalCaches | None = None
 ) -> Path:
@@ -135,6 +154,13 @@ def evaluate(
         caches: Scenes and batches to share with other calls of this process (none kept
             when omitted).
     """
+    return evaluate_run(config, progress, caches).path
+
+
+def evaluate_run(
+    config: EvalConfig, progress: Progress | None = None, caches: EvalCaches | None = None
+) -> EvalResult:
+    """:func:`evaluate`, returning the run's tables in memory along with its path."""
     threads = torch.get_num_threads()
     if config.threads:
         torch.set_num_threads(config.threads)
@@ -144,7 +170,7 @@ def evaluate(
         torch.set_num_threads(threads)
 
 
-def _evaluate(config: EvalConfig, progress: Progress | None, caches: EvalCaches) -> Path:
+def _evaluate(config: EvalConfig, progress: Progress | None, caches: EvalCaches) -> EvalResult:
     from nkbench.models import model_name
 
     # `pkg.module:Class` and entry-point models run under their registered name.
@@ -158,8 +184,13 @@ def _evaluate(config: EvalConfig, progress: Progress | None, caches: EvalCaches)
     }
     identity = jsonable(identity)
     partial, complete = prepare_out(cfg, identity)
-    if complete:
-        return cfg.out
+    if complete:  # an earlier call finished it: its files are the result
+        return EvalResult(
+            cfg.out,
+            load_run(cfg.out),
+            pq.read_table(cfg.out / "episodes.parquet").to_pandas(),
+            pq.read_table(cfg.out / "steps.parquet"),
+        )
     total = len(plan.episodes)
     done_eps = 0
     env_steps = 0
@@ -192,5 +223,5 @@ def _evaluate(config: EvalConfig, progress: Progress | None, caches: EvalCaches)
         done_eps += len(idxs)
         if progress is not None:
             progress(done_eps, total, env_steps)
-    finalize(cfg, plan, partial, fresh)
-    return cfg.out
+    episodes, steps, run = finalize(cfg, plan, partial, fresh)
+    return EvalResult(cfg.out, run, episodes.to_pandas(), steps)

@@ -1,4 +1,4 @@
-"""The one model interface every method implements (ARCHITECTURE.md, "The model interface").
+"""The one model interface every method implements (data_specs/models.md).
 
     state = model.init_state(context)                 # per-episode recurrent state, memory bank
     action, state, diag = model.step(obs, state)      # closed loop, batched over episodes
