@@ -1,44 +1,50 @@
-"""Demo wall time and peak memory: `nkbench demo --preset small` in a fresh subprocess."""
+"""Demo wall time and peak memory: `nkbench demo --preset small` in a fresh process.
+
+The peak RSS is the demo process's own (``wait4`` through a small launcher, see child.py), so
+the memory the calling benchmark process holds does not leak into it.
+"""
 
 from __future__ import annotations
 
-import os
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
+
+BUDGET_S = 240.0  # the target: 4 minutes on 2 cores
+RSS_BUDGET_MIB = 1536.0
 
 
 def run(preset: str = "small") -> dict:
+    from child import run_measured
+
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "demo"
-        t0 = time.perf_counter()
         log = Path(tmp) / "demo.log"
-        with open(log, "w") as f:
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "nkbench", "demo", "--preset", preset, "--out", str(out)],
-                stdout=f,
-                stderr=subprocess.STDOUT,
-            )
-            # wait4 gives this child's own peak RSS (RUSAGE_CHILDREN would mix in other children).
-            _, status, usage = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - t0
-        peak_kib = usage.ru_maxrss
-        if os.waitstatus_to_exitcode(status) != 0:
+        res = run_measured(
+            [sys.executable, "-m", "nkbench", "demo", "--preset", preset, "--out", str(out)], log
+        )
+        if res["rc"] != 0:
             raise RuntimeError(f"demo failed:\n{log.read_text()[-3000:]}")
+        tail = [ln for ln in log.read_text().splitlines() if ln.strip()][-12:]
+    wall, rss = res["wall_s"], res["peak_rss_mib"]
     return {
         "title": f"Demo (`nkbench demo --preset {preset}`)",
         "rows": [
             ("wall time", wall, "s"),
-            ("budget", 600.0, "s"),
-            ("wall time / budget", wall / 600.0, "ratio"),
-            ("peak resident memory", peak_kib / 1024.0, "MiB"),
+            ("target", BUDGET_S, "s"),
+            ("wall time / target", wall / BUDGET_S, "ratio"),
+            ("peak resident memory", rss, "MiB"),
+            ("peak memory target", RSS_BUDGET_MIB, "MiB"),
         ],
-        "notes": ["one fresh process, including imports; budget 10 min on 2 cores (aim: 5 min)"],
+        "notes": [
+            "one fresh process, including imports, on the machine as loaded at the time",
+            "the demo's own stage timings: " + " / ".join(t.strip() for t in tail[-6:]),
+        ],
+        "results": {"demo_wall_s": wall, "demo_peak_rss_mib": rss},
     }
 
 
 if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
     for row in run()["rows"]:
         print(*row)
