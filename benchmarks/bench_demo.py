@@ -6,6 +6,7 @@ the memory the calling benchmark process holds does not leak into it.
 
 from __future__ import annotations
 
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -25,7 +26,6 @@ def run(preset: str = "small") -> dict:
         )
         if res["rc"] != 0:
             raise RuntimeError(f"demo failed:\n{log.read_text()[-3000:]}")
-        tail = [ln for ln in log.read_text().splitlines() if ln.strip()][-12:]
     wall, rss = res["wall_s"], res["peak_rss_mib"]
     return {
         "title": f"Demo (`nkbench demo --preset {preset}`)",
@@ -38,7 +38,8 @@ def run(preset: str = "small") -> dict:
         ],
         "notes": [
             "one fresh process, including imports, on the machine as loaded at the time",
-            "the demo's own stage timings: " + " / ".join(t.strip() for t in tail[-6:]),
+            f"1-minute load average at the end: {os.getloadavg()[0]:.1f} (other work on the "
+            "machine stretches the wall time, not the peak memory)",
         ],
         "results": {"demo_wall_s": wall, "demo_peak_rss_mib": rss},
     }
