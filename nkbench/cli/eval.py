@@ -137,6 +137,12 @@ def register(app: typer.Typer) -> None:
         ),
         device: str = typer.Option("cpu", "--device", help="Torch device of the model."),
         threads: int = typer.Option(1, "--threads", help="Torch CPU threads (0: torch's default)."),
+        allow_mismatch: bool = typer.Option(
+            False,
+            "--allow-mismatch",
+            help="Evaluate a checkpoint whose training data differs from --data (lookahead K, "
+            "spacing, view layout, feature size, vocabulary); run.json records the mismatch.",
+        ),
         as_json: bool = typer.Option(
             False,
             "--json",
@@ -166,6 +172,7 @@ def register(app: typer.Typer) -> None:
             observations=observations,
             chunk_size=chunk_size,
             device=device,
+            allow_mismatch=allow_mismatch,
         )
         start = time.perf_counter()
         with Progress(

@@ -44,6 +44,8 @@ class EvalConfig:
         device: Torch device of the model.
         threads: Torch CPU threads while evaluating (1 by default: the batched small nets
             gain nothing from more, and thread hand-offs dominate on shared cores).
+        allow_mismatch: Evaluate a checkpoint whose training data differs from ``data``
+            (lookahead, spacing, views, vocabulary); run.json records what differs.
     """
 
     model: str
@@ -67,6 +69,7 @@ class EvalConfig:
     use_step: bool = False
     device: str = "cpu"
     threads: int | None = 1
+    allow_mismatch: bool = False
 
     def __post_init__(self) -> None:
         self.data = Path(self.data)

@@ -13,6 +13,7 @@ import torch
 
 from nkbench.dataset import Dataset
 from nkbench.errors import CheckpointError, EvalError, NkbenchError
+from nkbench.eval import data_check
 from nkbench.eval.caches import EvalCaches
 from nkbench.eval.config import EvalConfig
 from nkbench.sim.assistant_levels import level_support
@@ -31,6 +32,8 @@ class Plan:
     scenes: Any
     render_config: Any
     sim: SimConfig
+    # The checkpoint's training data against this dataset (nkbench.eval.data_check).
+    compatibility: dict[str, Any] | None = None
 
 
 def select_episodes(ds: Dataset, cfg: EvalConfig) -> list[int]:
@@ -168,6 +171,13 @@ def make_plan(cfg: EvalConfig, caches: EvalCaches) -> Plan:
         raise CheckpointError(
             f"model {cfg.model!r} predicts {model.k} waypoints, {ds.root} labels K = {ds.k}"
         )
+    compatibility = None
+    if cfg.checkpoint is not None:
+        info = dict(getattr(model, "checkpoint_info", {}) or {})
+        conf = model.config_dict() if hasattr(model, "config_dict") else {}
+        compatibility = data_check.check(
+            cfg.checkpoint, info, conf, ds, cfg.split, cfg.allow_mismatch
+        )
     size = cfg.chunk_size
     chunks = [episodes[i : i + size] for i in range(0, len(episodes), size)]
-    return Plan(ds, episodes, chunks, model, model_info, scenes, rconf, sim)
+    return Plan(ds, episodes, chunks, model, model_info, scenes, rconf, sim, compatibility)

@@ -55,6 +55,7 @@ def run_json(cfg: EvalConfig, plan: Plan, complete: bool) -> dict[str, Any]:
         "chunk_size": cfg.chunk_size,
         "use_step": cfg.use_step,
         "teacher_forced_positions": "recorded" if cfg.mode == "teacher-forced" else None,
+        "allow_mismatch": cfg.allow_mismatch,
         **plan.model_info["ablation"],
     }
     model = {k: v for k, v in plan.model_info.items() if k != "ablation"}
@@ -80,6 +81,7 @@ def run_json(cfg: EvalConfig, plan: Plan, complete: bool) -> dict[str, Any]:
         "episodes": len(plan.episodes),
         "complete": complete,
         "packages": _packages(),
+        "compatibility": plan.compatibility,
     }
 
 

@@ -110,6 +110,13 @@ def build_report(
         raise ReportError(f"unknown format(s) {bad}; choose from {', '.join(FORMATS)}")
     loaded = [load_run(Path(p)) for p in runs]
     entries, duplicates, warnings = merge_runs(loaded)
+    for r in loaded:
+        comp = r.meta.get("compatibility") or {}
+        if comp.get("mismatches"):
+            warnings.append(
+                f"{r.path}: evaluated with --allow-mismatch on data unlike its checkpoint's "
+                f"training data ({'; '.join(comp['mismatches'])})"
+            )
     tables = build_tables(entries, ci, seed, duplicates)
     if not tables:
         raise ReportError("the runs produced no table")
