@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from nkbench.cli.common import console, handle_errors
+from nkbench.cli.common import console, handle_errors, progress_console
 from nkbench.synth.presets import PRESETS
 
 
@@ -67,7 +67,7 @@ def register(app: typer.Typer) -> None:
             MofNCompleteColumn(),
             TextColumn("episodes"),
             TimeElapsedColumn(),
-            console=console,
+            console=progress_console(),
             transient=False,
         ) as bar:
             task = bar.add_task("synth", total=p.total)
