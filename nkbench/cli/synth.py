@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from nkbench.cli.common import console, handle_errors
+from nkbench.cli.common import console, handle_errors, progress_console
 from nkbench.synth.presets import PRESETS
 
 
@@ -46,6 +46,12 @@ def register(app: typer.Typer) -> None:
         workers: int | None = typer.Option(
             None, "--workers", help="Generator processes (default: 1 for tiny, else up to 2)."
         ),
+        license_id: str | None = typer.Option(
+            None,
+            "--license",
+            help="License the dataset card (README.md) declares to the Hugging Face hub, e.g. "
+            "cc-by-4.0 (default: unknown).",
+        ),
     ) -> None:
         """Generate a procedural benchmark: 22 maps, expert flights, instructions, rendered
         views and L1 hints, in the splits train / test_seen / test_unseen_map /
@@ -61,7 +67,7 @@ def register(app: typer.Typer) -> None:
             MofNCompleteColumn(),
             TextColumn("episodes"),
             TimeElapsedColumn(),
-            console=console,
+            console=progress_console(),
             transient=False,
         ) as bar:
             task = bar.add_task("synth", total=p.total)
@@ -76,6 +82,7 @@ def register(app: typer.Typer) -> None:
                 overwrite=overwrite,
                 progress=progress,
                 workers=workers,
+                license=license_id,
             )
         elapsed = time.perf_counter() - t0
         from nkbench.dataset import read_info  # noqa: PLC0415

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from nkbench.dataset.card import write_dataset_card
 from nkbench.dataset.episode_record import EpisodeRecord, difficulty_of
 from nkbench.dataset.fingerprint import dataset_fingerprint, file_sha256
 from nkbench.dataset.writer import DatasetWriter, replace_dir
@@ -36,4 +37,5 @@ __all__ = [
     "file_sha256",
     "read_info",
     "replace_dir",
+    "write_dataset_card",
 ]

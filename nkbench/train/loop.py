@@ -25,7 +25,8 @@ import torch
 import torch.nn.functional as F
 
 from nkbench.dataset import Dataset
-from nkbench.errors import CheckpointError, DatasetError, TrainError
+from nkbench.dataset.layout import data_layout
+from nkbench.errors import DatasetError, TrainError
 from nkbench.models import (
     NavModule,
     SequenceBatch,
@@ -33,6 +34,7 @@ from nkbench.models import (
     build_model,
     load_weights,
     model_class,
+    model_name,
     read_checkpoint_config,
     save_checkpoint,
 )
@@ -74,6 +76,8 @@ class TrainConfig:
         threads: torch intra-op threads while training (0 = torch's default). These networks
             are small: one thread avoids synchronisation costs that dominate on shared cores.
         model_config: Overrides of the model's config.
+        label: Row label of the checkpoint's runs in reports (None: the paper's name of the
+            model, with "-FT" when fine-tuned on a fraction from another checkpoint).
     """
 
     model: str
@@ -102,6 +106,7 @@ class TrainConfig:
     dagger_rounds: int = 3
     dagger_episodes: int = 192
     model_config: dict[str, Any] = field(default_factory=dict)
+    label: str | None = None
 
 
 def sequence_loss(
@@ -217,9 +222,14 @@ def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule,
         load_weights(model.inner, cfg.init)  # type: ignore[attr-defined]
         return model, init_meta
     if init_name != cfg.model:
-        raise CheckpointError(
-            f"{cfg.init}: --init checkpoint is for model {init_name!r}, not {cfg.model!r}"
-        )
+        # Another model sharing parts (TravelUAV's encoders into NeuroKalman): by name and shape.
+        from nkbench.models.transfer import shared_config, transfer_weights
+
+        src = dict(init_cfg.get("config") or {})
+        taken = shared_config(src, cls.config_class, cfg.model_config)
+        model = build_model(cfg.model, {**taken, **cfg.model_config}, ds, episodes=subset)
+        record = transfer_weights(model, cfg.init, str(init_name))
+        return model, {**init_meta, **record, "config_from_init": sorted(taken)}
     values = {**(init_cfg.get("config") or {}), **cfg.model_config}
     model = cls.from_config(values)
     load_weights(model, cfg.init)
@@ -261,7 +271,8 @@ def train(config: TrainConfig, progress: Progress | None = None) -> Path:
 
 
 def _train(config: TrainConfig, progress: Progress | None) -> Path:
-    cfg = config
+    # `pkg.module:Class` and entry-point models are trained under their registered name.
+    cfg = dataclasses.replace(config, model=model_name(config.model))
     if cfg.noise.mode not in NOISE_MODES:
         raise TrainError(
             f"noise mode must be one of {', '.join(NOISE_MODES)}, not {cfg.noise.mode!r}"
@@ -342,6 +353,7 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
         "fraction": cfg.fraction,
         "subset_seed": cfg.subset_seed if cfg.fraction < 1.0 else None,
         "init": str(cfg.init) if cfg.init is not None else None,
+        "label": cfg.label,
         "data": {
             "path": str(ds.root),
             "fingerprint": ds.fingerprint,
@@ -353,6 +365,8 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
                 str(k): int(v) for k, v in sub_eps["difficulty"].value_counts().sort_index().items()
             },
             "episode_ids_sha256": subset_digest(sub_eps["episode_id"].astype(str).tolist()),
+            # What eval compares with the dataset it is given (nkbench.dataset.layout).
+            "layout": data_layout(ds.info),
         },
         "init_checkpoint": init_meta or None,
         "train": {**_jsonable(dataclasses.asdict(cfg)), "total_steps": n_total},
