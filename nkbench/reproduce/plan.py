@@ -16,6 +16,10 @@ from typing import Any
 
 from nkbench.errors import NkbenchError
 
+# The evaluation settings a plan may name are the eval engine's own.
+from nkbench.eval.config import LEVELS, LOCALIZATIONS, MODES, STOPS
+from nkbench.synth.presets import SPLITS as _ALL_SPLITS
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - Python 3.10
@@ -26,11 +30,7 @@ class PlanError(NkbenchError):
     """A reproduce plan is unreadable or inconsistent."""
 
 
-LEVELS = ("L1", "L2", "L3")
-SPLITS = ("test_seen", "test_unseen_map", "test_unseen_object")
-MODES = ("closed-loop", "teacher-forced")
-LOCALIZATIONS = ("gps", "odometry")
-STOPS = ("model", "detector")
+SPLITS = tuple(s for s in _ALL_SPLITS if s != "train")  # the splits a plan evaluates
 # Ablation dimensions of the plan and the NeuroKalman config keys each one sets.
 ABLATION_DIMS = ("gain", "memory", "threshold")
 
