@@ -160,6 +160,9 @@ def closed_loop(
         steps_vec = st.steps.copy()
         t0 = time.perf_counter()
         views = provider.observe(st.position, st.yaw, steps_vec)
+        # TravelUAV's depth check: something closer than ~0.4 m in a view ends the episode.
+        if sim.end_if_close(views.min_depth).any():
+            active = st.active.copy()
         t1 = time.perf_counter()
         hint = hints_fn(steps_vec, st.position, st.yaw, views, active)
         t2 = time.perf_counter()

@@ -1,11 +1,14 @@
-"""``kinematic-v1``: a batched kinematic UAV sim over B episodes (numpy, active mask).
+"""``kinematic-v2``: a batched kinematic UAV sim over B episodes (numpy, active mask).
 
 Each decision the model sends K heading-frame waypoints and a stop flag; the sim flies the
 first ``fly`` of them at a fixed internal ``dt`` with speed, acceleration and yaw-rate limits
 (a braking velocity profile along the remaining waypoint polyline), adds seeded actuation
 noise and wind, and checks every flown sub-step segment against the scene geometry and the
 ground. A collision ends the episode at the last free position. Finished episodes stop
-changing. Randomness comes from one ``numpy.random.Generator`` per episode (handed in), so an
+changing. TravelUAV's endings (data_specs/metrics.md): the distance to the target not
+decreasing for ``no_progress_steps`` consecutive decisions, a decision that moved less than
+``min_motion_m``, depth proximity (:meth:`KinematicSim.end_if_close`), collision, stop and the
+step limit each end an episode with their own ``stop_reason``. Randomness comes from one ``numpy.random.Generator`` per episode (handed in), so an
 episode's noise does not depend on which other episodes share its batch, shard or chunk.
 """
 
@@ -21,18 +24,28 @@ import numpy as np
 from nkbench.errors import EvalError
 from nkbench.sim.collision import Collider
 
-SIM_NAME = "kinematic-v1"
+SIM_NAME = "kinematic-v2"
 
 # Why an episode ended (run_episodes.stop_reason).
 RUNNING, STOPPED, COLLISION, MAX_STEPS, END_OF_DATA = 0, 1, 2, 3, 4
-STOP_REASONS = ("running", "stop", "collision", "max_steps", "end_of_data")
+NO_PROGRESS, NO_MOTION, PROXIMITY = 5, 6, 7
+STOP_REASONS = (
+    "running",
+    "stop",
+    "collision",
+    "max_steps",
+    "end_of_data",
+    "no_progress",
+    "no_motion",
+    "proximity",
+)
 # Rows still flying at or below which a decision finishes row by row in scalar floats.
 _SCALAR_ROWS = 32
 
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Settings of ``kinematic-v1`` (recorded in run.json).
+    """Settings of ``kinematic-v2`` (recorded in run.json).
 
     Attributes:
         dt: Internal integration step (s).
@@ -51,6 +64,15 @@ class SimConfig:
         actuation_noise: Std of the per-decision multiplicative speed error.
         wind_sigma: Std (m/s) of the per-episode horizontal wind.
         gust_sigma: Std (m/s) of the per-decision gust added to the wind.
+        no_progress_steps: End an episode ("no_progress") once the 3-D distance to the target
+            has not decreased for this many consecutive decisions (0 disables; TravelUAV 10).
+        no_progress_grace: Decisions at the start that do not count (take-off climbs away
+            from a target on the ground).
+        min_motion_m: End an episode ("no_motion") after a decision that moved less than
+            this (0 disables; TravelUAV 0.1 m).
+        proximity_m: Depth proximity ("proximity"): a view whose closest ray is nearer than
+            this (one ray of 8 = 12.5% of the view, TravelUAV's "> 10% of the pixels closer
+            than ~0.4 m"); checked by :meth:`KinematicSim.end_if_close`.
     """
 
     dt: float = 0.1
@@ -68,6 +90,10 @@ class SimConfig:
     actuation_noise: float = 0.03
     wind_sigma: float = 0.2
     gust_sigma: float = 0.1
+    no_progress_steps: int = 10
+    no_progress_grace: int = 0
+    min_motion_m: float = 0.1
+    proximity_m: float = 0.4
 
     def __post_init__(self) -> None:
         if self.early_stop not in ("continue", "end"):
@@ -124,6 +150,8 @@ class SimState:
     first_stop: np.ndarray  # (B, 3) NaN until the first stop
     first_stop_step: np.ndarray  # (B,) -1 until the first stop
     target: np.ndarray  # (B, 3) (NaN: no target; the reference end is used)
+    last_dist: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (B,) to the target
+    no_progress: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (B,)
     noise: dict[str, np.ndarray] = field(default_factory=dict)  # per-episode tapes
 
 
@@ -176,6 +204,8 @@ class KinematicSim:
             first_stop=np.full((b, 3), np.nan),
             first_stop_step=np.full(b, -1, dtype=np.int64),
             target=np.array(target, dtype=np.float64).reshape(b, 3).copy(),
+            last_dist=np.linalg.norm(pos - np.array(target, dtype=np.float64).reshape(b, 3), 1),
+            no_progress=np.zeros(b, dtype=np.int64),
             noise={
                 "wind": wind * cfg.wind_sigma,
                 "gust": gust * cfg.gust_sigma,
@@ -228,6 +258,7 @@ class KinematicSim:
         world += s.position[:, None, :]
         commanded = np.where(fly_mask[:, None, None], world, np.nan)
 
+        before = s.position.copy()
         flown, flown_yaw, n_flown = self._fly(world, fly_mask)
 
         s.steps[active0] += 1
@@ -235,10 +266,44 @@ class KinematicSim:
         if cfg.early_stop == "continue":
             after = fly_mask & (s.first_stop_step >= 0) & s.active & self._near_target(s.position)
             s.reason[after & (s.reason == RUNNING)] = STOPPED
+        self._endings(fly_mask, before)
         out_of_steps = active0 & (s.reason == RUNNING) & (s.steps >= cfg.max_steps)
         s.reason[out_of_steps] = MAX_STEPS
         s.active = active0 & (s.reason == RUNNING)
         return DecisionResult(flown, flown_yaw, n_flown, commanded, active0 & ~s.active)
+
+    def _endings(self, flew: np.ndarray, before: np.ndarray) -> None:
+        """TravelUAV's motion endings for rows that flew this decision (still running)."""
+        s, cfg = self.state, self.config
+        live = flew & (s.reason == RUNNING)
+        dist = np.linalg.norm(s.position - s.target, axis=1)
+        known = np.isfinite(dist)
+        if cfg.no_progress_steps > 0:
+            worse = known & (dist >= s.last_dist) & (s.steps > cfg.no_progress_grace)
+            s.no_progress = np.where(live, np.where(worse, s.no_progress + 1, 0), s.no_progress)
+            s.reason[live & (s.no_progress >= cfg.no_progress_steps)] = NO_PROGRESS
+        s.last_dist = np.where(live & known, dist, s.last_dist)
+        if cfg.min_motion_m > 0:
+            moved = np.linalg.norm(s.position - before, axis=1)
+            s.reason[live & (s.reason == RUNNING) & (moved < cfg.min_motion_m)] = NO_MOTION
+
+    def end_if_close(self, min_depth: np.ndarray | None) -> np.ndarray:
+        """End running rows whose views see something closer than ``proximity_m``.
+
+        Args:
+            min_depth: (B, V) closest ray depth per view (metres), or None (unknown).
+
+        Returns:
+            (B,) rows ended now (reason "proximity").
+        """
+        s, cfg = self.state, self.config
+        b = len(s.position)
+        if min_depth is None or cfg.proximity_m <= 0:
+            return np.zeros(b, dtype=bool)
+        close = s.active & (np.asarray(min_depth).min(axis=1) < cfg.proximity_m)
+        s.reason[close] = PROXIMITY
+        s.active &= ~close
+        return close
 
     def end_episodes(self, rows: np.ndarray, reason: int = END_OF_DATA) -> None:
         """Mark rows as finished from outside (e.g. log replay ran out of data)."""

@@ -40,9 +40,12 @@ from nkbench.world.noise import splitmix64
 from nkbench.world.render import RenderConfig, render_views, view_layout
 from nkbench.world.scene import SceneSet, save_scene
 
-GENERATOR_VERSION = "nkbench-synth-v1"
-STEP_M = 10.0
-LOOKAHEAD_K, FLY, SPACING_M = 7, 5, 2.0
+GENERATOR_VERSION = "nkbench-synth-v2"
+# TravelUAV-like decision spacing: the sim flies 5 of 7 waypoints 0.65 m apart, 3.25 m per
+# decision, so a median Hard episode of `small` (~360 m) takes > 100 decisions
+# (data_specs/synth.md, "Horizon").
+LOOKAHEAD_K, FLY, SPACING_M = 7, 5, 0.65
+STEP_M = FLY * SPACING_M
 SPEED_MPS = 3.0
 UNIT_EPISODES = 32
 PER_FIELD = 2  # starts per difficulty drawn from one wavefront (target, altitude)
@@ -60,8 +63,8 @@ STEP_RULE = {
     "kind": "distance",
     "value": STEP_M,
     "description": (
-        "one step every 10 m of arc length along the expert flight (plus its end point): the "
-        "sim flies fly=5 of the K=7 lookahead waypoints spaced 2 m, i.e. 10 m, per decision"
+        "one step every 3.25 m of arc length along the expert flight (plus its end point): the "
+        "sim flies fly=5 of the K=7 lookahead waypoints spaced 0.65 m, i.e. 3.25 m, per decision"
     ),
 }
 _SPLIT_CODE = {s: k for k, s in enumerate(SPLITS)}
@@ -205,7 +208,7 @@ def _episode(
     path = resample_path(path, 1.0)  # the dense (1 m) expert flight is the reference path
     length = path_length(path)
     s = np.arange(0.0, length, STEP_M)
-    if length - s[-1] < 2.0 and len(s) > 1:
+    if length - s[-1] < 0.5 * STEP_M and len(s) > 1:
         s = s[:-1]
     s = np.append(s, length)
     pos = interpolate_along(path, s)

@@ -230,11 +230,21 @@ def _open_terrain(cv: _Canvas, rng: np.random.Generator, size: float) -> None:
 
 
 def _landmarks(cv: _Canvas, rng: np.random.Generator, size: float) -> list[dict]:
-    n = int(rng.integers(6, 10)) if size >= 800 else 4
-    types = rng.permutation(len(LANDMARK_TYPES))[:n]
+    """Tall landmarks in look-alike groups: each (type, colour) look stands 2-4 times on a map.
+
+    Aliasing is deliberate (synth-v2): one sighting says "a white clock tower", not which
+    one, so a single view cannot tell twins apart; a history of sightings can.
+    """
+    big = size >= 800
+    n = int(rng.integers(8, 13)) if big else 5
+    n_looks = int(rng.integers(3, 5)) if big else 2
+    looks = []
+    for k in rng.permutation(len(LANDMARK_TYPES))[:n_looks]:
+        looks.append((int(k), str(rng.choice(LANDMARK_TYPES[int(k)][3]))))
     out: list[dict] = []
-    for k in types:
-        name, radius, (h0, h1), colors = LANDMARK_TYPES[int(k)]
+    for q in range(n):
+        k, color = looks[q % n_looks]
+        name, radius, (h0, h1), _colors = LANDMARK_TYPES[k]
         for _ in range(60):
             x, y = rng.uniform(0.08, 0.92, 2) * size
             if cv.is_open(x, y, radius + 6, tol=0.5) and all(
@@ -244,7 +254,6 @@ def _landmarks(cv: _Canvas, rng: np.random.Generator, size: float) -> list[dict]
         else:
             continue
         h = float(rng.uniform(h0, h1))
-        color = str(rng.choice(colors))
         j, i = int(y / cv.res), int(x / cv.res)
         cv.disc(x, y, radius, h)
         out.append(

@@ -74,18 +74,27 @@ class RenderConfig:
         target_range_m: Range within which ``target_visible`` can be true.
         los_samples: Line-of-sight samples between the camera and an object.
         place_lookahead_m: Horizontal views sample the ground texture this far ahead.
+        landmark_occlusion: Landmarks hidden behind the height grid are not seen (line of
+            sight to 60% of their height).
+        outlier_rate: Probability per pose of an outlier frame: the place evidence (landmark,
+            landmark_geom and place channels of every view) comes from a pose
+            ``outlier_offset_m`` away in a random direction, as a mis-association would give.
+        outlier_offset_m: Range (m) of that displacement.
     """
 
     noise_std: float = 0.02
     depth_noise_rel: float = 0.03
-    glitch_rate: float = 0.01
+    glitch_rate: float = 0.02
     max_depth_m: float = 100.0
     depth_samples: int = 20
     semantic_range_m: float = 100.0
-    landmark_range_m: float = 600.0
+    landmark_range_m: float = 250.0
     target_range_m: float = 60.0
     los_samples: int = 12
     place_lookahead_m: float = 20.0
+    landmark_occlusion: bool = True
+    outlier_rate: float = 0.05
+    outlier_offset_m: tuple[float, float] = (40.0, 120.0)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -100,7 +109,8 @@ class RenderOutput:
         min_depth: (B, V) noise-free minimum ray depth per view, metres.
         target_visible: (B, V) target inside the view cone, in range, line of sight clear.
         target_distance: (B,) 3-D distance to the target (NaN without targets).
-        glitched: (B, V) outlier frames.
+        glitched: (B, V) glitched views (uniform noise vectors).
+        outlier: (B,) outlier frames (place evidence of a displaced pose).
     """
 
     features: NDArray[np.float32]
@@ -108,6 +118,7 @@ class RenderOutput:
     target_visible: NDArray[np.bool_]
     target_distance: NDArray[np.float64]
     glitched: NDArray[np.bool_]
+    outlier: NDArray[np.bool_] | None = None
 
 
 def view_layout(config: RenderConfig | None = None) -> dict[str, Any]:
@@ -117,7 +128,7 @@ def view_layout(config: RenderConfig | None = None) -> dict[str, Any]:
         "names": list(VIEW_NAMES),
         "feature_dim": FEATURE_DIM,
         "channels": [{"name": n, "size": s, "description": d} for n, s, d in CHANNELS],
-        "renderer": {"name": "nkbench-heightgrid", "version": "1", **config.to_dict()},
+        "renderer": {"name": "nkbench-heightgrid", "version": "2", **config.to_dict()},
     }
 
 
@@ -482,7 +493,14 @@ def render_views(
         return RenderOutput(
             *(
                 np.concatenate([getattr(o, f) for o in outs])
-                for f in ("features", "min_depth", "target_visible", "target_distance", "glitched")
+                for f in (
+                    "features",
+                    "min_depth",
+                    "target_visible",
+                    "target_distance",
+                    "glitched",
+                    "outlier",
+                )
             )
         )
     if b == 0:
@@ -493,6 +511,7 @@ def render_views(
             np.zeros((0, nv), bool),
             np.zeros(0),
             np.zeros((0, nv), bool),
+            np.zeros(0, bool),
         )
     return _render(scenes, scene_ids, pos, yaws, noise_keys, targets, config)
 
@@ -592,41 +611,21 @@ def _render(
     feats[:, :, _OFF["colour"]] = col.reshape(b, nv, 3)
     feats[:, :, _OFF["object"]] = objc.reshape(b, nv, 3)
 
-    # -- landmarks: tall structures, no occlusion test, horizontal range only
-    lrel = st.lm_pos[si] - pos[:, None, :]  # (B, L, 3) landmark base centre
-    lrel[..., 2] = 0.0  # tall structures: seen at the horizon whatever the altitude
-    ldxy = np.hypot(lrel[..., 0], lrel[..., 1])
-    lv, lin = _assign_view(lrel, yaw[:, None])
-    # Directly above a landmark it fills the down view instead.
-    lv = np.where(ldxy <= st.lm_radius[si], 4, lv)
-    lin = np.where(lv == 4, 0.0, lin)
-    lok = st.lm_valid[si] & (ldxy <= cfg.landmark_range_m) & (lv >= 0)
-    onehot = (lv[..., None] == np.arange(nv)) & lok[..., None]  # (B, L, V)
-    ld = np.where(onehot, ldxy[..., None], np.inf)  # (B, L, V)
-    near = np.argmin(ld, axis=1)  # (B, V)
-    has = np.isfinite(np.take_along_axis(ld, near[:, None, :], axis=1)[:, 0, :])
-    # The nearest landmark of each view: its identity code, bearing and range form a fix
-    # that pins the position down once the landmark is known (re-localisation).
-    code = np.take_along_axis(st.lm_emb[si], near[:, :, None], axis=1)  # (B, V, E)
-    feats[:, :, _OFF["landmark"]] = np.where(has[..., None], code, 0.0)
-    nb = np.take_along_axis(lin[..., None].repeat(nv, -1), near[:, None, :], 1)[:, 0, :]
-    nr = np.take_along_axis(ldxy[..., None].repeat(nv, -1), near[:, None, :], 1)[:, 0, :]
-    lg = np.stack(
-        [np.where(has, nb / HALF_FOV, 0.0), np.where(has, nr / cfg.landmark_range_m, 1.0)], axis=-1
-    )
-    feats[:, :, _OFF["landmark_geom"]] = np.clip(lg, -1.0, 1.0)
-
-    # -- place: the scene's ground-texture field where each view looks
-    look = np.concatenate([yaw[:, None] + VIEW_AZIMUTH[None, :], yaw[:, None]], axis=1)
-    dist = np.r_[[cfg.place_lookahead_m] * 4, 0.0]
-    gx_ = pos[:, 0:1] + np.cos(look) * dist
-    gy_ = pos[:, 1:2] + np.sin(look) * dist
-    fr, ph = st.tex_freq[si], st.tex_phase[si]  # (B, F, 2), (B, F)
-    arg = 2 * np.pi * (gx_[:, :, None] * fr[:, None, :, 0] + gy_[:, :, None] * fr[:, None, :, 1])
-    wave = np.sin(arg + ph[:, None, :])  # (B, V, F)
-    half = max(1, wave.shape[2] // 2)
-    second = wave[..., half:].mean(-1) if wave.shape[2] > 1 else np.zeros_like(wave[..., 0])
-    feats[:, :, _OFF["place"]] = np.stack([wave[..., :half].mean(-1), second], axis=-1)
+    # -- place evidence: landmark fixes and ground texture (from a displaced pose in
+    # outlier frames)
+    outlier = np.zeros(b, bool)
+    ppos, pyaw = pos, yaw
+    if cfg.outlier_rate > 0:
+        u = uniform01(counter_hash(keys[:, None], nv + 1, np.arange(3)[None, :]))  # (B, 3)
+        outlier = u[:, 0] < cfg.outlier_rate
+        if outlier.any():
+            lo, hi = cfg.outlier_offset_m
+            r = lo + (hi - lo) * u[:, 1]
+            a = 2 * np.pi * u[:, 2]
+            ppos = pos.copy()
+            ppos[outlier, 0] += r[outlier] * np.cos(a[outlier])
+            ppos[outlier, 1] += r[outlier] * np.sin(a[outlier])
+    _place_evidence(feats, rows, st, si, ppos, pyaw, cfg)
 
     # -- targets
     tvis = np.zeros((b, nv), bool)
@@ -664,4 +663,65 @@ def _render(
         target_visible=tvis,
         target_distance=tdist,
         glitched=glitched,
+        outlier=outlier,
     )
+
+
+def _place_evidence(
+    feats: NDArray[np.float32],
+    rows: _Rows,
+    st: SceneStack,
+    si: NDArray[np.int64],
+    pos: NDArray[np.float64],
+    yaw: NDArray[np.float64],
+    cfg: RenderConfig,
+) -> None:
+    """Fill the landmark, landmark_geom and place channels of ``feats`` for poses ``pos``.
+
+    Landmarks are tall structures seen within ``landmark_range_m`` (horizontal), hidden when
+    the height grid blocks the line of sight to 60% of their height (``landmark_occlusion``).
+    """
+    b, nv = len(pos), len(VIEW_NAMES)
+    lrel = st.lm_pos[si] - pos[:, None, :]  # (B, L, 3) landmark base centre
+    lrel[..., 2] = 0.0  # tall structures: seen at the horizon whatever the altitude
+    ldxy = np.hypot(lrel[..., 0], lrel[..., 1])
+    lv, lin = _assign_view(lrel, yaw[:, None])
+    # Directly above a landmark it fills the down view instead.
+    lv = np.where(ldxy <= st.lm_radius[si], 4, lv)
+    lin = np.where(lv == 4, 0.0, lin)
+    lok = st.lm_valid[si] & (ldxy <= cfg.landmark_range_m) & (lv >= 0)
+    if cfg.landmark_occlusion:
+        ob, ol = np.nonzero(lok & (lv != 4))
+        if len(ob):
+            top = st.lm_pos[si[ob], ol].copy()
+            top[:, 2] += 0.6 * st.lm_height[si[ob], ol]
+            keep = st.lm_radius[si[ob], ol] + 2.0 * st.res[si[ob]]
+            clear = _line_of_sight(rows, ob, pos[ob], top, keep, cfg.los_samples)
+            lok[ob[~clear], ol[~clear]] = False
+    onehot = (lv[..., None] == np.arange(nv)) & lok[..., None]  # (B, L, V)
+    ld = np.where(onehot, ldxy[..., None], np.inf)  # (B, L, V)
+    near = np.argmin(ld, axis=1)  # (B, V)
+    has = np.isfinite(np.take_along_axis(ld, near[:, None, :], axis=1)[:, 0, :])
+    # The nearest landmark of each view: its identity code, bearing and range form a fix
+    # that pins the position down once the landmark is known (re-localisation).
+    code = np.take_along_axis(st.lm_emb[si], near[:, :, None], axis=1)  # (B, V, E)
+    feats[:, :, _OFF["landmark"]] = np.where(has[..., None], code, 0.0)
+    nb = np.take_along_axis(lin[..., None].repeat(nv, -1), near[:, None, :], 1)[:, 0, :]
+    nr = np.take_along_axis(ldxy[..., None].repeat(nv, -1), near[:, None, :], 1)[:, 0, :]
+    lg = np.stack(
+        [np.where(has, nb / HALF_FOV, 0.0), np.where(has, nr / cfg.landmark_range_m, 1.0)], axis=-1
+    )
+    feats[:, :, _OFF["landmark_geom"]] = np.clip(lg, -1.0, 1.0)
+
+    # -- place: the scene's ground-texture field where each view looks
+    look = np.concatenate([yaw[:, None] + VIEW_AZIMUTH[None, :], yaw[:, None]], axis=1)
+    dist = np.r_[[cfg.place_lookahead_m] * 4, 0.0]
+    gx_ = pos[:, 0:1] + np.cos(look) * dist
+    gy_ = pos[:, 1:2] + np.sin(look) * dist
+    fr, ph = st.tex_freq[si], st.tex_phase[si]  # (B, F, 2), (B, F)
+    arg = 2 * np.pi * (gx_[:, :, None] * fr[:, None, :, 0] + gy_[:, :, None] * fr[:, None, :, 1])
+    wave = np.sin(arg + ph[:, None, :])  # (B, V, F)
+    half = max(1, wave.shape[2] // 2)
+    second = wave[..., half:].mean(-1) if wave.shape[2] > 1 else np.zeros_like(wave[..., 0])
+    feats[:, :, _OFF["place"]] = np.stack([wave[..., :half].mean(-1), second], axis=-1)
+

@@ -15,7 +15,7 @@ from nkbench.world.embedding import category_embedding, color_rgb
 from nkbench.world.noise import frame_noise_keys
 from nkbench.world.render import _OFF
 
-CLEAN = RenderConfig(noise_std=0.0, depth_noise_rel=0.0, glitch_rate=0.0)
+CLEAN = RenderConfig(noise_std=0.0, depth_noise_rel=0.0, glitch_rate=0.0, outlier_rate=0.0)
 FRONT, REAR, LEFT, RIGHT, DOWN = range(5)
 
 
@@ -151,7 +151,7 @@ def test_same_key_same_bytes_any_batch(many):
 
 def test_noise_and_glitch_statistics(many):
     ids, pos, yaw, keys, _ = _batch(many, b=2000)
-    cfg = RenderConfig(noise_std=0.05, depth_noise_rel=0.0, glitch_rate=0.1)
+    cfg = RenderConfig(noise_std=0.05, depth_noise_rel=0.0, glitch_rate=0.1, outlier_rate=0.0)
     clean = render_views(many, ids, pos, yaw, keys, None, CLEAN)
     noisy = render_views(many, ids, pos, yaw, keys, None, cfg)
     assert abs(noisy.glitched.mean() - 0.1) < 0.02
@@ -161,6 +161,47 @@ def test_noise_and_glitch_statistics(many):
     bad = noisy.features[noisy.glitched]
     assert bad.min() >= -1 and bad.max() <= 1 and bad.std() > 0.4
     assert not clean.glitched.any()
+
+
+def test_outlier_frames_show_another_place(many):
+    """Outlier frames (rate 5% by default) keep depth and objects but carry the landmark and
+    texture evidence of a pose 40-120 m away; the rest of the frame is untouched."""
+    ids, pos, yaw, keys, _ = _batch(many, b=2000)
+    cfg = RenderConfig(noise_std=0.0, depth_noise_rel=0.0, glitch_rate=0.0)
+    assert cfg.outlier_rate == 0.05
+    out = render_views(many, ids, pos, yaw, keys, None, cfg)
+    clean = render_views(many, ids, pos, yaw, keys, None, CLEAN)
+    assert abs(out.outlier.mean() - 0.05) < 0.015
+    place = np.r_[_OFF["landmark"], _OFF["landmark_geom"], _OFF["place"]]
+    rest = np.setdiff1d(np.arange(FEATURE_DIM), place)
+    assert np.array_equal(out.features[:, :, rest], clean.features[:, :, rest])
+    assert np.array_equal(out.features[~out.outlier], clean.features[~out.outlier])
+    moved = out.features[out.outlier][:, :, _OFF["place"]] - clean.features[out.outlier][
+        :, :, _OFF["place"]
+    ]
+    assert np.abs(moved).max(axis=(1, 2)).mean() > 0.02
+
+
+def test_landmarks_hidden_behind_buildings():
+    # A 40 m block stands between the camera at (20, 100) and a tower at (180, 100): at 10 m
+    # the block hides 60% of the tower's height (36 m); flying above the block, it shows.
+    from nkbench.world import Scene, SceneSet
+
+    h = np.zeros((100, 100), np.float32)
+    h[40:60, 45:55] = 40.0  # x in [90, 110), y in [80, 120)
+    tower = {"name": "t", "category": "clock tower", "color": "white",
+             "position": [180.0, 100.0, 0.0], "radius_m": 4.0, "height_m": 60.0}
+    ss = SceneSet([Scene("occ", "test", np.zeros(2), 2.0, h, landmarks=[tower])])
+    low = _one(ss, [20.0, 100.0, 10.0], 0.0, scene="occ")
+    assert np.abs(low.features[0, FRONT, _OFF["landmark"]]).sum() == 0
+    high = _one(ss, [20.0, 100.0, 60.0], 0.0, scene="occ")
+    assert np.abs(high.features[0, FRONT, _OFF["landmark"]]).sum() > 0
+    no_occ = RenderConfig(
+        noise_std=0.0, depth_noise_rel=0.0, glitch_rate=0.0, outlier_rate=0.0,
+        landmark_occlusion=False,
+    )
+    seen = _one(ss, [20.0, 100.0, 10.0], 0.0, cfg=no_occ, scene="occ")
+    assert np.abs(seen.features[0, FRONT, _OFF["landmark"]]).sum() > 0
 
 
 def test_clean_ranges(many):
@@ -179,11 +220,11 @@ def test_clean_ranges(many):
 
 
 def test_landmark_fixes_relocalise():
-    """Item 8 of the synth issue: the views carry enough evidence to undo drift.
-
-    Given the scene's landmarks and the heading, each view's landmark fix (identity code,
-    bearing, range) gives a position; their median is within a few metres of the truth
-    despite the default noise and glitches.
+    """The views carry place evidence: with distinct landmarks (no look-alikes), the scene's
+    landmark map and the heading, each view's fix (identity code, bearing, range) gives a
+    position; on frames that see a landmark and are not outliers their median is within a
+    few metres of the truth. (Look-alikes and outliers are what make one frame not enough:
+    tests/synth/test_diagnostics.py.)
     """
     from nkbench.world import Scene, SceneSet
     from nkbench.world.render import HALF_FOV, VIEW_AZIMUTH
@@ -213,7 +254,8 @@ def test_landmark_fixes_relocalise():
     n = 300
     pos = np.c_[rng.uniform(100, 500, (n, 2)), np.full(n, 20.0)]
     yaw = rng.uniform(-np.pi, np.pi, n)
-    out = render_views(ss, ["lm"] * n, pos, yaw, rng.integers(0, 2**60, n), None, RenderConfig())
+    cfg = RenderConfig()
+    out = render_views(ss, ["lm"] * n, pos, yaw, rng.integers(0, 2**60, n), None, cfg)
     codes = np.stack([category_embedding(f"{m['color']} {m['category']}") for m in lms])
     lm_xy = np.array([m["position"][:2] for m in lms])
     est = np.full((n, 4, 2), np.nan)
@@ -224,11 +266,13 @@ def test_landmark_fixes_relocalise():
         seen = np.linalg.norm(code, axis=1) > 0.5
         k = np.argmax(code @ codes.T, axis=1)
         ang = yaw + VIEW_AZIMUTH[v] + geom[:, 0] * HALF_FOV
-        r = geom[:, 1] * 600.0
+        r = geom[:, 1] * cfg.landmark_range_m
         e = lm_xy[k] - r[:, None] * np.c_[np.cos(ang), np.sin(ang)]
         est[seen, v] = e[seen]
-    ok = np.isfinite(est[..., 0]).any(axis=1)
-    assert ok.mean() > 0.9
+    # Range is limited (250 m): some poses see no landmark at all; outlier frames show the
+    # evidence of another pose (excluded here, they are what memory has to outvote).
+    ok = np.isfinite(est[..., 0]).any(axis=1) & ~out.outlier
+    assert 0.5 < ok.mean() < 0.98
     guess = np.nanmedian(est[ok], axis=1)
     err = np.linalg.norm(guess - pos[ok, :2], axis=1)
     assert np.median(err) < 15.0
