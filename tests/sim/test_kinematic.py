@@ -146,7 +146,7 @@ def test_stop_rules_first_stop_and_early_stop_continue():
 
 
 def test_max_steps():
-    sim = _sim(2, SimConfig(max_steps=3).without_noise())
+    sim = _sim(2, SimConfig(max_steps=3, min_motion_m=0.0).without_noise())
     wp = np.zeros((2, 7, 3))
     for _ in range(5):
         sim.step(wp, np.zeros(2, bool))
@@ -177,3 +177,24 @@ def test_noise_is_seeded_per_episode_and_batch_independent():
     np.testing.assert_array_equal(full[[3]], run([13]))  # alone == inside the batch
     assert not np.allclose(full, run([10, 11, 12, 13, 14], seed=8))
     assert not np.allclose(full[0], full[1])
+
+
+def test_travelUAV_endings_no_progress_no_motion_proximity():
+    """TravelUAV's endings: distance to the target not decreasing for 10 decisions, a
+    decision that moved < 0.1 m, and a view closer than 0.4 m each end with their reason."""
+    # Row 0 flies toward the target, row 1 climbs away from it, row 2 hovers.
+    target = np.tile([1000.0, 0.0, 20.0], (3, 1))
+    sim = _sim(3, target=target)
+    wp = np.zeros((3, 7, 3))
+    wp[0, :, 0] = 0.65 * np.arange(1, 8)
+    wp[1, :, 2] = 0.65 * np.arange(1, 8)
+    for k in range(12):
+        sim.step(wp, np.zeros(3, bool))
+        if k == 0:
+            assert STOP_REASONS[sim.state.reason[2]] == "no_motion"
+    reasons = [STOP_REASONS[r] for r in sim.state.reason]
+    assert reasons[0] == "running" and reasons[1:] == ["no_progress", "no_motion"]
+    assert sim.state.steps[1] == 10
+    ended = sim.end_if_close(np.array([[5.0, 5, 5, 5, 0.3], [1.0] * 5, [1.0] * 5]))
+    assert ended.tolist() == [True, False, False]
+    assert STOP_REASONS[sim.state.reason[0]] == "proximity" and not sim.state.active.any()
