@@ -60,10 +60,12 @@ class LocalizationConfig:
     gps_sigma_m: float = 1.0
     gps_correlation: float = 0.9
     gps_yaw_sigma: float = 0.02
-    odo_scale_sigma: float = 0.03
-    odo_yaw0_sigma: float = 0.03
-    odo_yaw_rate_sigma: float = 0.03
-    odo_yaw_walk: float = 0.02
+    # Set by the expert's drift diagnostic (data_specs/synth.md): median error >= 20 m at
+    # decision 100 (about 325 m flown) on `small`.
+    odo_scale_sigma: float = 0.05
+    odo_yaw0_sigma: float = 0.05
+    odo_yaw_rate_sigma: float = 0.05
+    odo_yaw_walk: float = 0.035
     odo_sigma_m: float = 0.05
 
     def __post_init__(self) -> None:
