@@ -264,7 +264,17 @@ def _episode(
 def generate_unit(unit: Unit, config: RenderConfig | None = None) -> list[EpisodeRecord]:
     """All episodes of one unit, finalized, with rendered features and L1 hints."""
     cfg = config or RenderConfig()
-    bundle, maps, sset = _scene(unit.spec)
+    recs = plan_unit(unit)
+    for r in recs:
+        r.finalize(LOOKAHEAD_K, SPACING_M)
+    _observe(recs, _scene(unit.spec)[2], cfg)
+    return recs
+
+
+def plan_unit(unit: Unit) -> list[EpisodeRecord]:
+    """The unit's episodes as planned (expert flights, steps, instructions), not finalized:
+    no labels, views or hints yet. Cheap enough for horizon checks of a whole preset."""
+    bundle, maps, _sset = _scene(unit.spec)
     scene = bundle.scene
     preset = get_preset(unit.preset)
     rng = np.random.default_rng([unit.seed, unit.scene_index, _SPLIT_CODE[unit.split], unit.index])
@@ -339,9 +349,6 @@ def generate_unit(unit: Unit, config: RenderConfig | None = None) -> list[Episod
             recs.append(_episode(unit, len(recs), bundle, obj, path, yaw0, rng))
             need[got] -= 1
             used.append(sxy)
-    for r in recs:
-        r.finalize(LOOKAHEAD_K, SPACING_M)
-    _observe(recs, sset, cfg)
     return recs
 
 
