@@ -82,10 +82,10 @@ def test_targets_and_lengths(tiny, tiny_episodes):
         assert np.linalg.norm(e.positions[-1] - tgt) < 20.0
         length = e.meta["ref_path_length_m"]
         assert (length <= 250) == (e.meta["difficulty"] == "easy")
-        # Steps every 10 m of arc length; an end closer than 2 m to the last one replaces it.
+        # Steps every 3.25 m of arc length; an end closer than half a step replaces the last.
         seg = np.linalg.norm(np.diff(e.positions, axis=0), axis=1)
-        assert seg[:-1].max() <= 10.0 + 1e-6 and seg[-1] < 12.0 + 1e-6
-        assert np.median(seg) > 9.0
+        assert seg[:-1].max() <= 3.25 + 1e-6 and seg[-1] < 1.5 * 3.25 + 1e-6
+        assert np.median(seg) > 3.0
         assert e.stop[-1] and not e.stop[:-1].any()
 
 
@@ -122,9 +122,9 @@ def test_hints_and_labels_look_like_traveluav(tiny_episodes):
     assert allh.count("cruise") > len(allh) / 3
     for e in tiny_episodes:
         la = e.lookahead
-        # Mid-flight the first label point is 2 m ahead along the reference.
+        # Mid-flight the first label point is 0.65 m ahead along the reference.
         mid = la[len(la) // 2]
-        assert abs(np.linalg.norm(mid[0]) - 2.0) < 0.2
+        assert abs(np.linalg.norm(mid[0]) - 0.65) < 0.1
 
 
 def test_instructions_match_geometry(tiny_episodes):
