@@ -1,4 +1,4 @@
-"""The batched kinematic UAV sim (``kinematic-v1``), localisation, observation providers,
+"""The batched kinematic UAV sim (``kinematic-v2``), localisation, observation providers,
 run-time assistant levels and stop policies."""
 
 from nkbench.sim.assistant import LEVELS, RunTimeAssistant, level_support

@@ -66,8 +66,9 @@ class SimConfig:
         gust_sigma: Std (m/s) of the per-decision gust added to the wind.
         no_progress_steps: End an episode ("no_progress") once the 3-D distance to the target
             has not decreased for this many consecutive decisions (0 disables; TravelUAV 10).
-        no_progress_grace: Decisions at the start that do not count (take-off climbs away
-            from a target on the ground).
+        no_progress_grace: Decisions at the start that do not count: the take-off phase
+            (TravelUAV's 20 ``take off`` steps), whose vertical climb moves away from a target
+            on the ground (the expert's take-off takes up to ~12 decisions).
         min_motion_m: End an episode ("no_motion") after a decision that moved less than
             this (0 disables; TravelUAV 0.1 m).
         proximity_m: Depth proximity ("proximity"): a view whose closest ray is nearer than
@@ -91,7 +92,7 @@ class SimConfig:
     wind_sigma: float = 0.2
     gust_sigma: float = 0.1
     no_progress_steps: int = 10
-    no_progress_grace: int = 0
+    no_progress_grace: int = 20
     min_motion_m: float = 0.1
     proximity_m: float = 0.4
 
@@ -156,7 +157,7 @@ class SimState:
 
 
 class KinematicSim:
-    """Batched kinematic sim (``kinematic-v1``).
+    """Batched kinematic sim (``kinematic-v2``).
 
     Args:
         config: Sim settings.

@@ -31,7 +31,7 @@ def test_every_mode_and_level_writes_spec_files(scene_ds, tmp_path, level, mode)
         if f["required"]:
             assert f["name"] in meta, f["name"]
     assert meta["complete"] is True and meta["level"] == level and meta["mode"] == mode
-    assert meta["sim"]["name"] == ("kinematic-v1" if mode == "closed-loop" else None)
+    assert meta["sim"]["name"] == ("kinematic-v2" if mode == "closed-loop" else None)
     assert meta["metrics_version"] == "nkbench-metrics-v1"
     eps = pq.read_table(run / "episodes.parquet")
     steps = pq.read_table(run / "steps.parquet")

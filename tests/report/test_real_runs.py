@@ -37,7 +37,7 @@ def test_report_renders_real_runs(real_runs, tmp_path):
     expert = next(r for r in main.rows if r.method == "Expert" and r.group == "L1")
     assert expert.cells[("Full", "SR")].value >= 75.0  # the privileged upper bound
     rep = json.loads(res.files["json"].read_text())
-    assert rep["sim_versions"] == ["kinematic-v1"] and not res.warnings
+    assert rep["sim_versions"] == ["kinematic-v2"] and not res.warnings
     trajs = [p for p in res.figures if p.name.startswith("traj_") and p.suffix == ".csv"]
     assert trajs and "reference" in trajs[0].read_text()
 

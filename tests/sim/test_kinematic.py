@@ -184,7 +184,8 @@ def test_travelUAV_endings_no_progress_no_motion_proximity():
     decision that moved < 0.1 m, and a view closer than 0.4 m each end with their reason."""
     # Row 0 flies toward the target, row 1 climbs away from it, row 2 hovers.
     target = np.tile([1000.0, 0.0, 20.0], (3, 1))
-    sim = _sim(3, target=target)
+    assert SimConfig().no_progress_grace == 20  # the take-off phase does not count
+    sim = _sim(3, SimConfig(no_progress_grace=0).without_noise(), target=target)
     wp = np.zeros((3, 7, 3))
     wp[0, :, 0] = 0.65 * np.arange(1, 8)
     wp[1, :, 2] = 0.65 * np.arange(1, 8)
