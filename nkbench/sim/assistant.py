@@ -7,6 +7,21 @@ which stores the L1 hint of every expert step). This module only decides WHEN an
 - L2: the reference hint only on steps where help is triggered (deviation from the
   reference, or danger: obstacle proximity, target detected); no hint otherwise.
 - L3: rule hints (views only, never the reference) only on triggered steps.
+
+When no hint is due the model gets TravelUAV's fallback (``take off`` for the first 20
+steps, then ``cruise``; ``nkbench.world.assistant.default_hint``), never an empty value.
+
+Assistant variants (recorded in run.json as ``assistant``):
+
+- ``paper`` (default): help on triggered steps only, as the paper describes L2/L3 ("low
+  frequency" correction, a safety fallback).
+- ``traveluav-code``: TravelUAV's ``src/vlnce_src/assist.py`` exactly: the last 9 help
+  decisions of each episode are kept and ``help = forced or triggered`` with
+  ``forced = not all(last 9)`` (an empty history is not forced), so after any step without
+  help the next 9 are helped: at least 9 of every 10 steps get a hint.
+
+The assistant is an operator with ground truth (TravelUAV ``use_gt``): it is given the true
+positions, whatever localisation the model flies on.
 """
 
 from __future__ import annotations
@@ -18,6 +33,8 @@ import numpy as np
 from nkbench.errors import EvalError
 
 LEVELS = ("L1", "L2", "L3")
+ASSISTANTS = ("paper", "traveluav-code")
+FORCED_HISTORY = 9  # TravelUAV: deque of the last 9 help decisions
 GROUPS = 4  # length groups of the reference paths
 MIN_GROUP_ROWS = 64
 
@@ -44,6 +61,7 @@ class RunTimeAssistant:
         reference_paths: B dense reference paths (N_b, 3).
         view_names: The dataset's view names (mapped onto the renderer's view order).
         targets: (B, 3) target positions; L3's "turn toward the target's side" rule uses them.
+        variant: ``paper`` or ``traveluav-code`` (see the module docstring).
     """
 
     def __init__(
@@ -52,13 +70,19 @@ class RunTimeAssistant:
         reference_paths: list[np.ndarray],
         view_names: list[str],
         targets: np.ndarray | None = None,
+        variant: str = "paper",
     ) -> None:
         from nkbench.world import assistant as rules
         from nkbench.world.render import VIEW_NAMES
 
         if level not in LEVELS:
             raise EvalError(f"unsupported level {level!r}; use one of {', '.join(LEVELS)}")
+        if variant not in ASSISTANTS:
+            raise EvalError(
+                f"unknown assistant variant {variant!r}; use one of {', '.join(ASSISTANTS)}"
+            )
         self.level = level
+        self.variant = variant
         self.rules = rules
         self.view_names = list(view_names)
         b = len(reference_paths)
@@ -79,6 +103,9 @@ class RunTimeAssistant:
         # Column of each renderer view (front, rear, left, right, down) in the dataset's order.
         missing = [v for v in VIEW_NAMES if v not in self.view_names]
         self._cols = None if missing else [self.view_names.index(v) for v in VIEW_NAMES]
+        # Help decisions of the last FORCED_HISTORY decisions per row (traveluav-code).
+        self._history = np.zeros((b, FORCED_HISTORY), dtype=bool)
+        self._n_history = np.zeros(b, dtype=np.int64)
 
     def _view_arrays(self, views: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
         if views is None or views.min_depth is None or self._cols is None:
@@ -93,27 +120,64 @@ class RunTimeAssistant:
         views: Any,
         active: np.ndarray,
     ) -> np.ndarray:
-        """(B,) hint indices into HINT_WORDS for this decision, -1 where no hint is given."""
+        """(B,) hint indices into HINT_WORDS for this decision (-1 only on inactive rows).
+
+        Steps without help get the fallback (:func:`~nkbench.world.assistant.default_hint`).
+        Call once per decision, in order: the ``traveluav-code`` variant keeps a history.
+        """
+        h, _ = self.hints_and_help(step, positions, yaws, views, active)
+        return h
+
+    def hints_and_help(
+        self,
+        step: np.ndarray,
+        positions: np.ndarray,
+        yaws: np.ndarray,
+        views: Any,
+        active: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`hints` plus (B,) whether the assistant helped (False: the fallback)."""
         r = self.rules
         b = len(positions)
+        active = np.asarray(active, dtype=bool)
         depth, visible = self._view_arrays(views)
         if self.level != "L1" and depth is None:
             raise EvalError(f"level {self.level} needs rendered depth and target visibility")
-        if self.level in ("L1", "L2"):
+        if self.level == "L1":
             down = None if depth is None else depth[:, r.DOWN]
             h = self._per_group(r.reference_hint, positions, yaws, step, down)
-            if self.level == "L2":
-                dev = self._per_group(r.reference_deviation, positions)
-                h = np.where(r.help_triggered(depth, visible, deviation_m=dev), h, r.NO_HINT)
+            helped = np.ones(b, dtype=bool)
+        elif self.level == "L2":
+            down = depth[:, r.DOWN]
+            h = self._per_group(r.reference_hint, positions, yaws, step, down)
+            dev = self._per_group(r.reference_deviation, positions)
+            helped = self._help(r.help_triggered(depth, visible, deviation_m=dev), active)
         else:
             rel = self._targets - positions
             bearing = np.arctan2(rel[:, 1], rel[:, 0]) - yaws
             side = np.sign(np.sin(bearing))
             side = np.where(np.isfinite(side), side, 0.0)
             h = r.rule_hint(depth, visible, side)
-            h = np.where(r.help_triggered(depth, visible), h, r.NO_HINT)
+            helped = self._help(r.help_triggered(depth, visible), active)
+            helped &= h != r.NO_HINT  # no rule fires: nothing to say
         h = np.asarray(h, dtype=np.int64).reshape(b)
-        return np.where(active, h, -1)
+        h = np.where(helped, h, r.default_hint(step))
+        return np.where(active, h, -1), helped & active
+
+    def _help(self, triggered: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """Which rows get help: triggered, or (traveluav-code) forced by the history."""
+        trig = np.asarray(triggered, dtype=bool)
+        if self.variant != "traveluav-code":
+            return trig
+        # forced = not all(last 9 help decisions); all([]) is True, so no history: not forced.
+        k = self._n_history
+        cols = np.arange(FORCED_HISTORY)[None, :] < np.minimum(k, FORCED_HISTORY)[:, None]
+        forced = (cols & ~self._history).any(axis=1)
+        helped = trig | forced
+        rows = np.nonzero(active)[0]
+        self._history[rows, k[rows] % FORCED_HISTORY] = helped[rows]
+        self._n_history[rows] += 1
+        return helped
 
     def _per_group(self, fn, positions, yaws=None, step=None, down=None) -> np.ndarray:
         """``fn`` of the reference rules evaluated group by group, back in row order."""
@@ -152,6 +216,8 @@ class RunTimeAssistant:
             )
         )
         b, t = batch.mask.shape
+        self._history[:] = False
+        self._n_history[:] = 0
         out = np.full((b, t), -1, dtype=np.int64)
         for s in range(t):
             steps = np.full(b, s, dtype=np.int64)
@@ -164,3 +230,64 @@ class RunTimeAssistant:
                 steps, batch.positions[:, s], batch.yaw[:, s], views, batch.mask[:, s]
             )
         return out
+
+
+class MixedLevelAssistant:
+    """Hints for B episodes that each have their own level (training and DAgger draw the
+    level per episode so every hint value and frequency of L1-L3 is seen).
+
+    Args:
+        levels: (B,) level per row.
+        reference_paths, view_names, targets, variant: as :class:`RunTimeAssistant`.
+    """
+
+    def __init__(
+        self,
+        levels: Any,
+        reference_paths: list[np.ndarray],
+        view_names: list[str],
+        targets: np.ndarray | None = None,
+        variant: str = "paper",
+    ) -> None:
+        lv = np.asarray(levels).astype(str)
+        b = len(reference_paths)
+        tg = np.full((b, 3), np.nan) if targets is None else np.asarray(targets, dtype=np.float64)
+        self.levels = lv
+        self.variant = variant
+        self._parts = []
+        for level in LEVELS:
+            rows = np.nonzero(lv == level)[0]
+            if len(rows):
+                a = RunTimeAssistant(
+                    level, [reference_paths[i] for i in rows], view_names, tg[rows], variant
+                )
+                self._parts.append((rows, a))
+
+    def hints(
+        self,
+        step: np.ndarray,
+        positions: np.ndarray,
+        yaws: np.ndarray,
+        views: Any,
+        active: np.ndarray,
+    ) -> np.ndarray:
+        """(B,) hints, each row at its own level (-1 only on inactive rows)."""
+        out = np.full(len(positions), -1, dtype=np.int64)
+        for rows, a in self._parts:
+            out[rows] = a.hints(
+                step[rows], positions[rows], yaws[rows], _view_rows(views, rows), active[rows]
+            )
+        return out
+
+
+def _view_rows(views: Any, rows: np.ndarray) -> Any:
+    """The rows of a ``Views`` (any array field sliced; None stays None)."""
+    if views is None:
+        return None
+    from dataclasses import fields, replace
+
+    vals = {}
+    for f in fields(views):
+        v = getattr(views, f.name)
+        vals[f.name] = None if v is None else np.asarray(v)[rows]
+    return replace(views, **vals)

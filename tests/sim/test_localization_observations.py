@@ -14,6 +14,7 @@ from nkbench.sim import (
     episode_rngs,
     level_support,
 )
+from nkbench.spec import HINT_WORDS
 from nkbench.world import VIEW_NAMES
 
 
@@ -115,16 +116,22 @@ def test_assistant_levels_when_and_which():
     active = np.ones(3, dtype=bool)
     l1 = RunTimeAssistant("L1", ref, names).hints(step, pos, yaw, _views(3), active)
     assert (l1 >= 0).all()  # every step, from the reference
-    l2 = RunTimeAssistant("L2", ref, names).hints(step, pos, yaw, _views(3), active)
-    assert l2[0] == -1 and l2[2] == -1  # on the reference, no danger: silent
+    l2a = RunTimeAssistant("L2", ref, names)
+    l2, helped = l2a.hints_and_help(step, pos, yaw, _views(3), active)
+    # On the reference, no danger: no help, so the fallback (step 10 < 20: take off).
+    assert helped.tolist() == [False, True, False]
+    assert l2[0] == l2[2] == HINT_WORDS.index("take off")
     assert l2[1] == l1[1]  # deviation triggers the reference hint
+    late = RunTimeAssistant("L2", ref, names).hints(np.full(3, 25), pos, yaw, _views(3), active)
+    assert late[0] == HINT_WORDS.index("cruise")  # the fallback after 20 steps
     vis = np.zeros((3, 5), dtype=bool)
     vis[2, names.index("front")] = True
     tgt = np.array([[300.0, 0, 0]] * 3)
     l3 = RunTimeAssistant("L3", ref, names, tgt).hints(
         step, pos, yaw, _views(3, visible=vis), active
     )
-    assert l3[0] == -1 and l3[1] == -1  # deviation alone does not trigger L3 (no reference)
+    # Deviation alone does not trigger L3 (no reference): the fallback.
+    assert l3[0] == l3[1] == HINT_WORDS.index("take off")
     assert l3[2] == 4  # target ahead -> landing
     inactive = RunTimeAssistant("L1", ref, names).hints(
         step, pos, yaw, _views(3), np.zeros(3, dtype=bool)
@@ -134,6 +141,39 @@ def test_assistant_levels_when_and_which():
         RunTimeAssistant("L2", ref, names).hints(
             step, pos, yaw, Views(None, None, None, np.zeros(3)), active
         )
+
+
+def test_traveluav_code_forced_help():
+    """TravelUAV's assist.py: help = forced or triggered, forced = not all(last 9 helps);
+    after one unhelped step the next 9 are helped, so >= 9 of 10 steps get a hint."""
+    names = list(VIEW_NAMES)
+    ref = [np.column_stack([np.arange(0, 200.0), np.zeros(200), np.full(200, 20.0)])]
+    pos = np.array([[50.0, 0, 20]])  # on the reference, nothing triggers
+    a = RunTimeAssistant("L2", ref, names, variant="traveluav-code")
+    helps = []
+    for t in range(40):
+        _, h = a.hints_and_help(np.array([t]), pos, np.zeros(1), _views(1), np.ones(1, bool))
+        helps.append(bool(h[0]))
+    # Step 0: empty history, not forced, not triggered; then 9 forced; then a free step...
+    assert helps[:11] == [False] + [True] * 9 + [False]
+    assert sum(helps) == 36
+    paper = RunTimeAssistant("L2", ref, names)
+    _, h = paper.hints_and_help(np.array([1]), pos, np.zeros(1), _views(1), np.ones(1, bool))
+    assert not h[0]
+    with pytest.raises(EvalError):
+        RunTimeAssistant("L2", ref, names, variant="sometimes")
+
+
+def test_mixed_levels_match_single_levels():
+    from nkbench.sim.assistant import MixedLevelAssistant
+
+    names = list(VIEW_NAMES)
+    ref = [np.column_stack([np.arange(0, 200.0), np.zeros(200), np.full(200, 20.0)])] * 3
+    pos = np.array([[50.0, 0, 20], [50.0, 30, 20], [50.0, 0, 20]])
+    args = (np.full(3, 10), pos, np.zeros(3), _views(3), np.ones(3, bool))
+    mixed = MixedLevelAssistant(["L1", "L2", "L3"], ref, names).hints(*args)
+    for i, lv in enumerate(["L1", "L2", "L3"]):
+        assert mixed[i] == RunTimeAssistant(lv, ref, names).hints(*args)[i]
 
 
 def test_level_support():
@@ -166,4 +206,4 @@ def test_grouped_reference_rules_equal_one_padded_call():
     dev = rules.reference_deviation(pos, pts, lengths)
     trig = rules.help_triggered(depth, views.target_visible, deviation_m=dev)
     got2 = RunTimeAssistant("L2", paths, names).hints(step, pos, yaw, views, np.ones(b, bool))
-    np.testing.assert_array_equal(got2, np.where(trig, want, -1))
+    np.testing.assert_array_equal(got2, np.where(trig, want, rules.default_hint(step)))
