@@ -68,7 +68,9 @@ def main() -> None:
         print(f"  {split:20s} {cells}")
     print("Expert on odometry, position error (m): median [p25-p75], episodes flying")
     for t, v in odo.at.items():
-        print(f"  decision {t:3d}: {v['median']:.1f} [{v['p25']:.1f}-{v['p75']:.1f}], n={v['n']:.0f}")
+        print(
+            f"  decision {t:3d}: {v['median']:.1f} [{v['p25']:.1f}-{v['p75']:.1f}], n={v['n']:.0f}"
+        )
     print(f"Landmark-fix estimator on Test-Seen ({place.frames} frames), position error (m):")
     for m in place.median_error:
         label = "odometry only" if m == 0 else f"last {m} view(s)"

@@ -35,7 +35,7 @@ class ExpertConfig:
     spacing_m: float = 2.0
     search_back_m: float = 5.0
     search_ahead_m: float = 40.0
-    stop_radius_m: float = 6.0
+    stop_radius_m: float = 5.0  # the training stop label's radius
 
 
 def padded_paths(paths: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -205,7 +205,9 @@ class KinematicSim:
             first_stop=np.full((b, 3), np.nan),
             first_stop_step=np.full(b, -1, dtype=np.int64),
             target=np.array(target, dtype=np.float64).reshape(b, 3).copy(),
-            last_dist=np.linalg.norm(pos - np.array(target, dtype=np.float64).reshape(b, 3), axis=1),
+            last_dist=np.linalg.norm(
+                pos - np.array(target, dtype=np.float64).reshape(b, 3), axis=1
+            ),
             no_progress=np.zeros(b, dtype=np.int64),
             noise={
                 "wind": wind * cfg.wind_sigma,

@@ -129,7 +129,11 @@ def odometry_increment(
     cy, sy = np.cos(psi), np.sin(psi)
     scale = 1.0 + c.odo_scale_sigma * bias[:, 0]
     de = np.stack(
-        [(cy * d[:, 0] - sy * d[:, 1]) * scale, (sy * d[:, 0] + cy * d[:, 1]) * scale, d[:, 2] * scale],
+        [
+            (cy * d[:, 0] - sy * d[:, 1]) * scale,
+            (sy * d[:, 0] + cy * d[:, 1]) * scale,
+            d[:, 2] * scale,
+        ],
         axis=1,
     )
     de += c.odo_sigma_m * n[:, 1:4] * (dist > 0)[:, None]

@@ -130,9 +130,9 @@ def _landmark_table(scene: Any) -> tuple[np.ndarray, np.ndarray]:
 
     lms = scene.landmarks
     xy = np.array([lm["position"][:2] for lm in lms], dtype=np.float64).reshape(-1, 2)
-    codes = np.stack(
-        [category_embedding(f"{lm['color']} {lm['category']}") for lm in lms]
-    ).reshape(len(lms), -1)
+    codes = np.stack([category_embedding(f"{lm['color']} {lm['category']}") for lm in lms]).reshape(
+        len(lms), -1
+    )
     return xy, codes
 
 

@@ -58,10 +58,16 @@ def collect_rollouts(
     ds: Dataset,
     episode_indices: list[int],
     seed: int = 0,
-    stop_radius_m: float = 10.0,
+    stop_radius_m: float = 5.0,
     max_length_factor: float = 1.5,
+    levels: list[str] | str = "L1",
+    assistant: str = "paper",
 ) -> tuple[EpisodeBatch, np.ndarray]:
-    """Fly ``model`` closed-loop (L1 assistant, gps) on the episodes; expert-labelled states.
+    """Fly ``model`` closed-loop (gps) on the episodes; expert-labelled states.
+
+    Each episode flies with its own assistant level (``levels``: one per episode, or one
+    for all), so the aggregated states carry the hints of every level (the model stops by
+    its own stop head: the states after a wrong stop are the ones to correct).
 
     Returns:
         An ``EpisodeBatch`` of the visited true poses with their rendered views, hints and
@@ -70,7 +76,7 @@ def collect_rollouts(
         hovering failures do not dominate the aggregate.
     """
     from nkbench.replay import closed_loop, context_of
-    from nkbench.sim.assistant import RunTimeAssistant
+    from nkbench.sim.assistant import MixedLevelAssistant
     from nkbench.sim.collision import SceneCollider
     from nkbench.sim.kinematic import KinematicSim, SimConfig
     from nkbench.sim.localization import LocalizationConfig
@@ -99,7 +105,10 @@ def collect_rollouts(
     )
     stack = scenes.stack
     sim = KinematicSim(SimConfig(), SceneCollider(stack, stack.index_of(ids)))
-    assistant = RunTimeAssistant("L1", batch.reference_paths, ds.view_names, targets)
+    per_row = [levels] * len(episode_indices) if isinstance(levels, str) else list(levels)
+    helper = MixedLevelAssistant(
+        per_row, batch.reference_paths, ds.view_names, targets, variant=assistant
+    )
     was_training = model.training
     model.eval()
     try:
@@ -109,7 +118,7 @@ def collect_rollouts(
             sim,
             provider,
             targets,
-            assistant=assistant,
+            assistant=helper,
             localization=LocalizationConfig(mode="gps"),
             seed=seed,
         )

@@ -38,7 +38,9 @@ from nkbench.models import (
 )
 from nkbench.models.checkpoint import checkpoint_hash
 from nkbench.models.core import config_from_dict
+from nkbench.sim.assistant import LEVELS
 from nkbench.train.batching import sequence_batch, take_rows, to_device, with_observed_pose
+from nkbench.train.hints import draw_levels, level_hints
 from nkbench.train.noise import NOISE_MODES, PositionNoise, perturb_positions
 from nkbench.train.subsets import TrainError, select_subset, subset_digest
 
@@ -64,9 +66,15 @@ class TrainConfig:
         stop_pos_weight: Weight of the rare positive stop labels in the BCE.
         aux_weight: Coefficient of the auxiliary prior/measurement L1 (paper 0.2).
         noise: Localisation noise applied to the positions the model sees while training.
-        stop_radius_m: Stop label = the dataset's stop flag OR within this distance (m) of the
-            reference path's end. The flag alone marks only the last step, whose shortened
-            final displacement is a shortcut a model learns instead of recognising arrival.
+        stop_radius_m: Stop label = the dataset's stop flag OR within this distance (m, 3-D)
+            of the reference path's end. The flag alone marks only the last step, whose
+            shortened final displacement is a shortcut a model learns instead of recognising
+            arrival. 5 m (about 1.5 decisions) is well inside the 10 m (xy) at which the L1
+            ``landing`` hint starts, so the label is not a copy of that word.
+        levels: Assistant levels drawn per episode, uniformly, each time an episode enters a
+            batch (and per DAgger rollout), so every hint value and frequency the eval feeds
+            is seen in training (``nkbench.train.hints``).
+        assistant: Assistant variant of those hints (``paper`` or ``traveluav-code``).
         dagger_rounds: Rounds of DAgger (0 = pure teacher forcing; datasets without scenes
             skip it): at evenly spaced points of the run the model flies ``dagger_episodes``
             training episodes closed-loop and the expert-labelled states it visited join the
@@ -98,7 +106,9 @@ class TrainConfig:
     noise: PositionNoise = field(default_factory=PositionNoise)
     log_every: int = 10
     threads: int = 1
-    stop_radius_m: float = 10.0
+    stop_radius_m: float = 5.0
+    levels: tuple[str, ...] = ("L1", "L2", "L3")
+    assistant: str = "paper"
     dagger_rounds: int = 3
     dagger_episodes: int = 192
     model_config: dict[str, Any] = field(default_factory=dict)
@@ -244,9 +254,14 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
     history: list[dict[str, Any]] = []
     t_start = time.perf_counter()
     if model.trainable and params and n_total > 0:
-        full = with_stop_radius(
-            sequence_batch(ds.load_batch(subset), "cpu", seed=cfg.seed), cfg.stop_radius_m
-        )
+        levels = tuple(cfg.levels)
+        bad = [lv for lv in levels if lv not in LEVELS]
+        if not levels or bad:
+            raise TrainError(f"levels must be a non-empty subset of {', '.join(LEVELS)}")
+        eb = ds.load_batch(subset)
+        full = with_stop_radius(sequence_batch(eb, "cpu", seed=cfg.seed), cfg.stop_radius_m)
+        # (N, levels, T) hints per level; each batch draws a level per episode.
+        hint_bank = torch.as_tensor(level_hints(ds, eb, levels, cfg.assistant))
         opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         order = rng.permutation(len(subset))
         cursor, epoch = 0, 0
@@ -256,14 +271,21 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
         dagger_log: list[dict[str, Any]] = []
         for step in range(1, n_total + 1):
             if step in collect_at:
-                full, info = _dagger_round(model, ds, subset, full, cfg, collect_at[step], rng)
+                full, new_hints, info = _dagger_round(
+                    model, ds, subset, full, cfg, collect_at[step], rng
+                )
+                hint_bank = _concat_hints(hint_bank, new_hints, len(levels))
                 dagger_log.append({"step": step, **info})
                 order, cursor = rng.permutation(len(full.mask)), 0
             if cursor + cfg.batch_size > len(order) and cursor > 0:
                 order, cursor, epoch = rng.permutation(len(full.mask)), 0, epoch + 1
             rows = order[cursor : cursor + cfg.batch_size].tolist()
             cursor += cfg.batch_size
-            batch = _window(take_rows(full, rows), cfg.window, rng)
+            picked = take_rows(full, rows)
+            lvl = torch.as_tensor(draw_levels(len(rows), levels, rng))
+            hints = hint_bank[torch.as_tensor(rows), lvl][:, : picked.hint.shape[1]]
+            picked = dataclasses.replace(picked, hint=hints)
+            batch = _window(picked, cfg.window, rng)
             if cfg.noise.mode != "none":
                 pos, yaw = perturb_positions(
                     batch.position.numpy(), batch.yaw.numpy(), batch.mask.numpy(), cfg.noise, rng
@@ -350,19 +372,37 @@ def _dagger_round(
 
     n = min(cfg.dagger_episodes, len(subset))
     pick = sorted(int(i) for i in rng.choice(subset, size=n, replace=False))
+    levels = tuple(cfg.levels)
+    drawn = [levels[k] for k in draw_levels(n, levels, rng)]
     t0 = time.perf_counter()
     model.to("cpu")
     eb, observed = collect_rollouts(
-        model, ds, pick, seed=cfg.seed * 1000 + round_index, stop_radius_m=cfg.stop_radius_m
+        model,
+        ds,
+        pick,
+        seed=cfg.seed * 1000 + round_index,
+        stop_radius_m=cfg.stop_radius_m,
+        levels=drawn,
+        assistant=cfg.assistant,
     )
     model.to(cfg.device)
     new = sequence_batch(eb, "cpu", positions=observed, seed=cfg.seed)
     info = {
         "round": round_index,
         **rollout_summary(eb),
+        "levels": {lv: drawn.count(lv) for lv in levels},
         "seconds": round(time.perf_counter() - t0, 3),
     }
-    return concat_sequence_batches(pool, new), info
+    return concat_sequence_batches(pool, new), new.hint, info
+
+
+def _concat_hints(bank: torch.Tensor, new: torch.Tensor, n_levels: int) -> torch.Tensor:
+    """Hint bank rows of a DAgger round: each rollout keeps the hints of the level it flew
+    (the same in every level slot), padded to the longer T with -1."""
+    t = max(bank.shape[2], new.shape[1])
+    bank = torch.nn.functional.pad(bank, (0, t - bank.shape[2]), value=-1)
+    new = torch.nn.functional.pad(new, (0, t - new.shape[1]), value=-1)
+    return torch.cat([bank, new[:, None, :].expand(-1, n_levels, -1)], 0)
 
 
 def _jsonable(d: dict[str, Any]) -> dict[str, Any]:

@@ -5,10 +5,9 @@ Training on perfect positions teaches a model to trust them blindly, so training
 them per episode the same way the sim's localiser does:
 
 - ``gps``: independent N(0, gps_sigma_m) per axis per step, N(0, gps_yaw_sigma) on yaw;
-- ``odometry``: the executed displacement of each step, rotated by a heading error that
-  random-walks (odo_yaw_sigma per step), scaled by (1 + N(0, odo_scale_sigma)), plus
-  N(0, odo_sigma_m), integrated from the true start, so the error grows with distance flown;
-  the heading error also shifts the yaw the model sees;
+- ``odometry``: the sim's GPS-denied drift model (``nkbench.sim.localization.odometry_track``:
+  per-episode scale and heading biases plus a heading random walk, growing with the distance
+  flown), integrated from the true start; the yaw gets the compass error;
 - ``mixed`` (default): each episode draws none / gps / odometry with probabilities
   (1 - p) / p/2 / p/2 where p = ``noise_prob``.
 
@@ -33,9 +32,11 @@ class PositionNoise:
     noise_prob: float = 0.5
     gps_sigma_m: float = 1.0
     gps_yaw_sigma: float = 0.02
-    odo_scale_sigma: float = 0.03
-    odo_yaw_sigma: float = 0.01
-    odo_sigma_m: float = 0.1
+    odo_scale_sigma: float = 0.05
+    odo_yaw0_sigma: float = 0.05
+    odo_yaw_rate_sigma: float = 0.05
+    odo_yaw_walk: float = 0.035
+    odo_sigma_m: float = 0.05
 
 
 def perturb_positions(
@@ -63,16 +64,22 @@ def perturb_positions(
         out_yaw[g] += rng.normal(0.0, noise.gps_yaw_sigma, (int(g.sum()), t))
     o = kind == 2
     if o.any():
+        from nkbench.sim.localization import LocalizationConfig, odometry_track
+
         n = int(o.sum())
-        d = np.diff(pos[o], axis=1)  # (n, T-1, 3) executed displacements
-        err = np.cumsum(rng.normal(0.0, noise.odo_yaw_sigma, (n, t - 1)), axis=1)
-        scale = 1.0 + rng.normal(0.0, noise.odo_scale_sigma, (n, t - 1))
-        c, s = np.cos(err), np.sin(err)
-        de = np.stack([c * d[..., 0] - s * d[..., 1], s * d[..., 0] + c * d[..., 1], d[..., 2]], -1)
-        de = de * scale[..., None] + rng.normal(0.0, noise.odo_sigma_m, de.shape)
-        est = np.concatenate([pos[o][:, :1], pos[o][:, :1] + np.cumsum(de, axis=1)], axis=1)
+        cfg = LocalizationConfig(
+            mode="odometry",
+            gps_yaw_sigma=noise.gps_yaw_sigma,
+            odo_scale_sigma=noise.odo_scale_sigma,
+            odo_yaw0_sigma=noise.odo_yaw0_sigma,
+            odo_yaw_rate_sigma=noise.odo_yaw_rate_sigma,
+            odo_yaw_walk=noise.odo_yaw_walk,
+            odo_sigma_m=noise.odo_sigma_m,
+        )
+        gens = [np.random.default_rng(int(k)) for k in rng.integers(0, 2**62, n)]
+        est, compass = odometry_track(pos[o], mask[o], cfg, gens)
         out[o] = est
-        out_yaw[o] = yw[o] + np.concatenate([np.zeros((n, 1)), err], axis=1)
+        out_yaw[o] = yw[o] + compass
     # Padded steps keep their original values (they are masked anyway).
     out = np.where(mask[..., None], out, pos)
     out_yaw = np.where(mask, out_yaw, yw)

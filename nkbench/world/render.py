@@ -724,4 +724,3 @@ def _place_evidence(
     half = max(1, wave.shape[2] // 2)
     second = wave[..., half:].mean(-1) if wave.shape[2] > 1 else np.zeros_like(wave[..., 0])
     feats[:, :, _OFF["place"]] = np.stack([wave[..., :half].mean(-1), second], axis=-1)
-

@@ -56,8 +56,15 @@ def test_expert_odometry_error_at_decision_100(small_test_seen):
     assert np.median(err[:, 100]) >= 20.0
     assert np.median(err[:, 50]) < 0.6 * np.median(err[:, 100])
     gps, _ = odometry_track(
-        pos, mask, LocalizationConfig(mode="odometry", odo_scale_sigma=0, odo_yaw0_sigma=0,
-                                      odo_yaw_rate_sigma=0, odo_yaw_walk=0),
+        pos,
+        mask,
+        LocalizationConfig(
+            mode="odometry",
+            odo_scale_sigma=0,
+            odo_yaw0_sigma=0,
+            odo_yaw_rate_sigma=0,
+            odo_yaw_walk=0,
+        ),
         episode_rngs(0, range(len(long)), 2),
     )
     assert np.median(np.linalg.norm(gps - pos, axis=2)[:, 100]) < 2.0

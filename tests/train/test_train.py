@@ -149,7 +149,7 @@ def test_position_noise_modes(dataset):
     same, _ = perturb_positions(eb.positions, eb.yaw, eb.mask, PositionNoise(mode="none"), rng)
     assert np.array_equal(same, eb.positions)
     odo, _ = perturb_positions(
-        eb.positions, eb.yaw, eb.mask, PositionNoise(mode="odometry", odo_yaw_sigma=0.05), rng
+        eb.positions, eb.yaw, eb.mask, PositionNoise(mode="odometry", odo_yaw_rate_sigma=0.1), rng
     )
     assert np.allclose(odo[:, 0], eb.positions[:, 0])  # odometry starts at the true start
     err = np.linalg.norm(odo - eb.positions, axis=-1)

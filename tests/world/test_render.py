@@ -176,9 +176,10 @@ def test_outlier_frames_show_another_place(many):
     rest = np.setdiff1d(np.arange(FEATURE_DIM), place)
     assert np.array_equal(out.features[:, :, rest], clean.features[:, :, rest])
     assert np.array_equal(out.features[~out.outlier], clean.features[~out.outlier])
-    moved = out.features[out.outlier][:, :, _OFF["place"]] - clean.features[out.outlier][
-        :, :, _OFF["place"]
-    ]
+    moved = (
+        out.features[out.outlier][:, :, _OFF["place"]]
+        - clean.features[out.outlier][:, :, _OFF["place"]]
+    )
     assert np.abs(moved).max(axis=(1, 2)).mean() > 0.02
 
 
@@ -189,15 +190,24 @@ def test_landmarks_hidden_behind_buildings():
 
     h = np.zeros((100, 100), np.float32)
     h[40:60, 45:55] = 40.0  # x in [90, 110), y in [80, 120)
-    tower = {"name": "t", "category": "clock tower", "color": "white",
-             "position": [180.0, 100.0, 0.0], "radius_m": 4.0, "height_m": 60.0}
+    tower = {
+        "name": "t",
+        "category": "clock tower",
+        "color": "white",
+        "position": [180.0, 100.0, 0.0],
+        "radius_m": 4.0,
+        "height_m": 60.0,
+    }
     ss = SceneSet([Scene("occ", "test", np.zeros(2), 2.0, h, landmarks=[tower])])
     low = _one(ss, [20.0, 100.0, 10.0], 0.0, scene="occ")
     assert np.abs(low.features[0, FRONT, _OFF["landmark"]]).sum() == 0
     high = _one(ss, [20.0, 100.0, 60.0], 0.0, scene="occ")
     assert np.abs(high.features[0, FRONT, _OFF["landmark"]]).sum() > 0
     no_occ = RenderConfig(
-        noise_std=0.0, depth_noise_rel=0.0, glitch_rate=0.0, outlier_rate=0.0,
+        noise_std=0.0,
+        depth_noise_rel=0.0,
+        glitch_rate=0.0,
+        outlier_rate=0.0,
         landmark_occlusion=False,
     )
     seen = _one(ss, [20.0, 100.0, 10.0], 0.0, cfg=no_occ, scene="occ")
