@@ -681,7 +681,7 @@ def _place_evidence(
     Landmarks are tall structures seen within ``landmark_range_m`` (horizontal), hidden when
     the height grid blocks the line of sight to 60% of their height (``landmark_occlusion``).
     """
-    b, nv = len(pos), len(VIEW_NAMES)
+    nv = len(VIEW_NAMES)
     lrel = st.lm_pos[si] - pos[:, None, :]  # (B, L, 3) landmark base centre
     lrel[..., 2] = 0.0  # tall structures: seen at the horizon whatever the altitude
     ldxy = np.hypot(lrel[..., 0], lrel[..., 1])

@@ -26,7 +26,7 @@ def small_test_seen():
 def test_horizon_like_traveluav(small_test_seen):
     """Point 1: median Test-Seen Hard >= 100 expert decisions on small, Easy >= 40, and the
     expert never needs more than the 200-step limit."""
-    assert STEP_M == pytest.approx(3.25)
+    assert abs(STEP_M - 3.25) < 1e-9
     n = {
         d: [len(r.positions) for r in small_test_seen if difficulty_of(r.ref_path_length_m) == d]
         for d in ("easy", "hard")
