@@ -425,12 +425,14 @@ class SceneStack:
 
     def bucket_xy(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """x and y (total buckets, cap) of the objects in :attr:`buckets` (NaN: empty slot)."""
-        cache = self.__dict__.setdefault("_bucket_xy", [])
-        if not cache:
+        cache = self.__dict__.get("_bucket_xy")
+        if cache is None:
+            # Built whole, then published in one assignment: render threads may race here.
             scene = np.repeat(np.arange(len(self.scenes)), self.gx * self.gy)[:, None]
             obj = np.maximum(self.buckets, 0)
             empty = self.buckets < 0
-            cache.extend(np.where(empty, np.nan, self.obj_pos[scene, obj, a]) for a in (0, 1))
+            cache = tuple(np.where(empty, np.nan, self.obj_pos[scene, obj, a]) for a in (0, 1))
+            self.__dict__["_bucket_xy"] = cache
         return cache[0], cache[1]
 
     def window_max(self, level: int, radius: int) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
