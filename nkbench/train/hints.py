@@ -39,6 +39,9 @@ def _targets(batch: EpisodeBatch) -> np.ndarray:
     return out
 
 
+_CACHE: dict[tuple, np.ndarray] = {}
+
+
 def level_hints(
     ds: Dataset,
     batch: EpisodeBatch,
@@ -47,26 +50,55 @@ def level_hints(
 ) -> np.ndarray:
     """(B, len(levels), T) hints of each level at the batch's recorded poses (-1 on padding).
 
-    Datasets without scenes can only give L1 (the stored hints); other levels are then
-    filled with the L1 hints.
+    The views are rendered once per step and shared by the levels. Datasets without scenes
+    can only give L1 (the stored hints); other levels are then filled with the L1 hints.
+    The last result is kept in memory (several models trained on one dataset in one
+    process reuse it).
     """
+    key = (ds.fingerprint, tuple(batch.episode_index.tolist()), tuple(levels), variant)
+    if key in _CACHE:
+        return _CACHE[key].copy()
     b, t = batch.mask.shape
     out = np.full((b, len(levels), t), -1, dtype=np.int64)
     stored = np.where(batch.mask, np.asarray(batch.hints, dtype=np.int64), -1)
-    scenes = None
-    if ds.has_scenes and any(lv != "L1" for lv in levels):
+    need = [j for j, lv in enumerate(levels) if lv != "L1"]
+    for j, lv in enumerate(levels):
+        if lv == "L1" or not ds.has_scenes:
+            out[:, j] = stored
+    if need and ds.has_scenes:
+        from nkbench.sim.observations import RenderProvider
         from nkbench.world import SceneSet
 
-        ids = sorted(set(batch.meta["scene_id"].astype(str).tolist()))
-        scenes = SceneSet.from_dataset(ds, ids)
-    targets = _targets(batch)
-    for j, level in enumerate(levels):
-        if level == "L1" or scenes is None:
-            out[:, j] = stored
-            continue
-        asst = RunTimeAssistant(level, batch.reference_paths, ds.view_names, targets, variant)
-        out[:, j] = asst.replay_hints(batch, scenes, _render_config(ds), targets)
-    return out
+        meta = batch.meta
+        ids = meta["scene_id"].astype(str).to_numpy()
+        scenes = SceneSet.from_dataset(ds, sorted(set(ids.tolist())))
+        targets = _targets(batch)
+        provider = RenderProvider(
+            scenes,
+            ids,
+            meta["render_seed"].to_numpy(np.int64),
+            targets,
+            _render_config(ds),
+            view_names=ds.view_names,
+        )
+        helpers = {
+            j: RunTimeAssistant(levels[j], batch.reference_paths, ds.view_names, targets, variant)
+            for j in need
+        }
+        for s in range(t):
+            live = batch.mask[:, s]
+            rows = np.nonzero(live)[0]
+            if len(rows) == 0:
+                continue
+            steps = np.full(b, s, dtype=np.int64)
+            views = provider.observe(batch.positions[:, s], batch.yaw[:, s], steps)
+            for j, helper in helpers.items():
+                out[:, j, s] = helper.hints(
+                    steps, batch.positions[:, s], batch.yaw[:, s], views, live
+                )
+    _CACHE.clear()
+    _CACHE[key] = out
+    return out.copy()
 
 
 def draw_levels(n: int, levels: tuple[str, ...], rng: np.random.Generator) -> np.ndarray:
