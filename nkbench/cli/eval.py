@@ -39,7 +39,16 @@ def register(app: typer.Typer) -> None:
             "gps", "--localization", help="Position the model sees: gps or odometry."
         ),
         stop: str = typer.Option(
-            "model", "--stop", help="Who stops: model (stop head) or detector (target within 18 m)."
+            "detector",
+            "--stop",
+            help="Who stops: detector (TravelUAV's protocol: the target seen within 18 m in the "
+            "front or down view; default) or model (the model's stop head).",
+        ),
+        assistant: str = typer.Option(
+            "paper",
+            "--assistant",
+            help="Assistant variant: paper (L2/L3 help only on triggered steps) or "
+            "traveluav-code (TravelUAV's forced-help rule: >= 9 of 10 steps get a hint).",
         ),
         seed: int = typer.Option(0, "--seed", help="Run seed (sim noise, random models)."),
         episodes: int | None = typer.Option(
@@ -80,6 +89,7 @@ def register(app: typer.Typer) -> None:
             checkpoint=checkpoint,
             localization=localization,
             stop=stop,
+            assistant=assistant,
             seed=seed,
             episodes=episodes,
             shard=shard,

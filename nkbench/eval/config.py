@@ -12,7 +12,8 @@ from nkbench.sim.kinematic import SimConfig
 LEVELS = ("L1", "L2", "L3")
 MODES = ("closed-loop", "teacher-forced")
 LOCALIZATIONS = ("gps", "odometry")
-STOPS = ("model", "detector")
+STOPS = ("detector", "model")  # detector first: TravelUAV's protocol is the default
+ASSISTANTS = ("paper", "traveluav-code")
 OBSERVATIONS = ("render", "log-replay")
 DEFAULT_CHUNK = 2048  # the paper test_seen split (1,410) steps as one batch
 
@@ -30,7 +31,10 @@ class EvalConfig:
         mode: "closed-loop" or "teacher-forced".
         checkpoint: Checkpoint directory (None: the model's untrained/rule-based build).
         localization: "gps" or "odometry" (closed-loop).
-        stop: "model" or "detector" (closed-loop).
+        stop: "detector" (default: TravelUAV's protocol, the target seen within 18 m in the
+            front or down view) or "model" (the model's stop head) (closed-loop).
+        assistant: Assistant variant: "paper" (help on triggered steps only) or
+            "traveluav-code" (TravelUAV's forced-help rule; data_specs/metrics.md).
         seed: Run seed.
         episodes: Evaluate only the first N episodes of the split.
         shard: "i/n": the episodes at positions p with p % n == i.
@@ -54,7 +58,8 @@ class EvalConfig:
     mode: str = "closed-loop"
     checkpoint: Path | None = None
     localization: str = "gps"
-    stop: str = "model"
+    stop: str = "detector"
+    assistant: str = "paper"
     seed: int = 0
     episodes: int | None = None
     shard: str | None = None
@@ -78,6 +83,7 @@ class EvalConfig:
             ("mode", self.mode, MODES),
             ("localization", self.localization, LOCALIZATIONS),
             ("stop", self.stop, STOPS),
+            ("assistant", self.assistant, ASSISTANTS),
             ("observations", self.observations, OBSERVATIONS),
         ):
             if value not in allowed:
