@@ -84,7 +84,7 @@ def _ci(values: list[float]) -> tuple[float, float, float]:
 
 def _verdict(values: list[float]) -> tuple[str, float, float]:
     m, h, _ = _ci(values)
-    if not (h == h):
+    if h != h:
         return "inconclusive", m, h
     if m - h > 0:
         return "holds", m, h
