@@ -46,6 +46,11 @@ class DemoPlan:
     log_episodes: int
     eval_episodes: int | None
     finetune_steps: int = 0
+    # Training windows (decisions of BPTT) and DAgger sizes: synth-v2 episodes take 50-150
+    # decisions, so whole-episode batches would triple the training time.
+    train_window: int = 40
+    dagger_rounds: int = 2
+    dagger_episodes: int = 96
     levels: tuple[str, ...] = ("L1", "L2", "L3")
     unseen_splits: tuple[str, ...] = ("test_unseen_map", "test_unseen_object")
     baselines: tuple[str, ...] = ("random", "fixed", "expert")
@@ -59,7 +64,7 @@ PLANS = {
     ),
     "small": DemoPlan(
         "small",
-        {"neurokalman": 600, "traveluav": 500, "cma": 400},
+        {"neurokalman": 300, "traveluav": 400, "cma": 200},
         log_episodes=8,
         eval_episodes=None,
     ),
@@ -171,7 +176,16 @@ def run_demo(
     for name, steps in plan.train_steps.items():
         ckpt = out / "checkpoints" / name
         adv = rep.stage(f"train {name}", steps)
-        cfg = TrainConfig(model=name, data=data, out=ckpt, steps=steps, seed=seed)
+        cfg = TrainConfig(
+            model=name,
+            data=data,
+            out=ckpt,
+            steps=steps,
+            seed=seed,
+            window=plan.train_window,
+            dagger_rounds=plan.dagger_rounds,
+            dagger_episodes=plan.dagger_episodes,
+        )
         if ckpt.exists():
             import shutil
 
