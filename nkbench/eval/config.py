@@ -7,13 +7,12 @@ from pathlib import Path
 from typing import Any
 
 from nkbench.errors import EvalError
+from nkbench.sim.assistant_levels import ASSISTANTS, LEVELS
 from nkbench.sim.kinematic import SimConfig
 
-LEVELS = ("L1", "L2", "L3")
 MODES = ("closed-loop", "teacher-forced")
 LOCALIZATIONS = ("gps", "odometry")
 STOPS = ("detector", "model")  # detector first: TravelUAV's protocol is the default
-ASSISTANTS = ("paper", "traveluav-code")
 OBSERVATIONS = ("render", "log-replay")
 DEFAULT_CHUNK = 2048  # the paper test_seen split (1,410) steps as one batch
 

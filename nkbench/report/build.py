@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from nkbench import __version__
+from nkbench.atomic import write_text
 from nkbench.errors import ReportError
 from nkbench.report.aggregate import CI_LEVEL, N_BOOT
-from nkbench.report.runs import Run, load_run
-from nkbench.report.tables import (
+from nkbench.report.endings import endings, render_endings_markdown
+from nkbench.report.leaderboard import (
     PAPER_LABEL,
     Table,
     add_paper_rows,
@@ -25,6 +25,7 @@ from nkbench.report.tables import (
     render_markdown,
     table_json,
 )
+from nkbench.report.runs import Run, load_run
 from nkbench.spec import RESULTS_SPEC_VERSION
 
 FORMATS = ("md", "csv", "tex")
@@ -43,13 +44,6 @@ class ReportResult:
     warnings: list[str] = field(default_factory=list)
 
 
-def _write_atomic(path: Path, text: str) -> Path:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
-
-
 def _run_record(r: Run) -> dict[str, Any]:
     m = r.meta
     return {
@@ -62,6 +56,7 @@ def _run_record(r: Run) -> dict[str, Any]:
         "mode": m["mode"],
         "localization": m["localization"],
         "stop_policy": m["stop_policy"],
+        "assistant": m.get("assistant", "paper"),
         "seed": m["seed"],
         "shard": m.get("shard"),
         "episodes": m["episodes"],
@@ -139,12 +134,15 @@ def build_report(
         notes.append(f"Duplicate: {d['dropped']} left out ({d['reason']}); kept {d['kept']}.")
     notes += [f"Warning: {w}" for w in warnings]
     files: dict[str, Path] = {}
+    ends = endings(loaded)
     if "md" in formats:
-        files["md"] = _write_atomic(out / "leaderboard.md", render_markdown(tables, notes, md_ci))
+        md = render_markdown(tables, notes, md_ci)
+        extra = render_endings_markdown(ends)
+        files["md"] = write_text(out / "leaderboard.md", md + ("\n" + extra if extra else ""))
     if "csv" in formats:
-        files["csv"] = _write_atomic(out / "leaderboard.csv", render_csv(tables))
+        files["csv"] = write_text(out / "leaderboard.csv", render_csv(tables))
     if "tex" in formats:
-        files["tex"] = _write_atomic(out / "leaderboard.tex", render_latex(tables))
+        files["tex"] = write_text(out / "leaderboard.tex", render_latex(tables))
     figs = make_figures_safe(tables, out, warnings) if figures else []
     report = {
         "nkbench_version": __version__,
@@ -167,10 +165,11 @@ def build_report(
         "duplicates": duplicates,
         "warnings": warnings,
         "tables": [table_json(t) for t in tables],
+        "endings": ends,
         "files": {k: v.name for k, v in files.items()},
         "figures": [str(p.relative_to(out)) for p in figs],
     }
-    files["json"] = _write_atomic(
+    files["json"] = write_text(
         out / "report.json", json.dumps(report, indent=2, default=str) + "\n"
     )
     return ReportResult(out, files, figs, tables, loaded, duplicates, warnings)

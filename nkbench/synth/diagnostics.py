@@ -220,7 +220,7 @@ def place_estimator(
     """
     from nkbench.sim.kinematic import episode_rngs
     from nkbench.sim.localization import LocalizationConfig, odometry_track
-    from nkbench.world.scene import load_scene
+    from nkbench.world.scene_io import load_scene
 
     loc = localization or LocalizationConfig(mode="odometry")
     idx = episodes if episodes is not None else ds.episodes(split)["episode_index"].tolist()

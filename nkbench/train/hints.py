@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from nkbench.dataset import Dataset, EpisodeBatch
-from nkbench.sim.assistant import LEVELS, RunTimeAssistant
+from nkbench.sim.assistant_levels import LEVELS, RunTimeAssistant
 
 
 def _render_config(ds: Dataset) -> Any:

@@ -165,7 +165,7 @@ def test_traveluav_code_forced_help():
 
 
 def test_mixed_levels_match_single_levels():
-    from nkbench.sim.assistant import MixedLevelAssistant
+    from nkbench.sim.assistant_levels import MixedLevelAssistant
 
     names = list(VIEW_NAMES)
     ref = [np.column_stack([np.arange(0, 200.0), np.zeros(200), np.full(200, 20.0)])] * 3
@@ -186,7 +186,7 @@ def test_level_support():
 
 
 def test_grouped_reference_rules_equal_one_padded_call():
-    from nkbench.world import assistant as rules
+    from nkbench.world import assistant_hints as rules
 
     rng = np.random.default_rng(0)
     b = 300

@@ -10,7 +10,7 @@ from nkbench import synth
 from nkbench.dataset import Dataset
 from nkbench.models import build_model
 from nkbench.replay import closed_loop, context_of
-from nkbench.sim.assistant import LEVELS, RunTimeAssistant
+from nkbench.sim.assistant_levels import LEVELS, RunTimeAssistant
 from nkbench.sim.collision import SceneCollider
 from nkbench.sim.kinematic import KinematicSim, SimConfig
 from nkbench.sim.observations import RenderProvider

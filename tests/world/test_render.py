@@ -11,8 +11,8 @@ from nkbench.world import (
     render_views,
     view_layout,
 )
+from nkbench.world.counter_rng import frame_noise_keys
 from nkbench.world.embedding import category_embedding, color_rgb
-from nkbench.world.noise import frame_noise_keys
 from nkbench.world.render import _OFF
 
 CLEAN = RenderConfig(noise_std=0.0, depth_noise_rel=0.0, glitch_rate=0.0, outlier_rate=0.0)
@@ -298,7 +298,7 @@ def test_empty_batch(walls):
 @pytest.mark.parametrize("max_depth", [100.0, 140.0])
 def test_skipping_samples_above_bounds_changes_nothing(many, monkeypatch, max_depth):
     """Samples skipped by the window-max bounds are exactly those that cannot hit."""
-    from nkbench.world.scene import SceneStack
+    from nkbench.world.scene_stack import SceneStack
 
     rng = np.random.default_rng(3)
     b = 600
