@@ -40,7 +40,11 @@ Progress = Callable[[int, int, int], None]
 
 def _assistant(cfg: EvalConfig, plan: Plan, batch: Any) -> RunTimeAssistant:
     return RunTimeAssistant(
-        cfg.level, batch.reference_paths, plan.dataset.view_names, _targets(batch)
+        cfg.level,
+        batch.reference_paths,
+        plan.dataset.view_names,
+        _targets(batch),
+        variant=cfg.assistant,
     )
 
 
@@ -107,7 +111,9 @@ def _run_chunk_teacher(cfg: EvalConfig, plan: Plan, caches: EvalCaches, idxs: li
         hints = batch.hints  # the dataset's own L1 hints of the expert steps
     else:
         targets = _targets(batch)
-        assistant = RunTimeAssistant(cfg.level, batch.reference_paths, ds.view_names, targets)
+        assistant = RunTimeAssistant(
+            cfg.level, batch.reference_paths, ds.view_names, targets, variant=cfg.assistant
+        )
         hints = assistant.replay_hints(batch, plan.scenes, plan.render_config, targets)
     res = teacher_forced(plan.model, batch, hints, use_step=cfg.use_step, seed=cfg.seed)
     tables = teacher_forced_tables(
