@@ -51,6 +51,12 @@ class DemoPlan:
     log_episodes: int
     eval_episodes: int | None
     train_steps: int | None = None
+    finetune_steps: int = 0
+    # Training windows (decisions of BPTT) and DAgger sizes: synth-v2 episodes take 50-150
+    # decisions, so whole-episode batches would triple the training time.
+    train_window: int = 40
+    dagger_rounds: int = 2
+    dagger_episodes: int = 96
     levels: tuple[str, ...] = LEVELS
     unseen_splits: tuple[str, ...] = ("test_unseen_map", "test_unseen_object")
 
@@ -183,7 +189,16 @@ def run_demo(
         steps = plan.train_steps or card_steps
         ckpt = out / "checkpoints" / name
         adv = rep.stage(f"train {name}", steps)
-        cfg = TrainConfig(model=name, data=data, out=ckpt, steps=steps, seed=seed)
+        cfg = TrainConfig(
+            model=name,
+            data=data,
+            out=ckpt,
+            steps=steps,
+            seed=seed,
+            window=plan.train_window,
+            dagger_rounds=plan.dagger_rounds,
+            dagger_episodes=plan.dagger_episodes,
+        )
         if ckpt.exists():
             import shutil
 

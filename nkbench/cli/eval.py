@@ -115,7 +115,16 @@ def register(app: typer.Typer) -> None:
             "gps", "--localization", help="Position the model sees: gps or odometry."
         ),
         stop: str = typer.Option(
-            "model", "--stop", help="Who stops: model (stop head) or detector (target within 18 m)."
+            "detector",
+            "--stop",
+            help="Who stops: detector (TravelUAV's protocol: the target seen within 18 m in the "
+            "front or down view; default) or model (the model's stop head).",
+        ),
+        assistant: str = typer.Option(
+            "paper",
+            "--assistant",
+            help="Assistant variant: paper (L2/L3 help only on triggered steps) or "
+            "traveluav-code (TravelUAV's forced-help rule: >= 9 of 10 steps get a hint).",
         ),
         seed: int = typer.Option(0, "--seed", help="Run seed (sim noise, random models)."),
         episodes: int | None = typer.Option(
@@ -151,6 +160,11 @@ def register(app: typer.Typer) -> None:
             help="key=value overriding a sim setting (e.g. max_steps=100, success_radius=10; "
             "fly defaults to the dataset's).",
         ),
+        allow_mismatch: bool = flag(
+            "--allow-mismatch",
+            help="Evaluate a checkpoint whose training data differs from --data (lookahead K, "
+            "spacing, view layout, feature size, vocabulary); run.json records the mismatch.",
+        ),
         as_json: bool = flag(
             "--json",
             help="Print a JSON summary (run identity, mean metrics Full/Easy/Hard) on stdout; "
@@ -171,6 +185,7 @@ def register(app: typer.Typer) -> None:
             checkpoint=checkpoint,
             localization=localization,
             stop=stop,
+            assistant=assistant,
             seed=seed,
             episodes=episodes,
             shard=shard,
@@ -183,6 +198,7 @@ def register(app: typer.Typer) -> None:
             use_step=use_step,
             device=device,
             threads=threads,
+            allow_mismatch=allow_mismatch,
         )
         start = time.perf_counter()
         with Progress(

@@ -53,7 +53,7 @@ class CMA(NavModule):
     """The CMA baseline with a waypoint regression head."""
 
     name = "cma"
-    card = ModelCard("CMA", paper_name="CMA", rank=30, demo_train_steps=400)
+    card = ModelCard("CMA", paper_name="CMA", rank=30, demo_train_steps=200)
     config_class = CMAConfig
     default_train_steps = 700
 

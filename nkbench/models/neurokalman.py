@@ -103,7 +103,7 @@ class NeuroKalman(NavModule):
             Ablation("threshold", 0.5, "memory_threshold", "sigma", "Memory insertion threshold"),
         ),
         diagnostics=DIAGNOSTICS,
-        demo_train_steps=600,
+        demo_train_steps=300,
     )
     config_class = NeuroKalmanConfig
     default_train_steps = 700

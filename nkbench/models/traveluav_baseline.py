@@ -50,7 +50,7 @@ class TravelUAV(NavModule):
     """Memoryless waypoint regressor over the current observation."""
 
     name = "traveluav"
-    card = ModelCard("TravelUAV", paper_name="TravelUAV", rank=40, demo_train_steps=500)
+    card = ModelCard("TravelUAV", paper_name="TravelUAV", rank=40, demo_train_steps=400)
     config_class = TravelUAVConfig
     default_train_steps = 1200
 

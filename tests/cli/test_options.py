@@ -62,7 +62,7 @@ def test_eval_options_set_every_eval_config_field(ds, tmp_path, monkeypatch):
         "level": (["--level", "L2"], "L2"),
         "mode": (["--mode", "teacher-forced"], "teacher-forced"),
         "localization": (["--localization", "odometry"], "odometry"),
-        "stop": (["--stop", "detector"], "detector"),
+        "stop": (["--stop", "model"], "model"),
         "seed": (["--seed", "7"], 7),
         "episodes": (["--episodes", "3"], 3),
         "shard": (["--shard", "1/2"], "1/2"),
@@ -75,6 +75,8 @@ def test_eval_options_set_every_eval_config_field(ds, tmp_path, monkeypatch):
         "use_step": (["--use-step"], True),
         "device": (["--device", "cuda"], "cuda"),
         "threads": (["--threads", "3"], 3),
+        "assistant": (["--assistant", "traveluav-code"], "traveluav-code"),
+        "allow_mismatch": (["--allow-mismatch"], True),
     }
     assert set(cases) == {f.name for f in dataclasses.fields(EvalConfig)}
     seen = _capture(monkeypatch, nkbench.eval, "evaluate")
@@ -130,6 +132,8 @@ def test_train_options_and_sets_reach_every_train_config_field(ds, tmp_path, mon
         "stop_radius_m": "4.0",
         "dagger_rounds": "1",
         "dagger_episodes": "16",
+        "assistant": "traveluav-code",
+        "levels": '["L2"]',
         "model_config": None,
     }
     assert set(options) | set(sets) == {f.name for f in dataclasses.fields(TrainConfig)}
