@@ -74,7 +74,7 @@ def test_levels_are_drawn_per_episode():
 def test_stop_label_is_not_the_landing_word(tiny):
     """The stop label (within 5 m of the reference end) is not a copy of the L1 ``landing``
     hint (which starts 10 m out in xy): landing steps are mostly not stop steps."""
-    from nkbench.train.batching import sequence_batch
+    from nkbench.replay.inputs import sequence_batch
     from nkbench.train.loop import with_stop_radius
 
     eb = tiny.load_batch(tiny.episodes("train")["episode_index"].tolist())
