@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import re
 import subprocess
 import sys
@@ -18,9 +19,12 @@ def test_the_stages_and_their_types_are_exposed():
 
     assert nkbench.evaluate is evaluate_run and nkbench.EvalResult is EvalResult
     assert nkbench.build_report is build_report
-    for name in ("convert_logs", "generate_benchmark", "train", "validate"):
+    for name in ("convert_logs", "generate_benchmark", "validate"):
         assert callable(getattr(nkbench, name))
         assert getattr(nkbench, name).__annotations__.get("return"), f"{name} has no result type"
+    importlib.import_module("nkbench.train")  # the package; calling it is the train stage
+
+    assert callable(nkbench.train)
     assert set(nkbench.__all__) == {*nkbench._API, "__version__"}
 
 

@@ -1,5 +1,8 @@
 """Teacher-forced training of nkbench models, subsets of the paper's protocols, checkpoints."""
 
+import sys
+import types
+
 from nkbench.errors import TrainError
 from nkbench.train.batching import (
     take_rows,
@@ -34,3 +37,13 @@ __all__ = [
     "trim_steps",
     "with_observed_pose",
 ]
+
+
+class _CallableModule(types.ModuleType):
+    # ``nkbench.train`` is both this package and the library's train stage: importing the
+    # package rebinds the attribute ``nkbench.train`` to it, so calling it trains.
+    def __call__(self, config: TrainConfig, progress=None):  # noqa: ANN001
+        return train(config, progress)
+
+
+sys.modules[__name__].__class__ = _CallableModule
