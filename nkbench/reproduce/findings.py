@@ -325,7 +325,7 @@ def build_claims(cfg: dict[str, Any], idx: RunIndex) -> list[Claim]:
         Claim(
             "finetune_beats_scratch",
             "low_data",
-            "Fine-tuning on 10% from TravelUAV beats training NeuroKalman from scratch on 10%",
+            "Fine-tuning from TravelUAV on the data fraction beats training NeuroKalman from scratch on it",
             f"{nk} - {sc}",
             "positive",
             {**cell, "subset": "Full"},
