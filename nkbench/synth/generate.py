@@ -41,9 +41,12 @@ from nkbench.world.render import RenderConfig, render_views, view_layout
 from nkbench.world.scene_io import save_scene
 from nkbench.world.scene_stack import SceneSet
 
-GENERATOR_VERSION = "nkbench-synth-v1"
-STEP_M = 10.0
-SPACING_M = 2.0
+GENERATOR_VERSION = "nkbench-synth-v2"
+# TravelUAV-like decision spacing: the sim flies FLY = 5 of LOOKAHEAD_K = 7 waypoints 0.65 m
+# apart, 3.25 m per decision, so a median Hard episode of `small` (~360 m) takes > 100
+# decisions (data_specs/synth.md, "Horizon").
+SPACING_M = 0.65
+STEP_M = FLY * SPACING_M
 SPEED_MPS = 3.0
 UNIT_EPISODES = 32
 PER_FIELD = 2  # starts per difficulty drawn from one wavefront (target, altitude)
@@ -61,8 +64,8 @@ STEP_RULE = {
     "kind": "distance",
     "value": STEP_M,
     "description": (
-        "one step every 10 m of arc length along the expert flight (plus its end point): the "
-        "sim flies fly=5 of the K=7 lookahead waypoints spaced 2 m, i.e. 10 m, per decision"
+        "one step every 3.25 m of arc length along the expert flight (plus its end point): the "
+        "sim flies fly=5 of the K=7 lookahead waypoints spaced 0.65 m, i.e. 3.25 m, per decision"
     ),
 }
 _SPLIT_CODE = {s: k for k, s in enumerate(SPLITS)}
@@ -206,7 +209,7 @@ def _episode(
     path = resample_path(path, 1.0)  # the dense (1 m) expert flight is the reference path
     length = path_length(path)
     s = np.arange(0.0, length, STEP_M)
-    if length - s[-1] < 2.0 and len(s) > 1:
+    if length - s[-1] < 0.5 * STEP_M and len(s) > 1:
         s = s[:-1]
     s = np.append(s, length)
     pos = interpolate_along(path, s)
@@ -262,7 +265,17 @@ def _episode(
 def generate_unit(unit: Unit, config: RenderConfig | None = None) -> list[EpisodeRecord]:
     """All episodes of one unit, finalized, with rendered features and L1 hints."""
     cfg = config or RenderConfig()
-    bundle, maps, sset = _scene(unit.spec)
+    recs = plan_unit(unit)
+    for r in recs:
+        r.finalize(LOOKAHEAD_K, SPACING_M)
+    _observe(recs, _scene(unit.spec)[2], cfg)
+    return recs
+
+
+def plan_unit(unit: Unit) -> list[EpisodeRecord]:
+    """The unit's episodes as planned (expert flights, steps, instructions), not finalized:
+    no labels, views or hints yet. Cheap enough for horizon checks of a whole preset."""
+    bundle, maps, _sset = _scene(unit.spec)
     scene = bundle.scene
     preset = get_preset(unit.preset)
     rng = np.random.default_rng([unit.seed, unit.scene_index, _SPLIT_CODE[unit.split], unit.index])
@@ -337,9 +350,6 @@ def generate_unit(unit: Unit, config: RenderConfig | None = None) -> list[Episod
             recs.append(_episode(unit, len(recs), bundle, obj, path, yaw0, rng))
             need[got] -= 1
             used.append(sxy)
-    for r in recs:
-        r.finalize(LOOKAHEAD_K, SPACING_M)
-    _observe(recs, sset, cfg)
     return recs
 
 

@@ -97,7 +97,8 @@ def render_markdown(tables: list[Table], notes: list[str], md_ci: bool = False) 
     if notes:
         out.append("")
     for t in tables:
-        out += [f"## {t.title}", "", f"`{t.id}` · {t.protocol} · {t.caption}", ""]
+        # The title names the protocol (mode, localisation, stop policy, assistant variant).
+        out += [f"## {t.title} ({t.protocol})", "", f"`{t.id}` · {t.caption}", ""]
         header, rows = display_rows(t, md_ci)
         out.append("| " + " | ".join(header) + " |")
         out.append("|" + "|".join(["---"] * 2 + ["---"] * (len(header) - 2)) + "|")
