@@ -17,14 +17,18 @@ from nkbench.reproduce.jobs import Job, JobGraph
 # (benchmarks/REPRODUCE.md), rounded. Closed-loop episodes of models that never stop run to
 # the decision cap, so evaluation costs vary with how well a model has learned to stop.
 JOB_OVERHEAD_S = 0.3
-SYNTH_PER_EPISODE_S = 0.0165
+SYNTH_PER_EPISODE_S = 0.021
 # Per optimiser step and training episode in the batch (whole-episode BPTT).
-TRAIN_PER_SAMPLE_S = {"neurokalman": 0.0046, "cma": 0.0034, "traveluav": 0.0034}
-TRAIN_PER_SAMPLE_DEFAULT_S = 0.0034
-DAGGER_PER_EPISODE_S = 0.034
+TRAIN_PER_SAMPLE_S = {"neurokalman": 0.0045, "cma": 0.0034, "traveluav": 0.0049}
+TRAIN_PER_SAMPLE_DEFAULT_S = 0.0045
+# Loading the training subset, per episode: the paper-fraction check found the per-sample
+# model alone 11x low for short runs on the paper preset (REPRODUCE.md); this term is fitted
+# from that measurement, so the train row of that check is no longer an independent test.
+TRAIN_LOAD_PER_EPISODE_S = 0.0043
+DAGGER_PER_EPISODE_S = 0.043
 EVAL_PER_EPISODE_S = {
-    "closed-loop": {"neurokalman": 0.027, "cma": 0.027, "traveluav": 0.027},
-    "teacher-forced": {"neurokalman": 0.0011, "cma": 0.0009, "traveluav": 0.0005},
+    "closed-loop": {"neurokalman": 0.029, "cma": 0.034, "traveluav": 0.034},
+    "teacher-forced": {"neurokalman": 0.0014, "cma": 0.001, "traveluav": 0.0021},
 }
 EVAL_PER_EPISODE_DEFAULT_S = {"closed-loop": 0.02, "teacher-forced": 0.001}
 REPORT_PER_RUN_S = 0.2  # leaderboards with bootstrap CIs and figures

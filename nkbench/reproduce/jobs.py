@@ -257,6 +257,7 @@ def expand_plan(plan: Plan) -> JobGraph:
                             "mode": mode,
                             "localization": grid.localization if mode == "closed-loop" else "gps",
                             "stop": grid.stop if mode == "closed-loop" else "model",
+                            "assistant": grid.assistant,
                             "seed": seed,
                             "episodes": grid.episodes,
                             "max_steps": grid.max_steps,
@@ -368,6 +369,7 @@ def _eval_cells(plan: Plan) -> list[tuple[Variant, EvalGrid, str]]:
                     splits=plan.teacher_forced_splits,
                     unseen_levels=("L1",),
                     mode="teacher-forced",
+                    assistant=plan.grid.assistant,
                     episodes=plan.grid.episodes,
                     max_steps=plan.grid.max_steps,
                 )

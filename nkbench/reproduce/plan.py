@@ -17,7 +17,7 @@ from typing import Any
 from nkbench.errors import NkbenchError
 
 # The evaluation settings a plan may name are the eval engine's own.
-from nkbench.eval.config import LEVELS, LOCALIZATIONS, MODES, STOPS
+from nkbench.eval.config import ASSISTANTS, LEVELS, LOCALIZATIONS, MODES, STOPS
 from nkbench.synth.presets import SPLITS as _ALL_SPLITS
 
 if sys.version_info >= (3, 11):
@@ -61,7 +61,8 @@ class EvalGrid:
     unseen_levels: tuple[str, ...] = ("L1",)
     mode: str = "closed-loop"
     localization: str = "gps"
-    stop: str = "model"
+    stop: str = "detector"
+    assistant: str = "paper"
     episodes: int | None = None
     # Decision steps per episode (None: the sim's default); small plans cut it to stay fast.
     max_steps: int | None = None
@@ -172,6 +173,7 @@ def _grid(d: dict[str, Any], base: EvalGrid, path: Path, where: str) -> EvalGrid
         "mode",
         "localization",
         "stop",
+        "assistant",
         "episodes",
         "max_steps",
     }
@@ -197,6 +199,9 @@ def _grid(d: dict[str, Any], base: EvalGrid, path: Path, where: str) -> EvalGrid
             d.get("localization", base.localization), LOCALIZATIONS, path, f"{where}.localization"
         )[0],
         stop=_choices(d.get("stop", base.stop), STOPS, path, f"{where}.stop")[0],
+        assistant=_choices(
+            d.get("assistant", base.assistant), ASSISTANTS, path, f"{where}.assistant"
+        )[0],
         episodes=episodes,
         max_steps=max_steps,
     )
@@ -400,6 +405,7 @@ def parse_plan(raw: dict[str, Any], path: Path) -> Plan:
                 mode=grid.mode,
                 localization=grid.localization,
                 stop=grid.stop,
+                assistant=grid.assistant,
                 episodes=grid.episodes,
                 max_steps=grid.max_steps,
             ),
@@ -443,6 +449,7 @@ def parse_plan(raw: dict[str, Any], path: Path) -> Plan:
                 mode="closed-loop",
                 localization="odometry",
                 stop=grid.stop,
+                assistant=grid.assistant,
                 episodes=grid.episodes,
                 max_steps=grid.max_steps,
             ),

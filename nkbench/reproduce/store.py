@@ -211,6 +211,7 @@ def _run_eval(cfg: dict[str, Any], out: Path) -> None:
             checkpoint=None if cfg["checkpoint"] is None else Path(cfg["checkpoint"]),
             localization=cfg["localization"],
             stop=cfg["stop"],
+            assistant=cfg.get("assistant", "paper"),
             seed=int(cfg["seed"]),
             episodes=cfg["episodes"],
             overwrite=True,
