@@ -15,8 +15,8 @@ from nkbench.dataset import Dataset
 from nkbench.dataset.layout import data_layout, layout_differences
 from nkbench.errors import EvalError
 
-# Below this share of the split's instruction words in the model's vocabulary the
-# instructions are of another kind (language, template) than the model was trained on.
+# Below this share on both sides (the split's words the model knows, the model's words the
+# dataset uses) the instructions are of another kind (language, template) than in training.
 MIN_VOCAB_COVERAGE = 0.5
 
 
@@ -45,25 +45,43 @@ def vocabulary_coverage(vocab: list[str], instructions: list[str]) -> tuple[int,
     return known, total
 
 
-def compare(info: dict[str, Any], config: dict[str, Any], ds: Dataset, split: str) -> list[str]:
-    """What differs between a checkpoint's training data and ``ds``'s split (empty: none)."""
-    from nkbench.models.encoders import SPECIALS
+def vocabulary_used(vocab: list[str], instructions: list[str]) -> tuple[int, int]:
+    """(used, words): how many of the model's own words (specials aside) ``instructions`` use."""
+    from nkbench.models.encoders import SPECIALS, tokenize
 
+    own = set(vocab) - set(SPECIALS)
+    seen: set[str] = set()
+    for text in instructions:
+        seen.update(tokenize(str(text or "")))
+    return len(own & seen), len(own)
+
+
+def compare(info: dict[str, Any], config: dict[str, Any], ds: Dataset, split: str) -> list[str]:
+    """What differs between a checkpoint's training data and ``ds``'s split (empty: none).
+
+    The vocabulary differs when the instructions are of another kind: fewer than half of the
+    split's instruction words are known to the model AND fewer than half of the model's words
+    occur anywhere in the dataset. Either side alone is normal: a model trained on a small
+    subset knows few of a test split's words (but all its words are the dataset's), a model
+    trained on a bigger dataset has words a smaller one never uses (but knows its words).
+    """
     out = layout_differences(trained_layout(info, config), data_layout(ds.info))
     vocab = config.get("vocab")
-    words = len(vocab) - len(SPECIALS) if isinstance(vocab, list) else 0
-    if words > 0:
-        texts = ds.episodes(split)["instruction"].astype(str).tolist()
-        known, total = vocabulary_coverage(vocab, texts)
-        if total == 0:
-            out.append(
-                f"vocabulary: the split has no instructions, the model learned {words} words"
-            )
-        elif known / total < MIN_VOCAB_COVERAGE:
-            out.append(
-                f"vocabulary: the model knows {100 * known / total:.0f}% of the split's "
-                f"instruction words (needs {100 * MIN_VOCAB_COVERAGE:.0f}%)"
-            )
+    if not isinstance(vocab, list):
+        return out
+    used, words = vocabulary_used(vocab, ds.episodes()["instruction"].astype(str).tolist())
+    if words == 0:
+        return out
+    known, total = vocabulary_coverage(
+        vocab, ds.episodes(split)["instruction"].astype(str).tolist()
+    )
+    if total == 0:
+        out.append(f"vocabulary: the split has no instructions, the model learned {words} words")
+    elif known / total < MIN_VOCAB_COVERAGE and used / words < MIN_VOCAB_COVERAGE:
+        out.append(
+            f"vocabulary: the model knows {100 * known / total:.0f}% of the split's instruction "
+            f"words and the dataset uses {100 * used / words:.0f}% of the model's {words} words"
+        )
     return out
 
 

@@ -69,7 +69,7 @@ def test_other_vocabulary_is_refused_through_the_cli(setup):
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 1
     err = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
-    assert len(err) == 1 and "vocabulary: the model knows" in err[0]
+    assert len(err) == 1 and "vocabulary: the model knows" in err[0] and "uses 0%" in err[0]
     assert "Traceback" not in res.output
     res = CliRunner().invoke(app, [*args, "--allow-mismatch", "--json"])
     assert res.exit_code == 0, res.output
@@ -106,3 +106,57 @@ def test_report_warns_about_allowed_mismatches(setup, other_spacing):
     _, run = other_spacing
     res = build_report([run], root / "rep", formats=("md",), ci=False, figures=False)
     assert any("--allow-mismatch" in w and "spacing" in w for w in res.warnings)
+
+
+class _StubDataset:
+    """What compare() reads of a dataset: info.json and the instructions per split."""
+
+    def __init__(self, instructions: dict[str, list[str]]) -> None:
+        import pandas as pd
+
+        self.info = {"lookahead": {"k": 7, "fly": 5, "spacing_m": 2.0}, "views": None}
+        rows = [(s, t) for s, texts in instructions.items() for t in texts]
+        self._eps = pd.DataFrame(rows, columns=["split", "instruction"])
+
+    def episodes(self, split=None):
+        return self._eps if split is None else self._eps[self._eps["split"] == split]
+
+
+def test_vocabulary_low_data_and_bigger_vocabularies_are_not_mismatches():
+    from nkbench.eval.data_check import compare
+
+    specials = ["<pad>", "<unk>", "<num>"]
+    ds = _StubDataset(
+        {
+            "train": ["fly to the red car", "go past the tall blue tower near a bench"],
+            "test_seen": ["go past the tall blue tower near a bench and a green tree"],
+        }
+    )
+    # Trained on a small subset: knows few of the split's words, but all its words are here.
+    small = {"vocab": [*specials, "fly", "to", "the", "red", "car"]}
+    assert compare({}, small, ds, "test_seen") == []
+    # Trained on a bigger dataset: most of its words never occur here, but it knows these.
+    words = [
+        "go",
+        "past",
+        "the",
+        "tall",
+        "blue",
+        "tower",
+        "near",
+        "a",
+        "bench",
+        "and",
+        "green",
+        "tree",
+    ]
+    big = {"vocab": [*specials, *words, *[f"w{i}" for i in range(100)]]}
+    assert compare({}, big, ds, "test_seen") == []
+    # Another language: neither side overlaps.
+    other = {"vocab": [*specials, "vuela", "al", "coche", "rojo"]}
+    (msg,) = compare({}, other, ds, "test_seen")
+    assert msg.startswith("vocabulary: the model knows 0% of the split's instruction words")
+    # A split without instructions (a converted log) for a model that learned words.
+    assert compare({}, small, _StubDataset({"test_seen": [""]}), "test_seen") == [
+        "vocabulary: the split has no instructions, the model learned 5 words"
+    ]
