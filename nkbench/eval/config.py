@@ -7,12 +7,12 @@ from pathlib import Path
 from typing import Any
 
 from nkbench.errors import EvalError
-from nkbench.sim.assistant_levels import LEVELS
+from nkbench.sim.assistant_levels import ASSISTANTS, LEVELS
 from nkbench.sim.kinematic import SimConfig
 
 MODES = ("closed-loop", "teacher-forced")
 LOCALIZATIONS = ("gps", "odometry")
-STOPS = ("model", "detector")
+STOPS = ("detector", "model")  # detector first: TravelUAV's protocol is the default
 OBSERVATIONS = ("render", "log-replay")
 DEFAULT_CHUNK = 2048  # the paper test_seen split (1,410) steps as one batch
 
@@ -30,7 +30,10 @@ class EvalConfig:
         mode: "closed-loop" or "teacher-forced".
         checkpoint: Checkpoint directory (None: the model's untrained/rule-based build).
         localization: "gps" or "odometry" (closed-loop).
-        stop: "model" or "detector" (closed-loop).
+        stop: "detector" (default: TravelUAV's protocol, the target seen within 18 m in the
+            front or down view) or "model" (the model's stop head) (closed-loop).
+        assistant: Assistant variant: "paper" (help on triggered steps only) or
+            "traveluav-code" (TravelUAV's forced-help rule; data_specs/metrics.md).
         seed: Run seed.
         episodes: Evaluate only the first N episodes of the split.
         shard: "i/n": the episodes at positions p with p % n == i.
@@ -56,7 +59,8 @@ class EvalConfig:
     mode: str = "closed-loop"
     checkpoint: Path | None = None
     localization: str = "gps"
-    stop: str = "model"
+    stop: str = "detector"
+    assistant: str = "paper"
     seed: int = 0
     episodes: int | None = None
     shard: str | None = None
@@ -81,6 +85,7 @@ class EvalConfig:
             ("mode", self.mode, MODES),
             ("localization", self.localization, LOCALIZATIONS),
             ("stop", self.stop, STOPS),
+            ("assistant", self.assistant, ASSISTANTS),
             ("observations", self.observations, OBSERVATIONS),
         ):
             if value not in allowed:

@@ -12,6 +12,7 @@ from nkbench import __version__
 from nkbench.atomic import write_text
 from nkbench.errors import ReportError
 from nkbench.report.aggregate import CI_LEVEL, N_BOOT
+from nkbench.report.endings import endings, render_endings_markdown
 from nkbench.report.leaderboard import (
     PAPER_LABEL,
     Table,
@@ -55,6 +56,7 @@ def _run_record(r: Run) -> dict[str, Any]:
         "mode": m["mode"],
         "localization": m["localization"],
         "stop_policy": m["stop_policy"],
+        "assistant": m.get("assistant", "paper"),
         "seed": m["seed"],
         "shard": m.get("shard"),
         "episodes": m["episodes"],
@@ -144,8 +146,11 @@ def build_report(
         notes.append(f"Duplicate: {d['dropped']} left out ({d['reason']}); kept {d['kept']}.")
     notes += [f"Warning: {w}" for w in warnings]
     files: dict[str, Path] = {}
+    ends = endings(loaded)
     if "md" in formats:
-        files["md"] = write_text(out / "leaderboard.md", render_markdown(tables, notes, md_ci))
+        md = render_markdown(tables, notes, md_ci)
+        extra = render_endings_markdown(ends)
+        files["md"] = write_text(out / "leaderboard.md", md + ("\n" + extra if extra else ""))
     if "csv" in formats:
         files["csv"] = write_text(out / "leaderboard.csv", render_csv(tables))
     if "tex" in formats:
@@ -173,6 +178,7 @@ def build_report(
         "duplicates": duplicates,
         "warnings": warnings,
         "tables": [table_json(t) for t in tables],
+        "endings": ends,
         "files": {**{k: v.name for k, v in files.items()}, **html_file},
         "figures": [str(p.relative_to(out)) for p in figs],
     }

@@ -186,9 +186,13 @@ class Run:
 
     @property
     def protocol(self) -> str:
-        """mode/localization/stop policy: runs of different protocols never share a table."""
+        """mode/localization/stop policy/assistant variant: runs of different protocols never
+        share a table (runs written before the variant existed used ``paper``)."""
         m = self.meta
-        return f"{m['mode']}, {m['localization']}, stop={m['stop_policy']}"
+        return (
+            f"{m['mode']}, {m['localization']}, stop={m['stop_policy']}, "
+            f"assistant={m.get('assistant', 'paper')}"
+        )
 
     @property
     def fingerprint(self) -> str:
