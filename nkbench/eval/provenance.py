@@ -73,6 +73,7 @@ def run_json(cfg: EvalConfig, plan: Plan, complete: bool) -> dict[str, Any]:
         "mode": cfg.mode,
         "localization": cfg.localization,
         "stop_policy": cfg.stop,
+        "assistant": cfg.assistant,
         "seed": cfg.seed,
         "sim": sim,
         "metrics_version": METRICS_VERSION,
