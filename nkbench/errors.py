@@ -37,3 +37,7 @@ class EvalError(NkbenchError):
 
 class ReportError(NkbenchError):
     """Runs cannot be combined into a report."""
+
+
+class BoundsError(NkbenchError):
+    """An input value, or the work it implies, lies beyond a documented bound."""

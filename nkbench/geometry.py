@@ -9,7 +9,15 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from nkbench.errors import BoundsError
+
 F64 = NDArray[np.float64]
+
+# Resampling may produce at most this many points per input point, plus a fixed allowance:
+# a polyline of N vertices never costs more than RESAMPLE_FLOOR + RESAMPLE_PER_POINT * N
+# output points, whatever its coordinates (one hostile 1e9 m vertex cannot ask for 1e9).
+RESAMPLE_FLOOR = 200_000
+RESAMPLE_PER_POINT = 1_000
 
 # ENU <- NED: swaps x/y and flips z. Its own inverse.
 NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -206,10 +214,40 @@ def cumulative_arclength(points: ArrayLike) -> F64:
     return np.concatenate([[0.0], np.cumsum(seg)])
 
 
+def resample_budget(n_points: int) -> int:
+    """Most output points resampling an input of ``n_points`` vertices may produce."""
+    return RESAMPLE_FLOOR + RESAMPLE_PER_POINT * max(int(n_points), 0)
+
+
+def resample_count(extent: float, spacing: float, n_points: int, what: str = "path") -> int:
+    """Intervals of ``spacing`` in ``extent`` (at least 1), checked against the input's budget.
+
+    Raises:
+        BoundsError: ``extent`` is not finite, ``spacing`` not positive, or the count would
+            exceed :func:`resample_budget` of ``n_points``.
+    """
+    if not np.isfinite(extent) or extent < 0:
+        raise BoundsError(f"{what} extent {extent} is not a finite length")
+    if not np.isfinite(spacing) or spacing <= 0:
+        raise BoundsError(f"resampling spacing {spacing} must be a positive number")
+    count = float(np.ceil(extent / spacing))
+    budget = resample_budget(n_points)
+    if count > budget:
+        raise BoundsError(
+            f"{what} of {extent:.6g} at spacing {spacing:g} needs {count:.3g} points, more "
+            f"than the {budget} allowed for {n_points} input points"
+        )
+    return max(int(count), 1)
+
+
 def interpolate_along(points: ArrayLike, s: ArrayLike, arclength: ArrayLike | None = None) -> F64:
     """Points at arc lengths ``s`` (clamped to [0, L]) along an (N, 3) polyline."""
     p = np.asarray(points, dtype=np.float64)
     s_all = cumulative_arclength(p) if arclength is None else np.asarray(arclength, np.float64)
+    if len(p) == 0:
+        raise BoundsError("cannot interpolate along an empty path")
+    if not np.isfinite(s_all[-1]):
+        raise BoundsError("path length is not finite (coordinates too large)")
     s = np.clip(np.asarray(s, dtype=np.float64), 0.0, s_all[-1])
     if len(p) == 1:
         return np.broadcast_to(p[0], (*s.shape, 3)).copy()
@@ -217,7 +255,11 @@ def interpolate_along(points: ArrayLike, s: ArrayLike, arclength: ArrayLike | No
 
 
 def resample_path(points: ArrayLike, spacing: float = 1.0) -> F64:
-    """Resample an (N, 3) polyline by arc length at ``spacing`` metres, keeping both ends."""
+    """Resample an (N, 3) polyline by arc length at ``spacing`` metres, keeping both ends.
+
+    Raises:
+        BoundsError: the result would need more than :func:`resample_budget` points.
+    """
     p = np.asarray(points, dtype=np.float64)
     if len(p) < 2:
         return p.copy()
@@ -225,6 +267,6 @@ def resample_path(points: ArrayLike, spacing: float = 1.0) -> F64:
     total = s_all[-1]
     if total <= 0.0:
         return p[:1].copy()
-    n = max(int(np.ceil(total / spacing)), 1)
+    n = resample_count(float(total), spacing, len(p), "path length (m)")
     s = np.linspace(0.0, total, n + 1)
     return interpolate_along(p, s, s_all)

@@ -27,6 +27,7 @@ from nkbench.convert.episodes import (
     median_step_m,
     parse_resample,
 )
+from nkbench.convert.paths import is_inside, safe_component, walk_files
 from nkbench.convert.sources import SOURCES, load_all
 from nkbench.convert.sources.traveluav import is_episode_dir
 from nkbench.convert.track import LogTrack, SourceOptions
@@ -108,11 +109,18 @@ def detect_format(path: Path) -> str | None:
     return None
 
 
-def expand_sources(sources: Sequence[str | Path]) -> tuple[list[_Unit], list[FileOutcome]]:
-    """Files and TravelUAV folders named by SRC arguments (files, folders or globs)."""
+def expand_sources(
+    sources: Sequence[str | Path], follow_symlinks: bool = False
+) -> tuple[list[_Unit], list[FileOutcome]]:
+    """Files and TravelUAV folders named by SRC arguments (files, folders or globs).
+
+    Inside a folder, symlinks to outside it are skipped (listed as skipped) unless
+    ``follow_symlinks``; a folder reached twice through links is walked once.
+    """
     units: list[_Unit] = []
     missing: list[FileOutcome] = []
     seen: set[Path] = set()
+    walked: set[tuple[int, int]] = set()
 
     def add(p: Path, name: str, from_folder: bool) -> None:
         key = p.resolve()
@@ -129,7 +137,7 @@ def expand_sources(sources: Sequence[str | Path]) -> tuple[list[_Unit], list[Fil
             for h in hits:
                 p = Path(h)
                 if p.is_dir():
-                    _walk(p, p.name, add)
+                    _walk(p, p.name, add, p, follow_symlinks, walked, missing)
                 else:
                     add(p, p.name, False)
             continue
@@ -137,36 +145,61 @@ def expand_sources(sources: Sequence[str | Path]) -> tuple[list[_Unit], list[Fil
         if not p.exists():
             missing.append(FileOutcome(s, status="failed", error=f"{s}: no such file or folder"))
         elif p.is_dir():
-            _walk(p, p.resolve().name, add)
+            _walk(p, p.resolve().name, add, p, follow_symlinks, walked, missing)
         else:
             add(p, p.name, False)
     return units, missing
 
 
-def _walk(root: Path, label: str, add) -> None:
+def _walk(root: Path, label: str, add, top: Path, follow: bool, walked: set, skipped) -> None:
+    try:
+        st = root.stat()
+    except OSError:
+        return
+    if (st.st_dev, st.st_ino) in walked:  # a symlink loop, or a folder linked twice
+        return
+    walked.add((st.st_dev, st.st_ino))
     if is_episode_dir(root):
         add(root, label, False)
         return
-    for child in sorted(root.iterdir()):
+    try:
+        children = sorted(root.iterdir())
+    except OSError as e:
+        skipped.append(FileOutcome(label, status="skipped", error=f"unreadable folder ({e})"))
+        return
+    for child in children:
         if child.name.startswith("."):
             continue
         name = f"{label}/{child.name}"
+        if child.is_symlink() and not follow and not is_inside(child, top):
+            skipped.append(
+                FileOutcome(
+                    name,
+                    status="skipped",
+                    error="symlink to outside the source folder (pass --follow-symlinks)",
+                )
+            )
+            continue
         if child.is_dir():
             if is_episode_dir(child):
-                add(child, name, True)
+                cst = child.stat()
+                if (cst.st_dev, cst.st_ino) not in walked:
+                    walked.add((cst.st_dev, cst.st_ino))
+                    add(child, name, True)
             else:
-                _walk(child, name, add)
+                _walk(child, name, add, top, follow, walked, skipped)
         elif child.is_file():
             add(child, name, True)
 
 
-def content_hash(path: Path) -> str:
+def content_hash(path: Path, follow_symlinks: bool = False) -> str:
     """'sha256:<hex>' of a file, or of a folder's files (relative path, then bytes)."""
     if path.is_file():
         return file_sha256(path)
     h = hashlib.sha256()
-    for p in sorted(x for x in path.rglob("*") if x.is_file()):
-        h.update(p.relative_to(path).as_posix().encode() + b"\0")
+    for p in walk_files(path, follow_symlinks):
+        rel = p.relative_to(path).as_posix()
+        h.update(rel.encode("utf-8", "surrogateescape") + b"\0")
         h.update(p.read_bytes())
     return "sha256:" + h.hexdigest()
 
@@ -195,13 +228,29 @@ def load_topic_map(path: str | Path | dict | None) -> dict[str, Any]:
         )
     if "frame" in data and data["frame"] not in ("enu", "ned"):
         raise ConvertError(f"{where}: frame must be 'enu' or 'ned'")
-    if "images" in data and not isinstance(data["images"], dict):
-        raise ConvertError(f"{where}: images maps view names to topics")
+    if "images" in data:
+        if not isinstance(data["images"], dict):
+            raise ConvertError(f"{where}: images maps view names to topics")
+        for view, topic in data["images"].items():
+            # View names become folders under --out/images/: one plain component only.
+            safe_component(view, "image view name", where)
+            if not isinstance(topic, str):
+                raise ConvertError(f"{where}: images[{view!r}] must be a topic name (a string)")
+    for key in ("pose", "child_frame", "features", "instruction", "marker"):
+        if key in data and data[key] is not None and not isinstance(data[key], str):
+            raise ConvertError(f"{where}: {key} must be a string")
+    if "split_gap_s" in data and data["split_gap_s"] is not None:
+        g = data["split_gap_s"]
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0 < g < float("inf"):
+            raise ConvertError(f"{where}: split_gap_s must be a positive number of seconds")
     return data
 
 
-def _options(topic, tmap: dict[str, Any], salvage: bool, marker_topic, times_file, fast):
+def _options(
+    topic, tmap: dict[str, Any], salvage: bool, marker_topic, times_file, fast, follow=False
+):
     return SourceOptions(
+        follow_symlinks=follow,
         topic=topic or tmap.get("pose"),
         child_frame=tmap.get("child_frame"),
         frame=tmap.get("frame"),
@@ -260,6 +309,7 @@ def convert_logs(
     times_file: str | None = None,
     fast: bool = True,
     images: str = "refs",
+    follow_symlinks: bool = False,
 ) -> ConvertResult:
     """Convert flight logs into one nkbench dataset at ``out``.
 
@@ -282,6 +332,8 @@ def convert_logs(
         images: Compressed image topics as ``refs`` (``<file>#<topic>@<ns>`` references into
             the source), ``files`` (bytes copied into ``images/`` of the dataset, referenced
             by relative path) or ``none``.
+        follow_symlinks: Read files that symlinks inside a source folder lead out of it to
+            (off: such links are skipped, and TravelUAV files linked from outside refused).
 
     Returns:
         A :class:`ConvertResult` with per-file outcomes.
@@ -295,9 +347,12 @@ def convert_logs(
         raise ConvertError(f"bad --split {split!r}: use lowercase letters, digits and _")
     if out.exists() and not overwrite:
         raise ConvertError(f"{out}: already exists (pass --overwrite to replace it)")
+    check_out_parent(out)
+    if split_gap_s is not None and not 0 < split_gap_s < float("inf"):
+        raise ConvertError(f"bad --split-gap {split_gap_s}: a positive number of seconds")
     tmap = load_topic_map(topic_map)
     gap = split_gap_s if split_gap_s is not None else tmap.get("split_gap_s")
-    opts = _options(topic, tmap, salvage, marker_topic, times_file, fast)
+    opts = _options(topic, tmap, salvage, marker_topic, times_file, fast, follow_symlinks)
     if images not in IMAGE_MODES:
         raise ConvertError(f"bad --images {images!r}; choose {', '.join(IMAGE_MODES)}")
     opts.images = images
@@ -318,9 +373,10 @@ def _convert(
     sources, out, opts, rule, gap, format, split, keep_going, overwrite, progress, resample
 ) -> ConvertResult:
     salvage = opts.salvage
-    units, outcomes = expand_sources(sources)
-    if outcomes and not keep_going:
-        raise ConvertError(outcomes[0].error)
+    units, outcomes = expand_sources(sources, opts.follow_symlinks)
+    failed = [o for o in outcomes if o.status == "failed"]
+    if failed and not keep_going:
+        raise ConvertError(failed[0].error)
     if not units and not outcomes:
         raise ConvertError("no sources given")
     records = []
@@ -356,9 +412,10 @@ def _convert(
             fo.details = dict(track.meta)
             formats.add(fmt)
             for v in track.images:
+                safe_component(v, "image view name", str(unit.path))
                 if v not in image_views:
                     image_views.append(v)
-        except ConvertError as e:
+        except NkbenchError as e:
             if not keep_going:
                 raise
             fo.status = "failed"
@@ -374,10 +431,10 @@ def _convert(
                 rule=rule,
                 gap_s=gap,
                 source=unit.name,
-                source_hash=content_hash(unit.path),
+                source_hash=content_hash(unit.path, opts.follow_symlinks),
                 view_names=image_views,
             )
-        except ConvertError as e:
+        except NkbenchError as e:
             if not keep_going:
                 raise
             fo.status, fo.error = "failed", str(e)
@@ -463,10 +520,21 @@ def _copy_images(records, views: list[str], asset: Path) -> None:
                 if ref not in done:
                     rel = f"{r.episode_id}/{views[j]}/{Path(ref).name}"
                     dest = asset / rel
+                    if not is_inside(dest, asset):  # names were checked; this is the backstop
+                        raise ConvertError(f"image path {rel!r} would leave the dataset folder")
                     dest.parent.mkdir(parents=True, exist_ok=True)
                     shutil.copyfile(ref, dest)
                     done[ref] = f"{asset.name}/{rel}"
                 row[j] = done[ref]
+
+
+def check_out_parent(out: Path) -> None:
+    """Refuse an --out whose parent path runs through a file (``--out FILE/sub``)."""
+    for parent in out.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConvertError(f"{out}: {parent} is a file, not a folder")
+            return
 
 
 def _layout(views: dict[str, Any]) -> tuple[int, int]:

@@ -18,11 +18,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from nkbench.convert.frames import slerp_many, yaw_from_motion
-from nkbench.convert.track import LogTrack
+from nkbench.convert.track import LogTrack, check_bounds
 from nkbench.dataset import EpisodeRecord
 from nkbench.dataset.episode import REFERENCE_SPACING_M
-from nkbench.errors import ConvertError
-from nkbench.geometry import cumulative_arclength, interpolate_along, resample_path
+from nkbench.errors import BoundsError, ConvertError
+from nkbench.geometry import (
+    cumulative_arclength,
+    interpolate_along,
+    resample_budget,
+    resample_count,
+    resample_path,
+)
 
 MIN_POSES = 2
 
@@ -61,15 +67,18 @@ def clean_track(track: LogTrack, salvage: bool) -> LogTrack:
     n = track.n
     if n == 0:
         raise ConvertError(f"{name}: no poses (empty episode)")
+    check_bounds(track)
     bad = ~np.all(np.isfinite(track.positions), axis=1)
     if track.orientations is not None:
         bad |= ~np.all(np.isfinite(track.orientations), axis=1)
+    if track.velocities is not None:
+        bad |= ~np.all(np.isfinite(track.velocities), axis=1)
     if np.any(bad):
         first = int(np.flatnonzero(bad)[0])
         if not salvage:
             raise ConvertError(
-                f"{name}: {int(bad.sum())} of {n} poses have NaN/inf values (first at pose "
-                f"#{first}); pass --salvage to drop them"
+                f"{name}: {int(bad.sum())} of {n} poses have NaN/inf values (first at "
+                f"{track.locate(first)}); pass --salvage to drop them"
             )
         track.warnings.append(f"dropped {int(bad.sum())} poses with NaN/inf values")
         _take(track, ~bad)
@@ -80,7 +89,9 @@ def clean_track(track: LogTrack, salvage: bool) -> LogTrack:
         _take(track, order)
     dup = np.zeros(track.n, dtype=bool)
     if track.n > 1:
-        dup[1:] = track.t_ns[1:] == track.t_ns[:-1]
+        # Steps store float64 seconds: stamps a few ns apart on an epoch clock collapse there.
+        ts = track.t_ns.astype(np.float64) / 1e9
+        dup[1:] = ts[1:] <= ts[:-1]
     if np.any(dup):
         track.warnings.append(f"dropped {int(dup.sum())} poses with duplicate timestamps")
         _take(track, ~dup)
@@ -89,6 +100,11 @@ def clean_track(track: LogTrack, salvage: bool) -> LogTrack:
     if track.orientations is None:
         track.orientations = yaw_from_motion(track.positions)
         track.warnings.append("no orientation in the source: heading from the direction of travel")
+    else:
+        # Within QUAT_NORM_RANGE (checked above): rescale to unit length, sign kept.
+        q = np.asarray(track.orientations, dtype=np.float64)
+        norm = np.linalg.norm(q, axis=1, keepdims=True)
+        track.orientations = np.where(np.abs(norm - 1.0) > 1e-12, q / norm, q)
     return track
 
 
@@ -99,6 +115,8 @@ def _take(track: LogTrack, sel: np.ndarray) -> None:
         track.orientations = track.orientations[sel]
     if track.velocities is not None:
         track.velocities = track.velocities[sel]
+    if track.origin is not None:
+        track.origin = np.asarray(track.origin)[sel]
 
 
 def split_track(track: LogTrack, gap_s: float | None) -> list[np.ndarray]:
@@ -122,6 +140,8 @@ def resample_segment(
     if rule.kind == "none":
         return t, pos, quat, np.arange(len(t))
     if rule.kind == "time":
+        # Bounded first: np.arange would otherwise allocate whatever the span asks for.
+        resample_count(float(t[-1] - t[0]), rule.value, len(t), "time span (s)")
         ts = np.arange(t[0], t[-1], rule.value)
         if len(ts) == 0 or t[-1] - ts[-1] > 1e-9:
             ts = np.append(ts, t[-1])
@@ -129,6 +149,7 @@ def resample_segment(
         return ts, p, slerp_many(t, quat, ts), None
     s_all = cumulative_arclength(pos)
     total = s_all[-1]
+    resample_count(float(total), rule.value, len(t), "path length (m)")
     s = np.arange(0.0, total, rule.value)
     if len(s) == 0 or total - s[-1] > 1e-9:
         s = np.append(s, total)
@@ -174,6 +195,37 @@ def episode_id(stem: str, source_hash: str, t0_ns: int, t1_ns: int) -> str:
     return f"{safe}-{h}"
 
 
+def _check_cost(track: LogTrack, segments: list[np.ndarray], rule: ResampleRule) -> None:
+    """Refuse a track whose steps or 1 m reference paths would exceed its resampling budget.
+
+    The bound is over the whole track (all its episodes together), so many short segments
+    cannot each claim the fixed allowance.
+    """
+    budget = resample_budget(track.n)
+    ref_points = 0.0
+    steps = 0.0
+    for seg in segments:
+        if len(seg) < MIN_POSES:
+            continue
+        length = float(cumulative_arclength(track.positions[seg])[-1])
+        if not np.isfinite(length):
+            raise ConvertError(f"{track.path}: path length is not finite (coordinates too large)")
+        ref_points += np.ceil(length / REFERENCE_SPACING_M)
+        if rule.kind == "distance":
+            steps += np.ceil(length / rule.value)
+        elif rule.kind == "time":
+            steps += np.ceil((track.t_ns[seg[-1]] - track.t_ns[seg[0]]) / 1e9 / rule.value)
+    for what, count, unit in (
+        ("the 1 m reference path", ref_points, "points"),
+        (f"--resample {rule.kind}:{rule.value or 0:g}", steps, "steps"),
+    ):
+        if count > budget:
+            raise ConvertError(
+                f"{track.path}: {what} would need {count:.3g} {unit}, more than the {budget} "
+                f"allowed for {track.n} poses (a coordinate or timestamp far off the flight?)"
+            )
+
+
 def build_episodes(
     track: LogTrack,
     *,
@@ -187,6 +239,7 @@ def build_episodes(
     """Episode records (not yet finalized) for one cleaned track."""
     out = []
     segments = split_track(track, gap_s)
+    _check_cost(track, segments, rule)
     dropped = 0
     for seg in segments:
         if len(seg) < MIN_POSES:
@@ -196,7 +249,10 @@ def build_episodes(
         t = t_ns.astype(np.float64) / 1e9
         pos = track.positions[seg]
         quat = track.orientations[seg]
-        ts, p, q, idx = resample_segment(t, pos, quat, rule)
+        try:
+            ts, p, q, idx = resample_segment(t, pos, quat, rule)
+        except BoundsError as e:
+            raise ConvertError(f"{track.path}: {e}") from None
         if len(ts) < 1:
             dropped += 1
             continue

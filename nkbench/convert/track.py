@@ -9,6 +9,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from nkbench.errors import ConvertError
+
+# Values no flight has (data_specs/convert.md, "Input bounds"). A reader's output beyond them
+# is refused with the file, the field and the line or message index.
+MAX_ABS_COORD_M = 1e7  # |x|, |y|, |z| in the ENU output frame (10,000 km)
+MAX_SPAN_S = 30 * 86400.0  # one log's poses span at most 30 days
+MAX_ABS_TIME_S = 9.2e9  # a timestamp in seconds must fit int64 nanoseconds
+MAX_SPEED_MPS = 1e4  # |velocity| components
+QUAT_NORM_RANGE = (0.5, 2.0)  # a stored quaternion this far from unit length is not a rotation
+
 
 @dataclass
 class SourceOptions:
@@ -28,6 +38,7 @@ class SourceOptions:
         staging: Folder for image files while converting (``files`` mode).
         salvage: Recover what is readable from damaged files and drop bad poses.
         fast: Use the vectorised CDR fast path where it applies.
+        follow_symlinks: Read files that symlinks inside a source folder lead out of it to.
     """
 
     topic: str | None = None
@@ -42,6 +53,7 @@ class SourceOptions:
     staging: Path | None = None
     salvage: bool = False
     fast: bool = True
+    follow_symlinks: bool = False
 
 
 @dataclass
@@ -80,7 +92,93 @@ class LogTrack:
     scene_id: str | None = None
     warnings: list[str] = field(default_factory=list)
     meta: dict[str, Any] = field(default_factory=dict)
+    origin: NDArray[np.int64] | None = None
+    origin_label: str = "pose #{}"
+    origin_names: list[str] | None = None
 
     @property
     def n(self) -> int:
         return int(len(self.t_ns))
+
+    def locate(self, i: int) -> str:
+        """Where pose ``i`` came from in the source ('line 17', 'message #4', ...)."""
+        j = int(self.origin[i]) if self.origin is not None and i < len(self.origin) else i
+        if self.origin_names is not None and 0 <= j < len(self.origin_names):
+            return self.origin_names[j]
+        return self.origin_label.format(j)
+
+
+def check_bounds(track: LogTrack) -> None:
+    """Refuse values no flight has, naming the file, the field and where the value came from.
+
+    Non-finite values are left to the cleaning step (``--salvage`` may drop them); this only
+    looks at finite values beyond the documented bounds.
+    """
+    name = track.path
+
+    def refuse(field_name: str, rows: np.ndarray, value: float, bound: str) -> None:
+        i = int(rows[0])
+        raise ConvertError(
+            f"{name}: {field_name} {value:.6g} at {track.locate(i)} is beyond {bound} "
+            f"({int(rows.size)} pose(s) out of bounds)"
+        )
+
+    def over(a: np.ndarray, limit: float) -> np.ndarray:
+        a = np.asarray(a, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            m = np.isfinite(a) & (np.abs(a) > limit)
+        return np.flatnonzero(m.any(axis=1) if m.ndim > 1 else m)
+
+    rows = over(track.positions, MAX_ABS_COORD_M)
+    if rows.size:
+        a = np.asarray(track.positions[rows[0]], dtype=np.float64)
+        k = int(np.nanargmax(np.abs(a)))
+        refuse(f"position {'xyz'[k]}", rows, float(a[k]), f"the ±{MAX_ABS_COORD_M:g} m bound")
+    if track.velocities is not None:
+        rows = over(track.velocities, MAX_SPEED_MPS)
+        if rows.size:
+            v = np.asarray(track.velocities[rows[0]], dtype=np.float64)
+            k = int(np.nanargmax(np.abs(v)))
+            refuse(f"velocity {'xyz'[k]}", rows, float(v[k]), f"the ±{MAX_SPEED_MPS:g} m/s bound")
+    if track.orientations is not None:
+        q = np.asarray(track.orientations, dtype=np.float64)
+        with np.errstate(over="ignore", invalid="ignore"):
+            n = np.linalg.norm(q, axis=1)
+            bad = np.isfinite(q).all(axis=1) & ((n < QUAT_NORM_RANGE[0]) | (n > QUAT_NORM_RANGE[1]))
+        if bad.any():
+            rows = np.flatnonzero(bad)
+            refuse(
+                "orientation norm",
+                rows,
+                float(n[rows[0]]),
+                f"[{QUAT_NORM_RANGE[0]:g}, {QUAT_NORM_RANGE[1]:g}] (not a rotation quaternion)",
+            )
+    if track.n > 1:
+        t = np.asarray(track.t_ns, dtype=np.int64)
+        lo, hi = int(t.min()), int(t.max())
+        span = (hi - lo) / 1e9
+        if span > MAX_SPAN_S:
+            med = float(np.median(t))
+            # The pose farthest from the median time is the one to name.
+            far = int(np.argmax(np.abs(t.astype(np.float64) - med)))
+            raise ConvertError(
+                f"{name}: timestamp at {track.locate(far)} lies {abs(t[far] - med) / 1e9:.6g} s "
+                f"from the log's median time; one log spans at most {MAX_SPAN_S:g} s "
+                f"(the poses span {span:.6g} s)"
+            )
+    if track.target_position is not None:
+        tp = np.asarray(track.target_position, dtype=np.float64).reshape(-1)
+        if tp.size != 3 or not np.isfinite(tp).all() or (np.abs(tp) > MAX_ABS_COORD_M).any():
+            raise ConvertError(
+                f"{name}: target position {tp.tolist()} is not 3 finite coordinates within "
+                f"±{MAX_ABS_COORD_M:g} m"
+            )
+    if track.features is not None:
+        f = np.asarray(track.features)
+        bad = ~np.isfinite(f).reshape(len(f), -1).all(axis=1) if f.size else np.zeros(0, bool)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ConvertError(
+                f"{name}: view features have NaN/inf values in {int(bad.sum())} message(s) "
+                f"(first: feature message #{i})"
+            )

@@ -46,6 +46,18 @@ def fixed_list_array(values: np.ndarray, size: int, dtype: pa.DataType) -> pa.Fi
     return pa.FixedSizeListArray.from_arrays(flat, size)
 
 
+def _text(value: Any, field: str, episode_id: str, nullable: bool = True) -> str | None:
+    """A string column value: type-checked, and valid UTF-8 (file names may not be)."""
+    if value is None and nullable:
+        return None
+    if not isinstance(value, str):
+        raise DatasetError(
+            f"episode {episode_id!r}: {field} must be a string, got {type(value).__name__}"
+        )
+    # Surrogate escapes (undecodable bytes of a file name) cannot be stored as UTF-8.
+    return value.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
 def _nullable_fixed(rows: list[np.ndarray | None], size: int, dtype: pa.DataType) -> pa.Array:
     typ = pa.list_(dtype, size)
     return pa.array([None if r is None else np.asarray(r, dtype=float).tolist() for r in rows], typ)
@@ -65,6 +77,8 @@ class DatasetWriter:
         step_columns: Optional step columns present (subset of velocity, features,
             image_refs, hint). ``features`` is added automatically when ``views`` is given.
         overwrite: Replace an existing dataset at ``path``.
+        validate: Check the finished dataset with :func:`nkbench.dataset.validate` before it
+            is moved into place, so a dataset that exists always validates.
     """
 
     def __init__(
@@ -80,8 +94,10 @@ class DatasetWriter:
         step_columns: tuple[str, ...] | list[str] = (),
         overwrite: bool = False,
         rows_per_file: int = ROWS_PER_STEPS_FILE,
+        validate: bool = True,
     ) -> None:
         self.path = Path(path)
+        self.validate = validate
         if self.path.exists() and not overwrite:
             raise DatasetError(f"{self.path}: already exists (pass --overwrite to replace it)")
         if self.path.exists() and not self.path.is_dir():
@@ -163,6 +179,7 @@ class DatasetWriter:
         t = rec.n_steps
         if t == 0:
             raise DatasetError(f"episode {rec.episode_id!r}: no steps")
+        check_record(rec)
         if rec.episode_id in self._ids:
             raise DatasetError(f"episode id {rec.episode_id!r} written twice")
         self._ids.add(rec.episode_id)
@@ -227,6 +244,10 @@ class DatasetWriter:
                 cols["features"] = fixed_list_array(f, n, pa.float32())
         if "image_refs" in self.step_columns:
             refs = rec.image_refs if rec.image_refs is not None else [None] * t
+            refs = [
+                None if row is None else [_text(x, "image_refs", rec.episode_id) for x in row]
+                for row in refs
+            ]
             cols["image_refs"] = pa.array(refs, pa.list_(pa.string()))
         if "hint" in self.step_columns:
             hints = rec.hints if rec.hints is not None else [None] * t
@@ -238,15 +259,16 @@ class DatasetWriter:
 
     def _episode_row(self, rec: EpisodeRecord, idx: int, rel: str, group: int) -> dict[str, Any]:
         length = float(rec.ref_path_length_m)
+        eid = rec.episode_id
         return {
             "episode_index": idx,
-            "episode_id": rec.episode_id,
+            "episode_id": _text(rec.episode_id, "episode_id", eid, False),
             "split": rec.split,
-            "scene_id": rec.scene_id,
+            "scene_id": _text(rec.scene_id, "scene_id", eid),
             "difficulty": difficulty_of(length),
-            "instruction": rec.instruction,
-            "target_category": rec.target_category,
-            "target_description": rec.target_description,
+            "instruction": _text(rec.instruction, "instruction", eid, False),
+            "target_category": _text(rec.target_category, "target_category", eid),
+            "target_description": _text(rec.target_description, "target_description", eid),
             "render_seed": rec.extra.get("render_seed"),
             "target_position": None
             if rec.target_position is None
@@ -256,7 +278,7 @@ class DatasetWriter:
             "ref_path_length_m": length,
             "n_steps": rec.n_steps,
             "duration_s": float(rec.timestamps[-1] - rec.timestamps[0]),
-            "source": rec.source,
+            "source": _text(rec.source, "source", eid, False),
             "source_hash": rec.source_hash,
             "reference_path": rec.reference_path,
             "steps_file": rel,
@@ -322,12 +344,25 @@ class DatasetWriter:
             info["fingerprint"] = dataset_fingerprint(self._tmp, info)
             tmp_info = self._tmp / "meta" / "info.json"
             tmp_info.write_text(json.dumps(info, indent=2) + "\n")
+            if self.validate:
+                self._validate_pending()
         except BaseException:
             self.abort()
             raise
         self._closed = True
         replace_dir(self._tmp, self.path)
         return self.path
+
+    def _validate_pending(self) -> None:
+        from nkbench.dataset.validate import validate
+
+        rep = validate(self._tmp)
+        if not rep.ok:
+            first = rep.problems[0]
+            more = f" (+{len(rep.problems) - 1} more problems)" if len(rep.problems) > 1 else ""
+            raise DatasetError(
+                f"{self.path}: not written, the result would not validate: {first}{more}"
+            )
 
     def abort(self) -> None:
         """Drop everything written so far; the destination is left as it was."""
@@ -339,6 +374,48 @@ class DatasetWriter:
             with contextlib.suppress(Exception):
                 self._episodes_writer.close()
         shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def check_record(rec: EpisodeRecord) -> None:
+    """The validator's per-step rules on one finalized episode, before anything is written.
+
+    Finite values, unit quaternions and strictly increasing timestamps; the error names the
+    episode and its source so a producer's bad input is traced back to the file.
+    """
+    where = f"episode {rec.episode_id!r}" + (f" (from {rec.source})" if rec.source else "")
+    arrays = {
+        "timestamp": rec.timestamps,
+        "position": rec.positions,
+        "orientation": rec.orientations,
+        "waypoint": rec.waypoints,
+        "lookahead": rec.lookahead,
+        "velocity": rec.velocities,
+        "features": rec.features,
+        "reference_path": rec.reference_path,
+        "target_position": rec.target_position,
+    }
+    for name, a in arrays.items():
+        if a is None:
+            continue
+        a = np.asarray(a)
+        if a.size and not np.isfinite(a).all():
+            flat = a.reshape(len(a), -1) if a.ndim > 1 else a.reshape(-1, 1)
+            row = int(np.flatnonzero(~np.isfinite(flat).all(axis=1))[0]) if a.ndim else 0
+            raise DatasetError(f"{where}: {name} has NaN/inf values (first at step {row})")
+    norm = np.linalg.norm(rec.orientations, axis=1)
+    bad = np.abs(norm - 1.0) > 1e-3
+    if bad.any():
+        raise DatasetError(
+            f"{where}: orientation is not a unit quaternion at step {int(np.flatnonzero(bad)[0])}"
+        )
+    d = np.diff(rec.timestamps)
+    if (d <= 0).any():
+        raise DatasetError(
+            f"{where}: timestamps are not strictly increasing at step "
+            f"{int(np.flatnonzero(d <= 0)[0]) + 1}"
+        )
+    if not np.isfinite(rec.ref_path_length_m):
+        raise DatasetError(f"{where}: reference path length is not finite")
 
 
 def replace_dir(src: Path, dst: Path) -> None:

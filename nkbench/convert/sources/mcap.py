@@ -37,6 +37,7 @@ from nkbench.convert.mcap_records import (
     read_summary,
     walk_chunk,
 )
+from nkbench.convert.paths import sanitize_component
 from nkbench.convert.poses import (
     FAST_KINDS,
     KINDS,
@@ -333,7 +334,8 @@ def view_name_of(topic: str) -> str:
     """A view name from an image topic (``/uav/front/image/compressed`` -> ``front``)."""
     generic = {"image", "compressed", "image_raw", "image_rect", "camera", "color", "rgb", ""}
     parts = [p for p in topic.split("/") if p.lower() not in generic]
-    return parts[-1] if parts else topic.strip("/").replace("/", "_")
+    # The name becomes a folder (--images files): never '..' or anything with a separator.
+    return sanitize_component(parts[-1] if parts else topic.strip("/").replace("/", "_"))
 
 
 class McapScan:

@@ -14,7 +14,7 @@ import numpy as np
 
 from nkbench.convert.frames import kitti_to_enu
 from nkbench.convert.sources import SOURCES
-from nkbench.convert.track import LogTrack, SourceOptions
+from nkbench.convert.track import MAX_ABS_TIME_S, LogTrack, SourceOptions
 from nkbench.errors import ConvertError
 
 _NUM = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^[-+]?(nan|inf)$", re.IGNORECASE)
@@ -64,20 +64,32 @@ def _parse_row(path: Path, lineno: int, toks: list[str], n: int, what: str) -> l
     return out
 
 
-def _numeric_rows(path: Path, n: int, layout: str) -> np.ndarray:
-    """(rows, n) floats of a whitespace-separated text file ('#' comments and blanks skipped)."""
+def _numeric_rows(path: Path, n: int, layout: str) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, n) floats of a whitespace-separated text file and each row's line number."""
     rows = []
+    linenos = []
     for lineno, s in _read_lines(path):
         if not s or s.startswith("#"):
             continue
         rows.append(_parse_row(path, lineno, s.split(), n, layout))
+        linenos.append(lineno)
     if not rows:
         raise ConvertError(f"{path}: no poses (empty episode)")
-    return np.asarray(rows)
+    return np.asarray(rows), np.asarray(linenos, dtype=np.int64)
 
 
-def _seconds_to_ns(t: np.ndarray) -> np.ndarray:
-    return np.round(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64)
+def _seconds_to_ns(t: np.ndarray, path: Path, linenos: np.ndarray | None = None) -> np.ndarray:
+    t = np.asarray(t, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        bad = np.flatnonzero(~np.isfinite(t) | (np.abs(t) > MAX_ABS_TIME_S))
+    if bad.size:
+        i = int(bad[0])
+        where = f"line {int(linenos[i])}" if linenos is not None else f"row {i + 1}"
+        raise ConvertError(
+            f"{path}: timestamp {t[i]:.6g} s at {where} is not a finite time within "
+            f"±{MAX_ABS_TIME_S:g} s ({bad.size} row(s))"
+        )
+    return np.round(t * 1e9).astype(np.int64)
 
 
 @SOURCES.register("tum", "TUM RGB-D trajectories: 'timestamp tx ty tz qx qy qz qw' per line")
@@ -92,9 +104,17 @@ class TumSource:
 
     @staticmethod
     def read(path: Path, opts: SourceOptions) -> LogTrack:
-        a = _numeric_rows(path, 8, "timestamp tx ty tz qx qy qz qw")
+        a, lines = _numeric_rows(path, 8, "timestamp tx ty tz qx qy qz qw")
         q = a[:, [7, 4, 5, 6]]
-        return LogTrack(path, _seconds_to_ns(a[:, 0]), a[:, 1:4], q, meta={"frame": "as given"})
+        return LogTrack(
+            path,
+            _seconds_to_ns(a[:, 0], path, lines),
+            a[:, 1:4],
+            q,
+            meta={"frame": "as given"},
+            origin=lines,
+            origin_label="line {}",
+        )
 
 
 @SOURCES.register("euroc", "EuRoC ground-truth CSV: '#timestamp' header, ns times, p_RS_R, q_RS")
@@ -133,7 +153,7 @@ class EurocSource:
                 idx[0] if idx else ["t", "px", "py", "pz", "qw", "qx", "qy", "qz"].index(key)
             )
         width = len(names)
-        t, rows = [], []
+        t, rows, linenos = [], [], []
         for lineno, s in lines:
             if not s or s.startswith("#"):
                 continue
@@ -149,12 +169,23 @@ class EurocSource:
                     f"{path}:{lineno}: timestamp {toks[cols['t']].strip()!r} is not integer ns"
                 ) from None
             vals = [toks[cols[k]] for k in ("px", "py", "pz", "qw", "qx", "qy", "qz")]
+            if not -(2**63) <= t[-1] < 2**63:
+                raise ConvertError(
+                    f"{path}:{lineno}: timestamp {t[-1]} does not fit 64-bit nanoseconds"
+                )
             rows.append(_parse_row(path, lineno, vals, 7, "position and quaternion"))
+            linenos.append(lineno)
         if not rows:
             raise ConvertError(f"{path}: no poses (empty episode)")
         a = np.asarray(rows)
         return LogTrack(
-            path, np.asarray(t, np.int64), a[:, 0:3], a[:, 3:7], meta={"frame": "as given"}
+            path,
+            np.asarray(t, np.int64),
+            a[:, 0:3],
+            a[:, 3:7],
+            meta={"frame": "as given"},
+            origin=np.asarray(linenos, dtype=np.int64),
+            origin_label="line {}",
         )
 
 
@@ -171,17 +202,18 @@ def _kitti_times(path: Path, opts: SourceOptions, n: int, warnings: list[str]) -
         ]
     for c in cands:
         if c.is_file():
-            vals = []
+            vals, linenos = [], []
             for lineno, s in _read_lines(c):
                 if s and not s.startswith("#"):
                     vals.append(_parse_row(c, lineno, s.split(), 1, "a time in seconds")[0])
+                    linenos.append(lineno)
             if len(vals) != n:
                 raise ConvertError(f"{c}: {len(vals)} times for {n} poses in {path.name}")
-            return _seconds_to_ns(np.asarray(vals))
+            return _seconds_to_ns(np.asarray(vals), c, np.asarray(linenos))
         if opts.times_file:
             raise ConvertError(f"{c}: times file not found")
     warnings.append(f"no KITTI times file; assumed {1 / KITTI_PERIOD_S:.0f} Hz")
-    return _seconds_to_ns(np.arange(n) * KITTI_PERIOD_S)
+    return _seconds_to_ns(np.arange(n) * KITTI_PERIOD_S, path)
 
 
 @SOURCES.register("kitti", "KITTI odometry poses: 12 numbers (3x4 [R|t]) per line, optional times")
@@ -196,8 +228,19 @@ class KittiSource:
 
     @staticmethod
     def read(path: Path, opts: SourceOptions) -> LogTrack:
-        mats = _numeric_rows(path, 12, "a 3x4 row-major [R|t]").reshape(-1, 3, 4)
+        rows, lines = _numeric_rows(path, 12, "a 3x4 row-major [R|t]")
+        mats = rows.reshape(-1, 3, 4)
         warnings: list[str] = []
         t = _kitti_times(path, opts, len(mats), warnings)
-        pos, q = kitti_to_enu(mats)
-        return LogTrack(path, t, pos, q, warnings=warnings, meta={"frame": "KITTI camera -> ENU"})
+        with np.errstate(all="ignore"):  # non-finite rows are reported by the cleaning step
+            pos, q = kitti_to_enu(mats)
+        return LogTrack(
+            path,
+            t,
+            pos,
+            q,
+            warnings=warnings,
+            meta={"frame": "KITTI camera -> ENU"},
+            origin=lines,
+            origin_label="line {}",
+        )
