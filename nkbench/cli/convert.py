@@ -5,10 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from nkbench.cli.common import console, err_console, handle_errors
+from nkbench.cli.common import console, err_console, handle_errors, one_line
 
 FORMAT_CHOICES = ("auto", "mcap", "ulog", "tum", "euroc", "kitti", "traveluav")
 
@@ -34,13 +35,13 @@ def summary_table(result) -> Table:  # noqa: ANN001 - nkbench.convert.ConvertRes
                 f"; {notes}" if notes else ""
             )
         t.add_row(
-            f.source,
+            escape(one_line(f.source)),
             f.format or "-",
             f"[{style[f.status]}]{f.status}[/]",
             str(f.episodes),
             str(f.poses),
             str(f.steps),
-            notes,
+            escape(one_line(notes)),
         )
     return t
 
@@ -102,6 +103,12 @@ def register(app: typer.Typer) -> None:
             help="Compressed image topics: refs (references into the source log), files (copy "
             "the bytes into the dataset's images/ folder) or none.",
         ),
+        follow_symlinks: bool = typer.Option(
+            False,
+            "--follow-symlinks",
+            help="Read files that symlinks inside a source folder lead out of it to (by "
+            "default such links are skipped and listed).",
+        ),
         no_fast: bool = typer.Option(
             False, "--no-fast", help="Decode every message with the generic decoders."
         ),
@@ -125,7 +132,7 @@ def register(app: typer.Typer) -> None:
             task = bar.add_task("converting", total=None, label="")
 
             def progress(done: int, total: int, label: str) -> None:
-                bar.update(task, completed=done, total=total, label=label)
+                bar.update(task, completed=done, total=total, label=escape(one_line(label)))
 
             result = convert_logs(
                 sources,
@@ -144,10 +151,11 @@ def register(app: typer.Typer) -> None:
                 times_file=times,
                 fast=not no_fast,
                 images=images,
+                follow_symlinks=follow_symlinks,
             )
         console.print(summary_table(result))
         console.print(
-            f"wrote [bold]{result.out}[/]: {result.episodes} episodes, {result.steps} steps "
+            f"wrote [bold]{escape(one_line(str(result.out)))}[/]: {result.episodes} episodes, {result.steps} steps "
             f"(lookahead spacing {result.spacing_m:.4g} m)"
         )
         if result.failed:
