@@ -81,17 +81,74 @@ def read_checkpoint_config(path: str | Path) -> dict[str, Any]:
     if not cfg_path.is_file():
         raise CheckpointError(f"{root}: not an nkbench checkpoint (config.json is missing)")
     try:
-        cfg = json.loads(cfg_path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
+        cfg = json.loads(cfg_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
         raise CheckpointError(f"{cfg_path}: unreadable JSON ({e})") from None
-    if not isinstance(cfg, dict) or cfg.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{cfg_path}: not a {CHECKPOINT_FORMAT} config")
+    if not isinstance(cfg, dict):
+        raise CheckpointError(f"{cfg_path}: must be a JSON object, got {type(cfg).__name__}")
+    if cfg.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{cfg_path}: not a {CHECKPOINT_FORMAT} config (key 'format')")
+    if not isinstance(cfg.get("model"), str) or not cfg["model"]:
+        raise CheckpointError(f"{cfg_path}: key 'model' must be a model name (a string)")
+    if not isinstance(cfg.get("config", {}), dict):
+        raise CheckpointError(f"{cfg_path}: key 'config' must be an object")
+    sha = cfg.get("weights_sha256")
+    if sha is not None and not (
+        isinstance(sha, str) and len(sha) == 64 and all(c in "0123456789abcdef" for c in sha)
+    ):
+        raise CheckpointError(f"{cfg_path}: key 'weights_sha256' must be 64 hex digits")
     return cfg
 
 
+def _verify_weights(path: Path) -> str:
+    """The weights' sha256, checked against config.json's ``weights_sha256`` when present."""
+    wpath = path / WEIGHTS
+    try:
+        digest = hashlib.sha256(wpath.read_bytes()).hexdigest()
+    except OSError as e:
+        raise CheckpointError(f"{wpath}: unreadable weights ({e.strerror or e})") from None
+    if (path / CONFIG).is_file():
+        want = read_checkpoint_config(path).get("weights_sha256")
+        if want is not None and want != digest:
+            raise CheckpointError(
+                f"{wpath}: sha256 {digest[:12]}... does not match {CONFIG} key 'weights_sha256' "
+                f"{want[:12]}... (the weights are corrupt or were replaced)"
+            )
+    return digest
+
+
+def build_for_weights(cls: type[NavModule], values: dict[str, Any], path: str | Path) -> NavModule:
+    """``cls.from_config(values)``, refused first if its weights could not fit the file.
+
+    The model is built once on the meta device (no memory) to count the bytes its state
+    needs; a config asking for more than ``model.safetensors`` holds (a hostile width) is an
+    error naming config.json instead of an allocation of that size.
+    """
+    wpath = Path(path) / WEIGHTS
+    where = f"{Path(path) / CONFIG}"
+    try:
+        with torch.device("meta"):
+            probe = cls.from_config(dict(values))
+        need = sum(t.numel() * t.element_size() for t in probe.state_dict().values())
+    except NkbenchError as e:
+        raise CheckpointError(f"{where}: {e}") from None
+    except (RuntimeError, NotImplementedError, TypeError, ValueError):
+        need = 0  # a model that cannot be built on meta is checked by the real build
+    size = wpath.stat().st_size if wpath.is_file() else 0
+    if need > size:
+        raise CheckpointError(
+            f"{where}: the config needs {need} bytes of weights, {WEIGHTS} has {size} "
+            "(a width or size in the config is wrong)"
+        )
+    try:
+        return cls.from_config(dict(values))
+    except NkbenchError as e:
+        raise CheckpointError(f"{where}: {e}") from None
+
+
 def checkpoint_hash(path: str | Path) -> str:
-    """sha256 of a checkpoint's weights file (what runs record)."""
-    return hashlib.sha256((Path(path) / WEIGHTS).read_bytes()).hexdigest()
+    """sha256 of a checkpoint's weights file (what runs record), verified against config.json."""
+    return _verify_weights(Path(path))
 
 
 def load_weights(model: NavModule, path: str | Path) -> None:
@@ -99,6 +156,7 @@ def load_weights(model: NavModule, path: str | Path) -> None:
     wpath = Path(path) / WEIGHTS
     if not wpath.is_file():
         raise CheckpointError(f"{path}: {WEIGHTS} is missing")
+    _verify_weights(Path(path))
     try:
         state = load_file(str(wpath))
     except (SafetensorError, OSError) as e:
@@ -145,9 +203,9 @@ def load_checkpoint(
         raise CheckpointError(f"{path}: checkpoint is for model {name!r}, not {model!r}")
     try:
         cls = model_class(name)
-        net = cls.from_config(dict(cfg.get("config") or {}))
     except NkbenchError as e:
-        raise CheckpointError(f"{path}/{CONFIG}: {e}") from None
+        raise CheckpointError(f"{Path(path) / CONFIG}: key 'model': {e}") from None
+    net = build_for_weights(cls, dict(cfg.get("config") or {}), path)
     load_weights(net, path)
     net.to(device)
     net.eval()

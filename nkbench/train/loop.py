@@ -36,7 +36,7 @@ from nkbench.models import (
     read_checkpoint_config,
     save_checkpoint,
 )
-from nkbench.models.checkpoint import checkpoint_hash
+from nkbench.models.checkpoint import build_for_weights, checkpoint_hash
 from nkbench.models.core import config_from_dict
 from nkbench.train.batching import sequence_batch, take_rows, to_device, with_observed_pose
 from nkbench.train.noise import NOISE_MODES, PositionNoise, perturb_positions
@@ -170,7 +170,7 @@ def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule,
             "inner": init_name,
             "inner_config": dict(init_cfg.get("config") or {}),
         }
-        model = cls.from_config(values)
+        model = build_for_weights(cls, values, cfg.init)
         load_weights(model.inner, cfg.init)  # type: ignore[attr-defined]
         return model, init_meta
     if init_name != cfg.model:
@@ -178,7 +178,7 @@ def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule,
             f"{cfg.init}: --init checkpoint is for model {init_name!r}, not {cfg.model!r}"
         )
     values = {**(init_cfg.get("config") or {}), **cfg.model_config}
-    model = cls.from_config(values)
+    model = build_for_weights(cls, values, cfg.init)
     load_weights(model, cfg.init)
     return model, init_meta
 

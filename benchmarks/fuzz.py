@@ -1,0 +1,554 @@
+"""Mutation fuzzing of every ``nkbench convert`` reader over the sample logs in examples/logs.
+
+    python benchmarks/fuzz.py --mutants 20000            # the long run (niced, ~1 h on 2 cores)
+    python benchmarks/fuzz.py --mutants 200 --format ulog --seed 3
+
+Each mutant is one sample log (or TravelUAV episode folder) changed by a seeded mutator:
+byte flips, interesting integers and floats (1e9, 1e300, NaN, 2^40 ...) written over bytes,
+cuts, duplicated or dropped spans; for text formats numbers replaced or lines dropped and
+repeated; for JSON values replaced, keys deleted, types changed. Each mutant is converted in a
+forked child under a memory limit (``RLIMIT_AS``) and a wall-clock timeout, with random
+options (``--resample``, ``--salvage``, ``--keep-going``, a valid file beside the bad one).
+Outcomes:
+
+- ``converted``: exit 0 and the dataset validates;
+- ``clean_error``: one nkbench error line, nothing left behind;
+- ``crash``: any other exception (a traceback);
+- ``hang``: over the timeout; ``memory``: MemoryError or killed at the memory limit;
+- ``partial``: an invalid dataset written, output left behind after an error, or (with
+  ``--keep-going``) the valid file beside the bad one lost;
+- ``noisy``: anything printed to stdout/stderr or warned besides nkbench's own result.
+
+Counts and the first examples of each bad outcome are printed and, with ``--results``,
+written as a markdown section (benchmarks/FUZZ.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import resource
+import select
+import shutil
+import signal
+import struct
+import sys
+import tempfile
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+EXAMPLES = ROOT / "examples" / "logs"
+BAD = ("crash", "hang", "memory", "partial", "noisy")
+OUTCOMES = ("converted", "clean_error", *BAD)
+
+INTERESTING_INTS = [0, 1, -1, 0x7F, 0x80, 0xFF, 0x7FFF, 0xFFFF, 2**31 - 1, 2**32 - 1, 2**40]
+INTERESTING_FLOATS = [
+    0.0,
+    -0.0,
+    1e9,
+    -1e9,
+    1e12,
+    1e300,
+    -1e300,
+    float("nan"),
+    float("inf"),
+    float("-inf"),
+    5e-324,
+    1.7e308,
+]
+INTERESTING_TEXT = [
+    "1e9",
+    "-1e9",
+    "1e12",
+    "1e300",
+    "nan",
+    "inf",
+    "-inf",
+    "0",
+    "-0",
+    "99999999999999999999",
+    "1e-300",
+    "x",
+    "",
+]
+
+
+# -- the corpus ---------------------------------------------------------------------------
+
+
+@dataclass
+class Seed:
+    """One sample input: a file or a TravelUAV episode folder, and its format."""
+
+    path: Path
+    format: str
+    extra: list[Path] = field(default_factory=list)  # companion files copied beside it
+
+    @property
+    def name(self) -> str:
+        return self.path.relative_to(EXAMPLES).as_posix()
+
+
+def corpus(formats: set[str] | None = None) -> list[Seed]:
+    """The sample logs of every format in examples/logs (each format's files, sorted)."""
+    from nkbench.convert.api import detect_format
+    from nkbench.convert.sources.traveluav import is_episode_dir
+
+    seeds: list[Seed] = []
+    for p in sorted(EXAMPLES.rglob("*")):
+        if p.is_dir():
+            if is_episode_dir(p):
+                seeds.append(Seed(p, "traveluav"))
+            continue
+        if p.name.endswith("_times.txt"):
+            continue
+        if any(is_episode_dir(a) for a in p.parents):
+            continue
+        fmt = detect_format(p)
+        if fmt is None:
+            continue
+        extra = [p.with_name(f"{p.stem}_times.txt")] if fmt == "kitti" else []
+        seeds.append(Seed(p, fmt, [e for e in extra if e.is_file()]))
+    if formats:
+        seeds = [s for s in seeds if s.format in formats]
+    return seeds
+
+
+# -- the mutator --------------------------------------------------------------------------
+
+
+def mutate_bytes(data: bytes, rng: random.Random) -> bytes:
+    """One to four random byte-level mutations."""
+    b = bytearray(data)
+    for _ in range(rng.randint(1, 4)):
+        if not b:
+            b = bytearray(rng.randbytes(rng.randint(1, 64)))
+            continue
+        op = rng.random()
+        i = rng.randrange(len(b))
+        if op < 0.25:
+            b[i] ^= 1 << rng.randrange(8)
+        elif op < 0.35:
+            b[i] = rng.randrange(256)
+        elif op < 0.55:
+            v = rng.choice(INTERESTING_INTS)
+            fmt = rng.choice(["<B", "<H", "<I", "<Q", "<i", "<q"])
+            try:
+                raw = struct.pack(fmt, v)
+            except struct.error:
+                raw = struct.pack("<Q", v & (2**64 - 1))
+            b[i : i + len(raw)] = raw
+        elif op < 0.75:
+            v = rng.choice(INTERESTING_FLOATS)
+            raw = (
+                struct.pack(rng.choice(["<d", "<f"]), v)
+                if abs(v) < 3e38 or v != v
+                else (struct.pack("<d", v))
+            )
+            j = i - i % len(raw)
+            b[j : j + len(raw)] = raw
+        elif op < 0.85:
+            del b[i:]  # cut
+        elif op < 0.92:
+            n = rng.randint(1, min(256, len(b) - i))
+            del b[i : i + n]
+        else:
+            n = rng.randint(1, min(256, len(b) - i))
+            b[i:i] = b[i : i + n]
+    return bytes(b)
+
+
+def mutate_text(data: bytes, rng: random.Random) -> bytes:
+    """Line- and token-level mutations of a text trajectory (falls back to bytes)."""
+    try:
+        lines = data.decode("utf-8").splitlines()
+    except UnicodeDecodeError:
+        return mutate_bytes(data, rng)
+    if not lines or rng.random() < 0.15:
+        return mutate_bytes(data, rng)
+    for _ in range(rng.randint(1, 3)):
+        op = rng.random()
+        i = rng.randrange(len(lines))
+        if op < 0.55:
+            sep = "," if "," in lines[i] else " "
+            toks = lines[i].split(sep)
+            if toks:
+                toks[rng.randrange(len(toks))] = rng.choice(INTERESTING_TEXT)
+            lines[i] = sep.join(toks)
+        elif op < 0.7:
+            del lines[i]
+            if not lines:
+                break
+        elif op < 0.8:
+            lines.insert(i, lines[i])
+        elif op < 0.9:
+            j = rng.randrange(len(lines))
+            lines[i], lines[j] = lines[j], lines[i]
+        else:
+            lines[i] = lines[i][: rng.randrange(len(lines[i]) + 1)]
+    return ("\n".join(lines) + "\n").encode()
+
+
+def _json_paths(obj, prefix=()):
+    yield prefix
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _json_paths(v, (*prefix, k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj[:16]):
+            yield from _json_paths(v, (*prefix, i))
+
+
+JSON_VALUES = [
+    None,
+    True,
+    0,
+    -1,
+    1e9,
+    1e300,
+    -1e300,
+    2**70,
+    "x",
+    "../../x",
+    "\udcff",
+    [],
+    {},
+    [1, 2],
+    [1e300, 0, 0],
+    {"names": 3},
+]
+
+
+def mutate_json(data: bytes, rng: random.Random) -> bytes:
+    """Replace, delete or retype a value of a JSON document (or mutate its bytes)."""
+    try:
+        obj = json.loads(data)
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        return mutate_bytes(data, rng)
+    if rng.random() < 0.2:
+        return mutate_bytes(data, rng)
+    for _ in range(rng.randint(1, 2)):
+        paths = list(_json_paths(obj))
+        path = rng.choice(paths)
+        if not path:
+            obj = rng.choice(JSON_VALUES)
+            continue
+        parent = obj
+        for k in path[:-1]:
+            parent = parent[k]
+        key = path[-1]
+        if isinstance(parent, dict) and rng.random() < 0.25:
+            del parent[key]
+        else:
+            v = rng.choice(JSON_VALUES)
+            if (
+                isinstance(v, float)
+                and isinstance(parent[key], (int, float))
+                and rng.random() < 0.5
+            ):
+                v = parent[key] * v if parent[key] else v
+            parent[key] = v
+    text = json.dumps(obj, allow_nan=True, ensure_ascii=False)
+    return text.encode("utf-8", "surrogateescape")
+
+
+def make_mutant(seed: Seed, rng: random.Random, dest: Path) -> Path:
+    """Write one mutant of ``seed`` under ``dest`` and return the path to convert."""
+    if seed.format == "traveluav":
+        target = dest / seed.path.parent.name / seed.path.name
+        shutil.copytree(seed.path, target)
+        files = sorted(p for p in target.rglob("*.json"))
+        for p in rng.sample(files, k=min(len(files), rng.choice([1, 1, 1, 2, 3]))):
+            p.write_bytes(mutate_json(p.read_bytes(), rng))
+        if rng.random() < 0.05 and files:
+            rng.choice(files).unlink()
+        return target
+    target = dest / seed.path.name
+    data = seed.path.read_bytes()
+    if seed.format in ("tum", "euroc", "kitti"):
+        new = mutate_text(data, rng)
+    else:
+        new = mutate_bytes(data, rng)
+    target.write_bytes(new)
+    for e in seed.extra:
+        extra = dest / e.name
+        raw = e.read_bytes()
+        extra.write_bytes(mutate_text(raw, rng) if rng.random() < 0.3 else raw)
+    return target
+
+
+# -- one run, in a forked child -----------------------------------------------------------
+
+
+def _options(rng: random.Random) -> dict:
+    return {
+        "resample": rng.choice(["none", "none", "time:0.5", "distance:2", "distance:0.1"]),
+        "salvage": rng.random() < 0.35,
+        "keep_going": rng.random() < 0.2,
+    }
+
+
+def _left_behind(work: Path, out_name: str) -> list[str]:
+    return sorted(p.name for p in work.iterdir() if p.name.startswith((out_name, f".{out_name}")))
+
+
+def run_one(src: Path, work: Path, opts: dict, good: Path | None) -> dict:
+    """Convert ``src`` (and ``good`` with --keep-going) into ``work/ds``; classify the result."""
+    import contextlib
+    import io
+    import warnings
+
+    from nkbench.convert import convert_logs
+    from nkbench.dataset.validate import validate
+    from nkbench.errors import NkbenchError
+
+    out = work / "ds"
+    sources = [src] + ([good] if good is not None else [])
+    buf_out, buf_err = io.StringIO(), io.StringIO()
+    res: dict = {}
+    with (
+        warnings.catch_warnings(record=True) as caught,
+        contextlib.redirect_stdout(buf_out),
+        contextlib.redirect_stderr(buf_err),
+    ):
+        # The interpreter's default filters: what a user of the CLI would see.
+        try:
+            result = convert_logs(sources, out, **opts)
+            res = {"outcome": "converted"}
+        except NkbenchError as e:
+            res = {"outcome": "clean_error", "message": str(e)}
+        except MemoryError:
+            res = {"outcome": "memory", "message": "MemoryError"}
+        except Exception as e:  # the thing a fuzzer is for
+            tb = traceback.extract_tb(e.__traceback__)[-1]
+            res = {
+                "outcome": "crash",
+                "message": f"{type(e).__name__}: {str(e)[:200]}",
+                "where": f"{Path(tb.filename).name}:{tb.lineno} {tb.name}",
+            }
+    noise = buf_out.getvalue() + buf_err.getvalue()
+    noise += "".join(f"{w.category.__name__}: {w.message}\n" for w in caught)
+    if res["outcome"] == "converted":
+        rep = validate(out)
+        if not rep.ok:
+            res = {"outcome": "partial", "message": f"invalid dataset: {rep.problems[0]}"}
+        elif good is not None and opts.get("keep_going"):
+            good_rows = [f for f in result.files if f.source == good.name]
+            if not good_rows or good_rows[0].status != "ok":
+                res = {"outcome": "partial", "message": "the valid file beside it was lost"}
+    elif res["outcome"] in ("clean_error", "crash", "memory"):
+        left = _left_behind(work, "ds")
+        if left and res["outcome"] == "clean_error":
+            res = {"outcome": "partial", "message": f"left behind after an error: {left}"}
+        elif res["outcome"] == "clean_error" and "\n" in res["message"].strip():
+            res = {"outcome": "noisy", "message": "error message spans several lines"}
+    if res["outcome"] in ("converted", "clean_error") and noise.strip():
+        res = {"outcome": "noisy", "message": noise.strip().splitlines()[0][:200]}
+    return res
+
+
+def _child(src, work, opts, good, mem_bytes, fd) -> None:
+    try:
+        if mem_bytes:
+            resource.setrlimit(resource.RLIMIT_AS, (mem_bytes, mem_bytes))
+        res = run_one(src, work, opts, good)
+    except MemoryError:
+        res = {"outcome": "memory", "message": "MemoryError"}
+    except BaseException as e:  # noqa: BLE001 - report whatever escaped
+        res = {"outcome": "crash", "message": f"{type(e).__name__}: {str(e)[:200]}"}
+    try:
+        os.write(fd, json.dumps(res).encode()[:60000])
+    finally:
+        os._exit(0)
+
+
+def _vm_size() -> int:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmSize:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError):
+        pass
+    return 0
+
+
+def run_forked(src, work, opts, good, timeout_s: float, mem_extra: int) -> dict:
+    """``run_one`` in a forked child with an address-space limit and a wall-clock timeout."""
+    mem = _vm_size() + mem_extra if mem_extra else 0
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.close(r)
+        _child(src, work, opts, good, mem, w)
+    os.close(w)
+    deadline = time.monotonic() + timeout_s
+    chunks = []
+    timed_out = False
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            timed_out = True
+            break
+        ready, _, _ = select.select([r], [], [], left)
+        if not ready:
+            continue
+        data = os.read(r, 65536)
+        if not data:
+            break
+        chunks.append(data)
+    if timed_out:
+        os.kill(pid, signal.SIGKILL)
+    _, status = os.waitpid(pid, 0)
+    os.close(r)
+    if timed_out:
+        return {"outcome": "hang", "message": f"over {timeout_s:g} s"}
+    if not chunks:
+        sig = os.WTERMSIG(status) if os.WIFSIGNALED(status) else None
+        # A child killed at its memory limit (SIGKILL/SIGSEGV/SIGABRT from a failed malloc).
+        return {"outcome": "memory", "message": f"child died (signal {sig})"}
+    return json.loads(b"".join(chunks))
+
+
+# -- the campaign -------------------------------------------------------------------------
+
+
+@dataclass
+class Tally:
+    counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(OUTCOMES, 0))
+    per_format: dict[str, dict[str, int]] = field(default_factory=dict)
+    examples: dict[str, list[dict]] = field(default_factory=dict)
+
+    def add(self, fmt: str, idx: int, seed: str, res: dict) -> None:
+        o = res["outcome"]
+        self.counts[o] += 1
+        self.per_format.setdefault(fmt, dict.fromkeys(OUTCOMES, 0))[o] += 1
+        if o in BAD and len(self.examples.setdefault(o, [])) < 12:
+            self.examples[o].append({"mutant": idx, "seed": seed, **res})
+
+    @property
+    def mutants(self) -> int:
+        return sum(self.counts.values())
+
+
+def campaign(
+    n: int,
+    seed: int = 0,
+    formats: set[str] | None = None,
+    timeout_s: float = 20.0,
+    mem_extra: int = 2 * 2**30,
+    progress: bool = False,
+) -> Tally:
+    """Convert ``n`` mutants, cycling through the corpus; mutant ``i`` depends only on (seed, i)."""
+    import nkbench.convert  # noqa: F401 - import once, before forking
+    from nkbench.convert.sources import load_all
+
+    load_all()
+    import pyulog  # noqa: F401
+
+    seeds = corpus(formats)
+    if not seeds:
+        raise SystemExit("no sample logs found for the chosen formats")
+    good_seed = next((s for s in corpus({"tum"})), None)
+    tally = Tally()
+    t0 = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="nkbench-fuzz-") as tmp:
+        for i in range(n):
+            rng = random.Random(seed * 1_000_003 + i)
+            s = seeds[i % len(seeds)]
+            work = Path(tmp) / f"m{i}"
+            (work / "in").mkdir(parents=True)
+            src = make_mutant(s, rng, work / "in")
+            opts = _options(rng)
+            good = None
+            if opts["keep_going"] and good_seed is not None and rng.random() < 0.5:
+                good = work / "good" / good_seed.path.name
+                good.parent.mkdir()
+                shutil.copyfile(good_seed.path, good)
+            res = run_forked(src, work, opts, good, timeout_s, mem_extra)
+            tally.add(s.format, i, s.name, {**res, "options": opts})
+            shutil.rmtree(work, ignore_errors=True)
+            if progress and (i + 1) % 200 == 0:
+                rate = (i + 1) / (time.monotonic() - t0)
+                bad = sum(tally.counts[b] for b in BAD)
+                print(f"{i + 1}/{n} mutants, {rate:.1f}/s, bad outcomes {bad}", file=sys.stderr)
+    return tally
+
+
+def markdown(t: Tally, args: argparse.Namespace, wall_s: float) -> str:
+    lines = [
+        "## Mutation fuzzing of convert (benchmarks/fuzz.py)",
+        "",
+        f"Measured by `python benchmarks/fuzz.py --mutants {args.mutants} --seed {args.seed}` "
+        f"on {time.strftime('%Y-%m-%d')}: {t.mutants} mutants of the sample logs in "
+        f"examples/logs, each converted in a forked child (timeout {args.timeout:g} s, address "
+        f"space limited to the parent's plus {args.mem_gib:g} GiB), in {wall_s / 60:.1f} min.",
+        "",
+        "| outcome | mutants |",
+        "|---|---:|",
+    ]
+    lines += [f"| {o} | {t.counts[o]} |" for o in OUTCOMES]
+    lines += ["", "| format | " + " | ".join(OUTCOMES) + " |", "|---|" + "---:|" * len(OUTCOMES)]
+    for fmt in sorted(t.per_format):
+        c = t.per_format[fmt]
+        lines.append(f"| {fmt} | " + " | ".join(str(c[o]) for o in OUTCOMES) + " |")
+    lines += [
+        "",
+        "converted: exit 0 and the dataset validates; clean_error: one nkbench error line and "
+        "nothing left behind; crash: a traceback; hang: over the timeout; memory: MemoryError "
+        "or killed at the limit; partial: an invalid dataset, output left behind, or the valid "
+        "file given beside a bad one lost under --keep-going; noisy: a third-party print or "
+        "warning reached the user.",
+    ]
+    for o in BAD:
+        for ex in t.examples.get(o, [])[:5]:
+            lines.append(f"- {o}: mutant {ex['mutant']} of {ex['seed']}: {ex.get('message', '')}")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--mutants", type=int, default=2000, help="how many mutants (default 2000)")
+    ap.add_argument("--seed", type=int, default=0, help="mutator seed (default 0)")
+    ap.add_argument("--format", action="append", help="only these formats (repeatable)")
+    ap.add_argument("--timeout", type=float, default=20.0, help="seconds per mutant (default 20)")
+    ap.add_argument("--mem-gib", type=float, default=2.0, help="memory per mutant, GiB over base")
+    ap.add_argument("--results", help="write the markdown section to this file")
+    ap.add_argument("--json", help="write counts and examples as JSON to this file")
+    args = ap.parse_args()
+    sys.path.insert(0, str(ROOT))
+    t0 = time.monotonic()
+    tally = campaign(
+        args.mutants,
+        args.seed,
+        set(args.format) if args.format else None,
+        args.timeout,
+        int(args.mem_gib * 2**30),
+        progress=True,
+    )
+    wall = time.monotonic() - t0
+    md = markdown(tally, args, wall)
+    print(md)
+    if args.results:
+        Path(args.results).write_text("# nkbench fuzzing results\n\n" + md)
+    if args.json:
+        Path(args.json).write_text(
+            json.dumps(
+                {
+                    "counts": tally.counts,
+                    "per_format": tally.per_format,
+                    "examples": tally.examples,
+                },
+                indent=2,
+            )
+        )
+    return 1 if any(tally.counts[b] for b in BAD) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
