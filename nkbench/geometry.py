@@ -263,7 +263,8 @@ def resample_path(points: ArrayLike, spacing: float = 1.0) -> F64:
     p = np.asarray(points, dtype=np.float64)
     if len(p) < 2:
         return p.copy()
-    s_all = cumulative_arclength(p)
+    with np.errstate(over="ignore", invalid="ignore"):  # overflow -> inf, refused below
+        s_all = cumulative_arclength(p)
     total = s_all[-1]
     if total <= 0.0:
         return p[:1].copy()
