@@ -467,7 +467,7 @@ def campaign(
             opts = _options(rng)
             good = None
             if opts["keep_going"] and good_seed is not None and rng.random() < 0.5:
-                good = work / "good" / good_seed.path.name
+                good = work / "good" / f"good-{good_seed.path.name}"
                 good.parent.mkdir()
                 shutil.copyfile(good_seed.path, good)
             res = run_forked(src, work, opts, good, timeout_s, mem_extra)

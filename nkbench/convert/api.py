@@ -28,6 +28,7 @@ from nkbench.convert.episodes import (
     parse_resample,
 )
 from nkbench.convert.paths import is_inside, safe_component, walk_files
+from nkbench.convert.quiet import captured
 from nkbench.convert.sources import SOURCES, load_all
 from nkbench.convert.sources.traveluav import is_episode_dir
 from nkbench.convert.track import LogTrack, SourceOptions
@@ -282,12 +283,25 @@ def read_track(path: Path, fmt: str, opts: SourceOptions) -> tuple[str, LogTrack
         raise ConvertError(f"{path}: a TravelUAV episode is a folder")
     if fmt != "traveluav" and path.is_dir():
         raise ConvertError(f"{path}: is a folder, not a {fmt} file")
-    try:
-        track = source.read(path, opts)
-    except NkbenchError:
-        raise
-    except Exception as e:  # malformed input surfacing from a third-party parser
-        raise ConvertError(f"{path}: cannot read as {fmt} ({type(e).__name__}: {e})") from e
+    # Third-party parsers (pyulog, mcap, protobuf) print and warn on damaged input; what they
+    # say becomes part of nkbench's own warning or error line instead of reaching the user.
+    with captured("pyulog", "mcap", "mcap_ros2") as said:
+        try:
+            track = source.read(path, opts)
+            error = None
+        except NkbenchError as e:
+            error = e
+        except RecursionError:
+            error = ConvertError(f"{path}: cannot read as {fmt} (nesting too deep)")
+        except Exception as e:  # malformed input surfacing from a third-party parser
+            error = ConvertError(f"{path}: cannot read as {fmt} ({type(e).__name__}: {e})")
+    note = said.summary(f"the {fmt} reader")
+    if error is not None:
+        if note and isinstance(error, ConvertError) and note not in str(error):
+            raise type(error)(f"{error}; {note}") from None
+        raise error
+    if note:
+        track.warnings.append(note)
     return fmt, track
 
 

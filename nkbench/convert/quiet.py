@@ -10,6 +10,8 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import sys
+import threading
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -43,9 +45,42 @@ class _ListHandler(logging.Handler):
             self.sink.append(record.getMessage())
 
 
+class _ThreadRouter(io.TextIOBase):
+    """A stream that keeps one thread's writes and passes every other thread's through.
+
+    A progress bar refreshing from its own thread must still reach the terminal while a
+    reader's prints are caught.
+    """
+
+    def __init__(self, original, sink: io.StringIO) -> None:
+        self.original = original
+        self.sink = sink
+        self.owner = threading.get_ident()
+
+    def write(self, s: str) -> int:
+        if threading.get_ident() == self.owner:
+            return self.sink.write(s)
+        return self.original.write(s)
+
+    def flush(self) -> None:
+        if threading.get_ident() != self.owner:
+            self.original.flush()
+
+    def isatty(self) -> bool:
+        return bool(getattr(self.original, "isatty", lambda: False)())
+
+    @property
+    def encoding(self):  # type: ignore[override]
+        return getattr(self.original, "encoding", "utf-8")
+
+
 @contextlib.contextmanager
 def captured(*loggers: str) -> Iterator[Captured]:
-    """Run a block with stdout, stderr, warnings and the named loggers captured."""
+    """Run a block with stdout, stderr, warnings and the named loggers captured.
+
+    Only the calling thread's output is caught; warnings are recorded under the default
+    filters (what a user would otherwise see).
+    """
     cap = Captured()
     out, err = io.StringIO(), io.StringIO()
     handler = _ListHandler(cap.lines)
@@ -58,10 +93,9 @@ def captured(*loggers: str) -> Iterator[Captured]:
     try:
         with (
             warnings.catch_warnings(record=True) as caught,
-            contextlib.redirect_stdout(out),
-            contextlib.redirect_stderr(err),
+            contextlib.redirect_stdout(_ThreadRouter(sys.stdout, out)),
+            contextlib.redirect_stderr(_ThreadRouter(sys.stderr, err)),
         ):
-            warnings.simplefilter("always")
             try:
                 yield cap
             finally:

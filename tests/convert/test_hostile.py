@@ -243,7 +243,9 @@ def test_writer_refuses_a_record_the_validator_would_reject(tmp_path):
         positions=np.cumsum(np.ones((n, 3)), axis=0),
         orientations=np.tile([1.0, 0, 0, 0], (n, 1)),
     )
-    with pytest.raises(DatasetError, match="not strictly increasing"):
-        with DatasetWriter(tmp_path / "ds") as w:
-            w.add_episode(rec)
+    with (
+        pytest.raises(DatasetError, match="not strictly increasing"),
+        DatasetWriter(tmp_path / "ds") as w,
+    ):
+        w.add_episode(rec)
     nothing_left(tmp_path)
