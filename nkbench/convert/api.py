@@ -33,6 +33,7 @@ from nkbench.convert.sources import SOURCES, load_all
 from nkbench.convert.sources.traveluav import is_episode_dir
 from nkbench.convert.track import LogTrack, SourceOptions
 from nkbench.dataset import DatasetWriter, file_sha256
+from nkbench.dataset.writer import check_record
 from nkbench.errors import ConvertError, NkbenchError
 
 IMAGE_MODES = ("refs", "files", "none")
@@ -448,6 +449,10 @@ def _convert(
                 source_hash=content_hash(unit.path, opts.follow_symlinks),
                 view_names=image_views,
             )
+            # The validator's per-step rules now, so one bad file fails alone (--keep-going)
+            # instead of failing the whole dataset at write time.
+            for r in recs:
+                check_record(r)
         except NkbenchError as e:
             if not keep_going:
                 raise

@@ -402,19 +402,19 @@ def check_record(rec: EpisodeRecord) -> None:
             flat = a.reshape(len(a), -1) if a.ndim > 1 else a.reshape(-1, 1)
             row = int(np.flatnonzero(~np.isfinite(flat).all(axis=1))[0]) if a.ndim else 0
             raise DatasetError(f"{where}: {name} has NaN/inf values (first at step {row})")
-    norm = np.linalg.norm(rec.orientations, axis=1)
+    norm = np.linalg.norm(np.asarray(rec.orientations, dtype=np.float64).reshape(-1, 4), axis=1)
     bad = np.abs(norm - 1.0) > 1e-3
     if bad.any():
         raise DatasetError(
             f"{where}: orientation is not a unit quaternion at step {int(np.flatnonzero(bad)[0])}"
         )
-    d = np.diff(rec.timestamps)
+    d = np.diff(np.asarray(rec.timestamps, dtype=np.float64))
     if (d <= 0).any():
         raise DatasetError(
             f"{where}: timestamps are not strictly increasing at step "
             f"{int(np.flatnonzero(d <= 0)[0]) + 1}"
         )
-    if not np.isfinite(rec.ref_path_length_m):
+    if rec.ref_path_length_m is not None and not np.isfinite(rec.ref_path_length_m):
         raise DatasetError(f"{where}: reference path length is not finite")
 
 
