@@ -26,6 +26,7 @@ written as a markdown section (benchmarks/FUZZ.md).
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import random
@@ -237,7 +238,7 @@ def mutate_json(data: bytes, rng: random.Random) -> bytes:
         paths = list(_json_paths(obj))
         path = rng.choice(paths)
         if not path:
-            obj = rng.choice(JSON_VALUES)
+            obj = copy.deepcopy(rng.choice(JSON_VALUES))
             continue
         parent = obj
         for k in path[:-1]:
