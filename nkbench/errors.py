@@ -41,3 +41,7 @@ class ReportError(NkbenchError):
 
 class BoundsError(NkbenchError):
     """An input value, or the work it implies, lies beyond a documented bound."""
+
+
+class WriteError(NkbenchError):
+    """An output could not be written (disk full, I/O error, permissions); nothing was left."""

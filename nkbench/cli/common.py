@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import errno
 import functools
 import json
 import sys
@@ -14,6 +13,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from nkbench.errors import NkbenchError
+from nkbench.outputs import environment_errno, reason
 
 console = Console()
 err_console = Console(stderr=True)
@@ -27,40 +27,16 @@ def set_debug(value: bool) -> None:
     _state["debug"] = value
 
 
-# Failures of the machine or filesystem, not of nkbench: one line naming the file, exit 1.
-ENVIRONMENT_ERRNOS = {
-    errno.ENOSPC,
-    errno.EIO,
-    errno.EDQUOT,
-    errno.EROFS,
-    errno.EACCES,
-    errno.EPERM,
-    errno.ENOTDIR,
-    errno.EISDIR,
-    errno.EEXIST,
-    errno.ENOENT,
-    errno.EMFILE,
-    errno.ENAMETOOLONG,
-    errno.ELOOP,
-    errno.EFBIG,
-}
-
-
 def one_line(text: str) -> str:
     """A message as one printable line (undecodable file-name bytes shown escaped)."""
     text = " ".join(str(text).split())
     return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
 
 
-def os_error_message(e: OSError) -> str:
-    """'<file>: <reason>' for an OSError (ENOSPC, EIO, permissions, ...)."""
-    reason = e.strerror or type(e).__name__
-    if e.errno == errno.ENOSPC:
-        reason = "no space left on device (nothing was left behind)"
-    elif e.errno == errno.EIO:
-        reason = "input/output error (nothing was left behind)"
-    name = e.filename if e.filename is not None else ""
-    return f"{name}: {reason}" if name else reason
+def os_error_message(e: BaseException, code: int) -> str:
+    """'<file>: <reason>' for a filesystem failure outside any output guard."""
+    name = getattr(e, "filename", None)
+    return f"{name}: {reason(code)}" if name else reason(code)
 
 
 def handle_errors(fn: F) -> F:
@@ -81,10 +57,11 @@ def handle_errors(fn: F) -> F:
             )
             raise typer.Exit(1) from None
         except OSError as e:
-            if _state["debug"] or e.errno not in ENVIRONMENT_ERRNOS:
+            code = environment_errno(e)
+            if _state["debug"] or code is None:
                 raise
             err_console.print(
-                f"[bold red]error:[/] {escape(one_line(os_error_message(e)))}",
+                f"[bold red]error:[/] {escape(one_line(os_error_message(e, code)))}",
                 highlight=False,
                 soft_wrap=True,
             )

@@ -35,6 +35,7 @@ from nkbench.convert.track import LogTrack, SourceOptions
 from nkbench.dataset import DatasetWriter, file_sha256
 from nkbench.dataset.writer import check_record
 from nkbench.errors import ConvertError, NkbenchError
+from nkbench.outputs import output_guard
 
 IMAGE_MODES = ("refs", "files", "none")
 FORMATS = ("mcap", "ulog", "tum", "euroc", "kitti", "traveluav")
@@ -371,17 +372,15 @@ def convert_logs(
     if images not in IMAGE_MODES:
         raise ConvertError(f"bad --images {images!r}; choose {', '.join(IMAGE_MODES)}")
     opts.images = images
-    if images != "files":
-        return _convert(
-            sources, out, opts, rule, gap, format, split, keep_going, overwrite, progress, resample
-        )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    # Image bytes are staged beside the output and removed whatever happens.
-    with tempfile.TemporaryDirectory(prefix=f".{out.name}.images-", dir=out.parent) as staging:
-        opts.staging = Path(staging)
-        return _convert(
-            sources, out, opts, rule, gap, format, split, keep_going, overwrite, progress, resample
-        )
+    args = (sources, out, opts, rule, gap, format, split, keep_going, overwrite, progress, resample)
+    with output_guard(out):
+        if images != "files":
+            return _convert(*args)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        # Image bytes are staged beside the output and removed whatever happens.
+        with tempfile.TemporaryDirectory(prefix=f".{out.name}.images-", dir=out.parent) as tmp:
+            opts.staging = Path(tmp)
+            return _convert(*args)
 
 
 def _convert(

@@ -29,6 +29,7 @@ from nkbench.geometry import (
     resample_path,
     yaw_from_quat,
 )
+from nkbench.outputs import output_guard
 from nkbench.spec import HINT_WORDS
 from nkbench.synth.instructions import make_instruction
 from nkbench.synth.planner import PlanningMaps, distance_field, flight_path
@@ -454,17 +455,20 @@ def generate_benchmark(
         "speed_mps": SPEED_MPS,
     }
     done = 0
-    with DatasetWriter(
-        out,
-        lookahead_k=LOOKAHEAD_K,
-        fly=FLY,
-        spacing_m=SPACING_M,
-        step_rule=STEP_RULE,
-        views=view_layout(cfg),
-        source=source,
-        step_columns=("velocity", "hint"),
-        overwrite=overwrite,
-    ) as w:
+    with (
+        output_guard(out),
+        DatasetWriter(
+            out,
+            lookahead_k=LOOKAHEAD_K,
+            fly=FLY,
+            spacing_m=SPACING_M,
+            step_rule=STEP_RULE,
+            views=view_layout(cfg),
+            source=source,
+            step_columns=("velocity", "hint"),
+            overwrite=overwrite,
+        ) as w,
+    ):
         for spec in specs:
             save_scene(_scene(spec)[0].scene, w.scene_dir(spec.scene_id))
         if progress is not None:
@@ -496,4 +500,5 @@ def write_synth_logs(
 
     ds_path = Path(dataset)
     target = Path(logs_out) if logs_out else ds_path.parent / f"{ds_path.name}_logs_{kind}"
-    return write_logs(Dataset(ds_path), target, kind)
+    with output_guard(target):
+        return write_logs(Dataset(ds_path), target, kind)

@@ -38,6 +38,7 @@ from nkbench.models import (
 )
 from nkbench.models.checkpoint import build_for_weights, checkpoint_hash
 from nkbench.models.core import config_from_dict
+from nkbench.outputs import output_guard
 from nkbench.train.batching import sequence_batch, take_rows, to_device, with_observed_pose
 from nkbench.train.noise import NOISE_MODES, PositionNoise, perturb_positions
 from nkbench.train.subsets import TrainError, select_subset, subset_digest
@@ -212,7 +213,8 @@ def train(config: TrainConfig, progress: Progress | None = None) -> Path:
     if config.threads > 0:
         torch.set_num_threads(config.threads)
     try:
-        return _train(config, progress)
+        with output_guard(config.out):
+            return _train(config, progress)
     finally:
         torch.set_num_threads(before)
 

@@ -1,0 +1,141 @@
+"""Output guard: a full disk or an I/O error while writing is one line, with nothing left behind.
+
+Every command that writes (convert, synth, train, eval, report, export) runs its writing
+inside :func:`output_guard`. Writers already build their output in a temporary sibling and
+rename it into place; the guard adds the rest: a failure of the filesystem (ENOSPC, EIO,
+EFBIG, EDQUOT, EROFS, permissions) becomes one :class:`~nkbench.errors.WriteError` naming
+the output, and whatever this call created (the output itself when it did not exist before,
+temporary siblings ``.<name>.*``, parent folders it made) is removed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import re
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+from nkbench.errors import NkbenchError, WriteError
+
+ENVIRONMENT_ERRNOS = {
+    errno.ENOSPC,
+    errno.EIO,
+    errno.EFBIG,
+    errno.EDQUOT,
+    errno.EROFS,
+    errno.EACCES,
+    errno.EPERM,
+    errno.ENOTDIR,
+    errno.EISDIR,
+    errno.ENAMETOOLONG,
+    errno.EMFILE,
+    errno.ENFILE,
+}
+_REASONS = {
+    errno.ENOSPC: "no space left on device",
+    errno.EIO: "input/output error",
+    errno.EFBIG: "File too large (a file size limit was reached)",
+    errno.EDQUOT: "disk quota exceeded",
+    errno.EROFS: "read-only file system",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted",
+}
+# Libraries that report a failed write without an errno (pyarrow, safetensors) say it in words.
+_TEXT_ERRNOS = (
+    (re.compile(r"no space left|os error 28|code: 28\b|errno 28\b", re.I), errno.ENOSPC),
+    (re.compile(r"file too large|os error 27|code: 27\b|errno 27\b", re.I), errno.EFBIG),
+    (re.compile(r"input/output error|os error 5\b|code: 5\b|errno 5\b", re.I), errno.EIO),
+    # numpy's tofile reports a short write only as counts: the disk filled or a limit was hit.
+    (re.compile(r"\d+ requested and \d+ written", re.I), errno.ENOSPC),
+    (re.compile(r"quota exceeded|os error 122|code: 122\b", re.I), errno.EDQUOT),
+    (re.compile(r"read-only file system|os error 30|code: 30\b", re.I), errno.EROFS),
+)
+
+
+def environment_errno(e: BaseException) -> int | None:
+    """The errno of a filesystem failure (from the exception or its text), else None."""
+    code = getattr(e, "errno", None)
+    if isinstance(code, int) and code in ENVIRONMENT_ERRNOS:
+        return code
+    text = str(e)
+    for pattern, code in _TEXT_ERRNOS:
+        if pattern.search(text):
+            return code
+    return None
+
+
+def reason(code: int) -> str:
+    """A short human reason for an errno."""
+    return _REASONS.get(code) or os.strerror(code)
+
+
+def _created_parents(out: Path) -> Path | None:
+    """The topmost missing ancestor of ``out`` (what mkdir -p would create), if any."""
+    top = None
+    for p in out.absolute().parents:
+        if p.exists():
+            break
+        top = p
+    return top
+
+
+@contextlib.contextmanager
+def output_guard(out: str | Path, keep_on_interrupt: bool = False) -> Iterator[None]:
+    """Run a block that writes ``out``; on a filesystem failure remove what it made and raise.
+
+    Args:
+        out: The file or folder the block writes.
+        keep_on_interrupt: Leave ``out`` in place on KeyboardInterrupt (eval keeps its
+            committed chunks there for ``--resume``).
+
+    Raises:
+        WriteError: ENOSPC, EIO, EFBIG, EDQUOT, EROFS or a permission error while writing.
+    """
+    out = Path(out)
+    existed = out.exists() or out.is_symlink()
+    parent = out.absolute().parent
+    made_parent = _created_parents(out)
+    prefix = f".{out.name}."
+
+    def siblings() -> set[str]:
+        try:
+            return {n for n in os.listdir(parent) if n.startswith(prefix)}
+        except OSError:
+            return set()
+
+    before = siblings()
+
+    def cleanup() -> None:
+        for name in siblings() - before:
+            p = parent / name
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                with contextlib.suppress(OSError):
+                    p.unlink()
+        if not existed:
+            if out.is_dir() and not out.is_symlink():
+                shutil.rmtree(out, ignore_errors=True)
+            else:
+                with contextlib.suppress(OSError):
+                    out.unlink()
+        if made_parent is not None:
+            shutil.rmtree(made_parent, ignore_errors=True)
+
+    try:
+        yield
+    except KeyboardInterrupt:
+        if not keep_on_interrupt:
+            cleanup()
+        raise
+    except NkbenchError:
+        raise
+    except BaseException as e:
+        code = environment_errno(e)
+        if code is None:
+            raise
+        cleanup()
+        raise WriteError(f"{out}: cannot write ({reason(code)}); nothing was left behind") from None
