@@ -247,7 +247,7 @@ def mutate_json(data: bytes, rng: random.Random) -> bytes:
         if isinstance(parent, dict) and rng.random() < 0.25:
             del parent[key]
         else:
-            v = rng.choice(JSON_VALUES)
+            v = copy.deepcopy(rng.choice(JSON_VALUES))  # never one object in two places
             if (
                 isinstance(v, float)
                 and isinstance(parent[key], (int, float))
