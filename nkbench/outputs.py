@@ -139,3 +139,54 @@ def output_guard(out: str | Path, keep_on_interrupt: bool = False) -> Iterator[N
             raise
         cleanup()
         raise WriteError(f"{out}: cannot write ({reason(code)}); nothing was left behind") from None
+
+
+def lock_path(out: str | Path) -> Path:
+    """The lock file of an output: ``.<name>.lock`` beside it."""
+    out = Path(out)
+    return out.absolute().parent / f".{out.name}.lock"
+
+
+@contextlib.contextmanager
+def output_lock(out: str | Path) -> Iterator[None]:
+    """Hold an OS file lock (``flock``) on ``out`` for the block; a second holder fails at once.
+
+    The lock is ``.<name>.lock`` beside ``out``, removed on release; the kernel drops the
+    lock when its process dies, so a killed writer never leaves ``out`` locked.
+
+    Raises:
+        WriteError: another process holds the lock.
+    """
+    import fcntl
+
+    path = lock_path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            finally:
+                os.close(fd)
+            raise WriteError(
+                f"{out}: another nkbench process (pid {holder}) is writing it; wait for it to "
+                "finish or choose another --out"
+            ) from None
+        # The file may have been unlinked by a holder releasing between our open and lock.
+        try:
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+        os.close(fd)
