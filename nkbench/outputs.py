@@ -83,8 +83,13 @@ def _created_parents(out: Path) -> Path | None:
 
 
 @contextlib.contextmanager
-def output_guard(out: str | Path, keep_on_interrupt: bool = False) -> Iterator[None]:
+def output_guard(
+    out: str | Path, keep_on_interrupt: bool = False, lock: bool = True
+) -> Iterator[None]:
     """Run a block that writes ``out``; on a filesystem failure remove what it made and raise.
+
+    With ``lock`` the block holds :func:`output_lock` on ``out``, so a second writer of the
+    same output fails at once whatever its flags.
 
     Args:
         out: The file or folder the block writes.
@@ -99,10 +104,11 @@ def output_guard(out: str | Path, keep_on_interrupt: bool = False) -> Iterator[N
     parent = out.absolute().parent
     made_parent = _created_parents(out)
     prefix = f".{out.name}."
+    own_lock = lock_path(out).name
 
     def siblings() -> set[str]:
         try:
-            return {n for n in os.listdir(parent) if n.startswith(prefix)}
+            return {n for n in os.listdir(parent) if n.startswith(prefix) and n != own_lock}
         except OSError:
             return set()
 
@@ -122,11 +128,12 @@ def output_guard(out: str | Path, keep_on_interrupt: bool = False) -> Iterator[N
             else:
                 with contextlib.suppress(OSError):
                     out.unlink()
-        if made_parent is not None:
+        if made_parent is not None and not any(p.is_file() for p in made_parent.rglob("*")):
             shutil.rmtree(made_parent, ignore_errors=True)
 
     try:
-        yield
+        with output_lock(out) if lock else contextlib.nullcontext():
+            yield
     except KeyboardInterrupt:
         if not keep_on_interrupt:
             cleanup()
