@@ -1,0 +1,96 @@
+"""Hostile runs given to `report`: refused in one line, whatever order, nothing half-written."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from nkbench.errors import NkbenchError
+from nkbench.report import build_report
+from tests.report.factory import RunSpec, write_run
+
+
+@pytest.fixture(scope="module")
+def runs(golden, tmp_path_factory):
+    ds, _ = golden
+    root = tmp_path_factory.mktemp("hostile")
+    a = write_run(root / "a", ds, RunSpec("TravelUAV", "traveluav", drift=0.8))
+    b = write_run(root / "b", ds, RunSpec("NeuroKalman", "neurokalman", drift=0.2))
+    return ds, root, a, b
+
+
+def _one_line(e) -> str:
+    msg = str(e.value)
+    assert "\n" not in msg
+    return msg
+
+
+@pytest.mark.parametrize(
+    ("override", "kind"),
+    [
+        ({"fingerprint": "sha256:" + "e" * 64}, "dataset fingerprints"),
+        ({"sim": "kinematic-v2"}, "sim versions"),
+        ({"metrics_version": "nkbench-metrics-v0"}, "metric versions"),
+    ],
+)
+def test_two_setups_in_one_row_are_refused_in_either_order(runs, tmp_path, override, kind):
+    ds, _, a, _ = runs
+    # The same method, split and level as `a`: the two runs meet in one row ("duplicate").
+    odd = write_run(tmp_path / "odd", ds, RunSpec("TravelUAV", "traveluav", drift=0.8, **override))
+    for order in ([a, odd], [odd, a]):
+        with pytest.raises(NkbenchError) as e:
+            build_report(order, tmp_path / "out", figures=False)
+        msg = _one_line(e)
+        assert f"different {kind}" in msg and "--allow-mixed" in msg
+        assert not (tmp_path / "out").exists()
+    res = build_report([a, odd], tmp_path / "out", figures=False, allow_mixed=True)
+    assert json.loads(res.files["json"].read_text())["mixed"] is True
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("dataset", ["not", "an", "object"]),
+        ("model", "traveluav"),
+        ("settings", 7),
+        ("sim", {"name": 3}),
+        ("seed", "zero"),
+        ("metrics", None),
+    ],
+)
+def test_bad_values_in_run_json_are_one_line(runs, tmp_path, key, value):
+    _, _, a, _ = runs
+    bad = tmp_path / "bad"
+    shutil.copytree(a, bad)
+    meta = json.loads((bad / "run.json").read_text())
+    meta[key] = value
+    (bad / "run.json").write_text(json.dumps(meta))
+    with pytest.raises(NkbenchError) as e:
+        build_report([bad], tmp_path / "out", figures=False)
+    assert "run.json" in _one_line(e)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name", ["steps.parquet", "episodes.parquet", "run.json"])
+def test_a_truncated_run_file_leaves_no_report(runs, tmp_path, name):
+    _, _, a, b = runs
+    bad = tmp_path / "bad"
+    shutil.copytree(a, bad)
+    data = (bad / name).read_bytes()
+    (bad / name).write_bytes(data[: len(data) // 2])
+    with pytest.raises(NkbenchError) as e:
+        build_report([b, bad], tmp_path / "out")
+    assert name in _one_line(e)
+    assert not (tmp_path / "out").exists()
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out")] == []
+
+
+def test_a_report_replaces_an_old_one_whole(runs, tmp_path):
+    _, _, a, b = runs
+    build_report([a, b], tmp_path / "out", figures=False)
+    (tmp_path / "out" / "stale.txt").write_text("from an earlier report")
+    res = build_report([a], tmp_path / "out", figures=False)
+    assert res.files["json"].is_file()
+    assert not (tmp_path / "out" / "stale.txt").exists()
