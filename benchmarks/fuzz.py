@@ -99,7 +99,7 @@ class Seed:
 def corpus(formats: set[str] | None = None) -> list[Seed]:
     """The sample logs of every format in examples/logs (each format's files, sorted)."""
     from nkbench.convert.api import detect_format
-    from nkbench.convert.sources.traveluav import is_episode_dir
+    from nkbench.convert.sources.traveluav_folder import is_episode_dir
 
     seeds: list[Seed] = []
     for p in sorted(EXAMPLES.rglob("*")):

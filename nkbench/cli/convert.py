@@ -10,8 +10,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from nkbench.cli.common import console, err_console, handle_errors, one_line
+from nkbench.convert.sources import FORMATS
 
-FORMAT_CHOICES = ("auto", "mcap", "ulog", "tum", "euroc", "kitti", "traveluav")
+FORMAT_CHOICES = ("auto", *FORMATS)
 
 
 def summary_table(result) -> Table:  # noqa: ANN001 - nkbench.convert.ConvertResult

@@ -14,10 +14,11 @@ from typer.testing import CliRunner
 
 from nkbench.cli.app import app
 from nkbench.convert import convert_logs
-from nkbench.convert.episodes import ResampleRule, resample_segment
+from nkbench.convert.sources.text import write_tum
+from nkbench.convert.sources.traveluav_folder import write_traveluav_episode
+from nkbench.convert.track_to_episodes import ResampleRule, resample_segment
 from nkbench.errors import BoundsError, ConvertError
 from nkbench.geometry import resample_budget, resample_path
-from nkbench.synth.logs import write_traveluav_episode, write_tum
 from tests.convert.conftest import assert_valid
 
 
@@ -217,7 +218,7 @@ def test_symlink_loops_end(tmp_path, traj):
 
 
 def test_view_names_cannot_leave_out(tmp_path):
-    from nkbench.convert.sources.mcap import view_name_of
+    from nkbench.convert.sources.mcap.reader import view_name_of
 
     with pytest.raises(ConvertError, match="not a plain name"):
         convert_logs(
