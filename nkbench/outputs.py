@@ -83,21 +83,20 @@ def _created_parents(out: Path) -> Path | None:
 
 
 @contextlib.contextmanager
-def output_guard(
-    out: str | Path, keep_on_interrupt: bool = False, lock: bool = True
-) -> Iterator[None]:
-    """Run a block that writes ``out``; on a filesystem failure remove what it made and raise.
+def output_guard(out: str | Path, resumable: bool = False, lock: bool = True) -> Iterator[None]:
+    """Run a block that writes ``out``; on any failure remove what it made, then raise.
 
     With ``lock`` the block holds :func:`output_lock` on ``out``, so a second writer of the
     same output fails at once whatever its flags.
 
     Args:
         out: The file or folder the block writes.
-        keep_on_interrupt: Leave ``out`` in place on KeyboardInterrupt (eval keeps its
-            committed chunks there for ``--resume``).
+        resumable: Leave what the block wrote when it stops for any reason but the
+            filesystem (Ctrl-C, an error): eval keeps its committed chunks for ``--resume``.
 
     Raises:
-        WriteError: ENOSPC, EIO, EFBIG, EDQUOT, EROFS or a permission error while writing.
+        WriteError: ENOSPC, EIO, EFBIG, EDQUOT, EROFS or a permission error while writing
+            (other exceptions pass through unchanged, after the cleanup).
     """
     out = Path(out)
     existed = out.exists() or out.is_symlink()
@@ -134,17 +133,14 @@ def output_guard(
     try:
         with output_lock(out) if lock else contextlib.nullcontext():
             yield
-    except KeyboardInterrupt:
-        if not keep_on_interrupt:
-            cleanup()
-        raise
-    except NkbenchError:
-        raise
     except BaseException as e:
-        code = environment_errno(e)
+        # Whatever failed (a refused input, a bug, the disk), this call leaves nothing,
+        # except resumable state when the filesystem itself did not fail.
+        code = None if isinstance(e, NkbenchError) else environment_errno(e)
+        if code is not None or not resumable:
+            cleanup()
         if code is None:
             raise
-        cleanup()
         raise WriteError(f"{out}: cannot write ({reason(code)}); nothing was left behind") from None
 
 

@@ -48,19 +48,110 @@ def _write_final(table: pa.Table, path: Path, **kw: Any) -> None:
     write_parquet(table, path, compression="zstd", use_dictionary=strings, **kw)
 
 
-def prepare_out(cfg: EvalConfig, identity: dict[str, Any]) -> tuple[Path, bool]:
-    """Create or reuse RUN/.partial; returns (partial dir, already complete)."""
+# run.json fields that decide a run's content (what a finished run is compared on by --resume).
+_CONTENT_KEYS = (
+    "model",
+    "split",
+    "level",
+    "mode",
+    "localization",
+    "stop_policy",
+    "seed",
+    "sim",
+    "metrics_version",
+    "settings",
+    "shard",
+    "episodes",
+)
+
+
+def _corrupt(out: Path, what: str) -> EvalError:
+    return EvalError(
+        f"{out}: resume state is corrupt ({what}); pass --overwrite to start the run again"
+    )
+
+
+def _read_json(path: Path, out: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise _corrupt(out, f"{path.name} is missing") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise _corrupt(out, f"{path.name} is unreadable: {e}") from None
+
+
+def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Dotted keys where two JSON values differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out: list[str] = []
+        for k in sorted(set(a) | set(b)):
+            out += _differences(a.get(k), b.get(k), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [prefix.rstrip(".")]
+
+
+def check_finished(out: Path, wanted: dict[str, Any]) -> None:
+    """Refuse ``--resume`` of a finished run whose recorded settings differ from ``wanted``."""
+    prev = _read_json(out / "run.json", out)
+    if not isinstance(prev, dict):
+        raise _corrupt(out, "run.json is not a JSON object")
+    diff = []
+    for key in _CONTENT_KEYS:
+        diff += _differences(prev.get(key), wanted.get(key), f"{key}.")
+    prev_fp = (
+        (prev.get("dataset") or {}).get("fingerprint")
+        if isinstance(prev.get("dataset"), dict)
+        else None
+    )
+    if prev_fp != wanted["dataset"]["fingerprint"]:
+        diff.append("dataset.fingerprint")
+    diff = [d.replace("settings.", "") if d.startswith("settings.") else d for d in diff]
+    if diff:
+        shown = ", ".join(diff[:6]) + (f" (+{len(diff) - 6} more)" if len(diff) > 6 else "")
+        raise EvalError(
+            f"{out}: --resume of a finished run made with other settings ({shown}); use the "
+            "original ones, another --out, or --overwrite"
+        )
+
+
+def check_chunks(out: Path, partial: Path, n_chunks: int) -> None:
+    """Every committed chunk pair must be readable parquet, or the resume state is corrupt."""
+    for i in range(n_chunks):
+        for path in chunk_paths(partial, i):
+            if not path.is_file():
+                continue
+            try:
+                pq.read_metadata(path)
+            except (OSError, pa.ArrowException) as e:
+                first = str(e).splitlines()[0] if str(e) else type(e).__name__
+                raise _corrupt(out, f"chunk file {path.name} is unreadable: {first}") from None
+
+
+def prepare_out(
+    cfg: EvalConfig, identity: dict[str, Any], finished: dict[str, Any] | None = None
+) -> tuple[Path, bool]:
+    """Create or reuse RUN/.partial; returns (partial dir, already complete).
+
+    ``finished`` is the run.json this run would write; ``--resume`` of a finished run
+    compares it with the recorded one and refuses a difference.
+    """
     out = cfg.out
     partial = out / PARTIAL
     if out.exists() and not out.is_dir():
         raise EvalError(f"{out}: exists and is not a directory")
     if out.exists() and cfg.resume:
         if (out / "run.json").is_file() and not partial.exists():
-            prev = json.loads((out / "run.json").read_text())
-            if prev.get("complete"):
+            prev = _read_json(out / "run.json", out)
+            if not isinstance(prev, dict):
+                raise _corrupt(out, "run.json is not a JSON object")
+            if prev.get("complete") is True:
+                if finished is not None:
+                    check_finished(out, finished)
                 return partial, True
         if partial.is_dir():
-            prev_id = json.loads((partial / "identity.json").read_text())
+            prev_id = _read_json(partial / "identity.json", out)
+            if not isinstance(prev_id, dict):
+                raise _corrupt(out, "identity.json is not a JSON object")
             if prev_id != identity:
                 diff = sorted(k for k in identity if identity.get(k) != prev_id.get(k))
                 raise EvalError(
@@ -98,7 +189,11 @@ def finalize(
             e, s = fresh[i]
         else:
             ep_path, st_path = chunk_paths(partial, i)
-            e, s = pq.read_table(ep_path), pq.read_table(st_path)
+            try:
+                e, s = pq.read_table(ep_path), pq.read_table(st_path)
+            except (OSError, pa.ArrowException) as err:
+                first = str(err).splitlines()[0] if str(err) else type(err).__name__
+                raise _corrupt(out, f"chunk {i} is unreadable: {first}") from None
         eps.append(e)
         steps.append(s)
     try:

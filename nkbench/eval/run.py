@@ -21,11 +21,12 @@ import torch
 
 from nkbench.errors import EvalError
 from nkbench.eval.caches import EvalCaches
-from nkbench.eval.chunks import chunk_paths, finalize, prepare_out, write_chunk
+from nkbench.eval.chunks import check_chunks, chunk_paths, finalize, prepare_out, write_chunk
 from nkbench.eval.config import EvalConfig
 from nkbench.eval.plan import Plan, jsonable, make_plan
-from nkbench.eval.provenance import hash_list
+from nkbench.eval.provenance import hash_list, run_json
 from nkbench.eval.run_tables import closed_loop_tables, teacher_forced_tables
+from nkbench.outputs import output_guard
 from nkbench.replay import closed_loop, context_of, teacher_forced
 from nkbench.sim.assistant_levels import RunTimeAssistant
 from nkbench.sim.collision import SceneCollider
@@ -130,7 +131,11 @@ def evaluate(
     if config.threads:
         torch.set_num_threads(config.threads)
     try:
-        return _evaluate(config, progress, caches if caches is not None else EvalCaches())
+        # The lock keeps a second writer of this --out away whatever its flags; a full disk
+        # or I/O error is one line and removes what this call created. Any other stop
+        # (Ctrl-C, an error) keeps the committed chunks for --resume.
+        with output_guard(config.out, resumable=True):
+            return _evaluate(config, progress, caches if caches is not None else EvalCaches())
     finally:
         torch.set_num_threads(threads)
 
@@ -145,9 +150,10 @@ def _evaluate(config: EvalConfig, progress: Progress | None, caches: EvalCaches)
         "episode_list_hash": hash_list(plan.episodes),
     }
     identity = jsonable(identity)
-    partial, complete = prepare_out(cfg, identity)
+    partial, complete = prepare_out(cfg, identity, run_json(cfg, plan, complete=True))
     if complete:
         return cfg.out
+    check_chunks(cfg.out, partial, len(plan.chunks))
     total = len(plan.episodes)
     done_eps = 0
     env_steps = 0

@@ -61,7 +61,7 @@ def test_corrupt_resume_state_is_one_line(scene_ds, tmp_path, damage, monkeypatc
 
     out = tmp_path / "run"
     calls = {"n": 0}
-    real = run_mod._atomic_parquet
+    real = run_mod.write_chunk
 
     def die_after_first_chunk(table, path):
         real(table, path)
@@ -70,11 +70,11 @@ def test_corrupt_resume_state_is_one_line(scene_ds, tmp_path, damage, monkeypatc
             if calls["n"] == 1:
                 raise KeyboardInterrupt  # a kill after the first committed chunk
 
-    monkeypatch.setattr(run_mod, "_atomic_parquet", die_after_first_chunk)
+    monkeypatch.setattr(run_mod, "write_chunk", die_after_first_chunk)
     with pytest.raises(KeyboardInterrupt):
         evaluate(_cfg(scene_ds, out))
-    monkeypatch.setattr(run_mod, "_atomic_parquet", real)
-    partial = out / run_mod.PARTIAL
+    monkeypatch.setattr(run_mod, "write_chunk", real)
+    partial = out / ".partial"
     assert (partial / "identity.json").is_file()
     if damage == "identity":
         (partial / "identity.json").write_text('{"model": "exp')
