@@ -165,6 +165,35 @@ def mutate_bytes(data: bytes, rng: random.Random) -> bytes:
     return bytes(b)
 
 
+def mutate_mcap(data: bytes, rng: random.Random) -> bytes:
+    """Record-aware MCAP mutations: lying fields in one record, or a cut inside a chunk."""
+    import io
+
+    from nkbench.convert.sources.mcap.records import McapDamage, ReadReport, iter_records
+
+    records = []
+    try:
+        for op, body, off in iter_records(
+            io.BytesIO(data), len(data), ReadReport(), check_crc=False
+        ):
+            records.append((op, off, len(body)))
+    except McapDamage:
+        pass
+    if not records or rng.random() < 0.4:
+        return mutate_bytes(data, rng)
+    b = bytearray(data)
+    op, off, n = rng.choice(records)
+    if rng.random() < 0.25 and n > 16:  # a cut inside this record (a chunk, often)
+        return bytes(b[: off + 9 + rng.randrange(n)])
+    for _ in range(rng.randint(1, 3)):
+        if n < 8:
+            break
+        at = off + 9 + 8 * rng.randrange(max(n // 8, 1))
+        v = rng.choice(INTERESTING_INTS + [2**63 - 1, 10**8, 2**40])
+        b[at : at + 8] = struct.pack("<Q", v & (2**64 - 1))[: max(0, min(8, len(b) - at))]
+    return bytes(b)
+
+
 def mutate_text(data: bytes, rng: random.Random) -> bytes:
     """Line- and token-level mutations of a text trajectory (falls back to bytes)."""
     try:
@@ -274,6 +303,8 @@ def make_mutant(seed: Seed, rng: random.Random, dest: Path) -> Path:
     data = seed.path.read_bytes()
     if seed.format in ("tum", "euroc", "kitti"):
         new = mutate_text(data, rng)
+    elif seed.format == "mcap":
+        new = mutate_mcap(data, rng)
     else:
         new = mutate_bytes(data, rng)
     target.write_bytes(new)

@@ -5,9 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
-from nkbench.cli.common import console, handle_errors, print_json
+from nkbench.cli.common import console, handle_errors, one_line, print_json
 
 
 def register(app: typer.Typer) -> None:
@@ -38,14 +39,16 @@ def register(app: typer.Typer) -> None:
                 f"[bold red]damaged[/]: {d['detail']} (readable {d['readable_bytes']} "
                 f"of {d['size']} bytes)"
             )
+        for w in info.get("warnings") or []:
+            console.print(f"[yellow]warning[/]: {escape(one_line(w))}", highlight=False)
         if "topics" in info:
             t = Table()
             for c in ("topic", "schema", "encoding", "messages", "pose", "fast path"):
                 t.add_column(c, justify="right" if c == "messages" else "left")
             for r in info["topics"]:
                 t.add_row(
-                    r["topic"],
-                    r["schema"] or "-",
+                    escape(one_line(r["topic"])),
+                    escape(one_line(r["schema"] or "-")),
                     f"{r['message_encoding']} / {r['schema_encoding'] or '-'}",
                     str(r["messages"]),
                     r["pose"] or "",

@@ -27,6 +27,7 @@ from nkbench.convert.sources.mcap.records import (
     parse_header,
     parse_metadata,
     parse_schema,
+    plausible_statistics,
     read_summary,
     walk_chunk,
 )
@@ -56,6 +57,21 @@ def _channel_row(c, schema, count: int | None) -> dict[str, Any]:
 
 def _inspect_mcap(path: Path) -> dict[str, Any]:
     got = read_summary(path)
+    size = path.stat().st_size
+    if (
+        got is not None
+        and got[1] is not None
+        and got[1].statistics is not None
+        and not plausible_statistics(got[1], size)
+    ):
+        # Statistics no file of this size can hold: count the messages for real instead.
+        st = got[1].statistics
+        res = _scan_mcap(path)
+        res.setdefault("warnings", []).append(
+            f"the summary's statistics claim {st.message_count} messages, more than a "
+            f"{size}-byte file can hold; counted by reading the file instead"
+        )
+        return res
     if got is not None and got[1] is not None and got[1].statistics is not None:
         header, summary = got
         st = summary.statistics

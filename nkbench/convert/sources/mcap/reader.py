@@ -31,6 +31,7 @@ from nkbench.convert.sources.mcap.poses import (
     generic_extract,
 )
 from nkbench.convert.sources.mcap.records import (
+    MAX_CHUNK_RATIO,
     OP_CHANNEL,
     OP_CHUNK,
     OP_MESSAGE,
@@ -40,8 +41,10 @@ from nkbench.convert.sources.mcap.records import (
     McapDamage,
     ReadReport,
     chunk_payload,
+    chunk_prefix,
     index_chunk,
     iter_records,
+    max_messages,
     parse_channel,
     parse_metadata,
     parse_schema,
@@ -399,7 +402,13 @@ class McapScan:
         got = read_summary(self.path)
         if got is not None and got[1] is not None:
             if got[1].statistics is not None:
-                self.expected = dict(got[1].statistics.channel_message_counts)
+                # Only a preallocation hint, bounded by what the file can hold: a lying
+                # statistics record (2^40 messages) must not allocate terabytes.
+                cap = max_messages(got[1], size)
+                self.expected = {
+                    ch: min(max(int(c), 0), cap)
+                    for ch, c in got[1].statistics.channel_message_counts.items()
+                }
             # Channels known up front survive a damaged chunk that held their first record.
             for schema in got[1].schemas.values():
                 self._on_schema(schema)
@@ -463,7 +472,59 @@ class McapScan:
             except McapDamage as d:
                 flush_chunk()
                 flush_loose()
+                if self.opts.salvage and d.kind == "truncated":
+                    self._salvage_cut_record(f, d.offset, size)
                 self._damaged(d, size)
+
+    def _salvage_cut_record(self, f, offset: int, size: int) -> None:
+        """A record cut off by the end of the file: if it is a chunk, decode its prefix."""
+        f.seek(offset)
+        head = f.read(9)
+        if len(head) < 9 or head[0] != OP_CHUNK:
+            return
+        self._salvage_chunk(f.read(size - offset - 9), offset, "cut off by the end of the file")
+        self._salvaged_at = offset
+
+    def _salvage_chunk(self, body: bytes, offset: int, why: str) -> None:
+        """Feed the readable prefix of a damaged chunk and say what was recovered and lost."""
+        try:
+            # The prefix may not exceed what a chunk of this many bytes can expand to.
+            data, start, end, usize = chunk_prefix(body, offset, len(body) * MAX_CHUNK_RATIO)
+        except McapDamage as d:
+            self.warnings.append(f"skipped a damaged chunk ({d.detail})")
+            return
+        before = dict(self.counts)
+        found = walk_chunk(
+            data, self.handlers, self.counts, self._on_schema, self._on_channel, offset, True
+        )
+        got = sum(self.counts.values()) - sum(before.values())
+        times = [t for ts in found.times.values() for t in ts]
+        if found.offsets:
+            buf = np.frombuffer(data, dtype=np.uint8)
+            for ch, offs in found.offsets.items():
+                self.handlers[ch].feed(
+                    data,
+                    buf,
+                    np.asarray(offs, dtype=np.int64),
+                    np.asarray(found.ends[ch], dtype=np.int64),
+                    np.asarray(found.times[ch], dtype=np.int64),
+                )
+        share = len(data) / usize if usize else 0.0
+        if times:
+            t0, t1 = min(times), max(times)
+            lost_s = max(end - t1, 0) / 1e9
+            lost_n = int(round(got * (1 - share) / share)) if 0 < share < 1 else 0
+            self.warnings.append(
+                f"salvaged the readable prefix of a chunk at byte {offset} ({why}): "
+                f"recovered {got} messages ({(t1 - t0) / 1e9:.3f} s of log time, {100 * share:.1f}% of the chunk); lost "
+                f"about {lost_n} messages (the last {lost_s:.3f} s of the chunk)"
+            )
+        else:
+            self.warnings.append(
+                f"salvaged the readable prefix of a chunk at byte {offset} ({why}): "
+                f"recovered 0 messages ({100 * share:.1f}% of the chunk decoded); lost its "
+                f"{max(end - start, 0) / 1e9:.3f} s of log time"
+            )
 
     def _chunk(self, body: bytes, offset: int, indexes: list[bytes]) -> None:
         try:
@@ -471,6 +532,9 @@ class McapScan:
         except McapDamage as d:
             if not self.opts.salvage:
                 raise
+            if d.kind == "corrupt" and "decompress" in d.detail:
+                self._salvage_chunk(body, offset, "its compressed stream is damaged")
+                return
             self.warnings.append(f"skipped a damaged chunk ({d.detail})")
             return
         found = None
@@ -510,6 +574,8 @@ class McapScan:
                 f"{self.path}: {what} MCAP: {d.detail} (readable up to byte {d.offset} of "
                 f"{size}); pass --salvage to recover the readable prefix"
             )
+        if getattr(self, "_salvaged_at", None) == d.offset:
+            return  # the chunk salvage above already said what was recovered and lost
         lost = size - d.offset
         self.warnings.append(
             f"salvaged the readable prefix: {d.detail}; lost {lost} of {size} bytes "

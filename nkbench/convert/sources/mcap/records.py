@@ -179,6 +179,56 @@ def chunk_payload(body: bytes, offset: int, *, check_crc: bool = True) -> tuple[
     return data, start, end
 
 
+SALVAGE_PIECE = 64 * 1024  # compressed bytes fed to the stream decoder at a time
+
+
+def chunk_prefix(body: bytes, offset: int, size_limit: int) -> tuple[bytes, int, int, int]:
+    """Decompress as much of a cut or corrupt Chunk body as its stream allows.
+
+    zstd and lz4 frames are decoded incrementally, piece by piece, so everything before
+    the cut or the damage comes out (whole blocks). Returns ``(records prefix, start time,
+    end time, declared uncompressed size)``; the prefix never exceeds ``size_limit`` bytes.
+
+    Raises:
+        McapDamage: the chunk header itself is unreadable or the compression unknown.
+    """
+    if len(body) < 40:
+        raise McapDamage("corrupt", offset, f"chunk at byte {offset}: header is cut off")
+    start, end, usize, _crc = _CHUNK_HEAD.unpack_from(body, 0)
+    (clen,) = struct.unpack_from("<I", body, 28)
+    if 32 + clen + 8 > len(body):
+        raise McapDamage("corrupt", offset, f"chunk at byte {offset}: header is cut off")
+    compression = body[32 : 32 + clen].decode("utf-8", "replace")
+    (dlen,) = struct.unpack_from("<Q", body, 32 + clen)
+    raw = body[40 + clen : 40 + clen + dlen]
+    limit = min(int(usize), int(size_limit))
+    out = bytearray()
+    if compression == "":
+        out += raw[:limit]
+    elif compression in ("zstd", "lz4"):
+        if compression == "zstd":
+            import zstandard
+
+            dec = zstandard.ZstdDecompressor().decompressobj()
+        else:
+            import lz4.frame
+
+            dec = lz4.frame.LZ4FrameDecompressor()
+        for i in range(0, len(raw), SALVAGE_PIECE):
+            try:
+                out += dec.decompress(raw[i : i + SALVAGE_PIECE])
+            except Exception:  # the damage: keep what came out before it
+                break
+            if len(out) >= limit:
+                break
+        del out[limit:]
+    else:
+        raise McapDamage(
+            "corrupt", offset, f"chunk at byte {offset} uses unknown compression {compression!r}"
+        )
+    return bytes(out), int(start), int(end), int(usize)
+
+
 @dataclass
 class ChunkMessages:
     """Message locations in one decompressed chunk, per wanted channel."""
@@ -195,11 +245,13 @@ def walk_chunk(
     on_schema,
     on_channel,
     offset: int,
+    partial: bool = False,
 ) -> ChunkMessages:
     """Find the messages of ``wanted`` channels in a chunk's records.
 
     Schema and channel records inside the chunk are handed to the callbacks as they come
     (``on_channel`` may add to ``wanted``). ``counts`` gets every channel's message count.
+    With ``partial`` (a salvaged prefix) a cut-off last record ends the walk quietly.
     """
     out = ChunkMessages()
     n = len(data)
@@ -212,6 +264,8 @@ def walk_chunk(
         body = pos + 9
         end = body + length
         if end > n:
+            if partial:
+                break
             raise McapDamage("corrupt", offset, f"chunk at byte {offset} holds a cut-off record")
         if op == OP_MESSAGE:
             ch, _seq, lt = msg(data, body)
@@ -281,6 +335,42 @@ def index_chunk(
     return out
 
 
+MIN_MESSAGE_RECORD_BYTES = 9 + MESSAGE_HEADER_BYTES  # opcode, length, message header
+MAX_CHUNK_RATIO = 256  # uncompressed / compressed bytes a chunk is believed to reach
+
+
+def max_messages(summary, size: int) -> int:
+    """The most messages a file of ``size`` bytes with this summary can hold.
+
+    A message record takes at least 31 bytes uncompressed; a chunk is believed to expand
+    at most 256x. Summary statistics claiming more are lies (or damage), and neither
+    preallocation nor ``inspect`` may trust them.
+    """
+    limit = size * MAX_CHUNK_RATIO
+    idx = list(getattr(summary, "chunk_indexes", None) or [])
+    if idx:
+        total = sum(
+            min(int(ci.uncompressed_size), int(ci.compressed_size) * MAX_CHUNK_RATIO) for ci in idx
+        )
+        limit = min(limit, total + size)
+    return max(int(limit // MIN_MESSAGE_RECORD_BYTES), 0)
+
+
+def plausible_statistics(summary, size: int) -> bool:
+    """Whether the summary's statistics could be true of a file of ``size`` bytes."""
+    st = getattr(summary, "statistics", None)
+    if st is None:
+        return False
+    cap = max_messages(summary, size)
+    counts = dict(st.channel_message_counts)
+    return (
+        0 <= st.message_count <= cap
+        and all(0 <= c <= cap for c in counts.values())
+        and sum(counts.values()) <= cap
+        and st.message_start_time <= st.message_end_time
+    )
+
+
 def read_summary(path: Path):
     """The summary section via the library's seeking reader, or None if absent/unreadable."""
     from mcap.reader import make_reader
@@ -301,7 +391,10 @@ __all__ = [
     "McapDamage",
     "ReadReport",
     "chunk_payload",
+    "chunk_prefix",
     "iter_records",
+    "max_messages",
+    "plausible_statistics",
     "parse_channel",
     "parse_metadata",
     "parse_schema",
