@@ -475,8 +475,13 @@ def campaign(
     timeout_s: float = 20.0,
     mem_extra: int = 2 * 2**30,
     progress: bool = False,
+    start: int = 0,
 ) -> Tally:
-    """Convert ``n`` mutants, cycling through the corpus; mutant ``i`` depends only on (seed, i)."""
+    """Convert mutants ``start .. start + n - 1``, cycling through the corpus.
+
+    Mutant ``i`` depends only on (seed, i), so disjoint ranges run in parallel processes add
+    up to one campaign (``--start``; ``--merge`` adds their JSON counts).
+    """
     import nkbench.convert  # noqa: F401 - import once, before forking
     from nkbench.convert.sources import load_all
 
@@ -490,7 +495,7 @@ def campaign(
     tally = Tally()
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="nkbench-fuzz-") as tmp:
-        for i in range(n):
+        for i in range(start, start + n):
             rng = random.Random(seed * 1_000_003 + i)
             s = seeds[i % len(seeds)]
             work = Path(tmp) / f"m{i}"
@@ -505,10 +510,11 @@ def campaign(
             res = run_forked(src, work, opts, good, timeout_s, mem_extra)
             tally.add(s.format, i, s.name, {**res, "options": opts})
             shutil.rmtree(work, ignore_errors=True)
-            if progress and (i + 1) % 200 == 0:
-                rate = (i + 1) / (time.monotonic() - t0)
+            done = i + 1 - start
+            if progress and done % 200 == 0:
+                rate = done / (time.monotonic() - t0)
                 bad = sum(tally.counts[b] for b in BAD)
-                print(f"{i + 1}/{n} mutants, {rate:.1f}/s, bad outcomes {bad}", file=sys.stderr)
+                print(f"{done}/{n} mutants, {rate:.1f}/s, bad outcomes {bad}", file=sys.stderr)
     return tally
 
 
@@ -552,18 +558,38 @@ def main() -> int:
     ap.add_argument("--mem-gib", type=float, default=2.0, help="memory per mutant, GiB over base")
     ap.add_argument("--results", help="write the markdown section to this file")
     ap.add_argument("--json", help="write counts and examples as JSON to this file")
+    ap.add_argument("--start", type=int, default=0, help="first mutant index (default 0)")
+    ap.add_argument(
+        "--merge", nargs="+", metavar="JSON", help="add up the --json files of parallel ranges"
+    )
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
     t0 = time.monotonic()
-    tally = campaign(
-        args.mutants,
-        args.seed,
-        set(args.format) if args.format else None,
-        args.timeout,
-        int(args.mem_gib * 2**30),
-        progress=True,
-    )
-    wall = time.monotonic() - t0
+    if args.merge:
+        tally, wall = Tally(), 0.0
+        for path in args.merge:
+            d = json.loads(Path(path).read_text())
+            for o in OUTCOMES:
+                tally.counts[o] += d["counts"][o]
+            for fmt, c in d["per_format"].items():
+                row = tally.per_format.setdefault(fmt, dict.fromkeys(OUTCOMES, 0))
+                for o in OUTCOMES:
+                    row[o] += c[o]
+            for o, exs in d["examples"].items():
+                tally.examples.setdefault(o, []).extend(exs)
+            wall = max(wall, float(d.get("wall_s", 0.0)))
+        args.mutants = tally.mutants
+    else:
+        tally = campaign(
+            args.mutants,
+            args.seed,
+            set(args.format) if args.format else None,
+            args.timeout,
+            int(args.mem_gib * 2**30),
+            progress=True,
+            start=args.start,
+        )
+        wall = time.monotonic() - t0
     md = markdown(tally, args, wall)
     print(md)
     if args.results:

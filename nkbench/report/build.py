@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,6 +14,7 @@ from typing import Any
 from nkbench import __version__
 from nkbench.atomic import write_text
 from nkbench.errors import ReportError
+from nkbench.outputs import output_guard
 from nkbench.report.aggregate import CI_LEVEL, N_BOOT
 from nkbench.report.leaderboard import (
     PAPER_LABEL,
@@ -18,6 +22,7 @@ from nkbench.report.leaderboard import (
     add_paper_rows,
     build_tables,
     check_compatible,
+    check_duplicates,
     merge_runs,
     render_csv,
     render_latex,
@@ -110,10 +115,43 @@ def build_report(
         raise ReportError("the runs produced no table")
     seen = {t.id: check_compatible(t, allow_mixed) for t in tables}
     mixed = any(len(v) > 1 for s in seen.values() for v in s.values())
+    by_path = {str(r.path): r for r in loaded}
+    mixed = check_duplicates(duplicates, by_path, allow_mixed) or mixed
     if paper_rows:
         add_paper_rows(tables)
     out = Path(out)
+    # Everything is written into a hidden staging folder first and moved into ``out`` file
+    # by file only once all of it exists: a failure (a truncated steps.parquet found while
+    # drawing figures, a full disk) leaves no half-written report.
+    with output_guard(out):
+        out.parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+        try:
+            result = _write_report(
+                stage, out, loaded, entries, tables, duplicates, warnings, seen, mixed,
+                formats, paper_rows, allow_mixed, ci, seed, figures, md_ci,
+            )  # fmt: skip
+            _move_into(stage, out)
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
+    return result
+
+
+def _move_into(stage: Path, out: Path) -> None:
+    """Move every staged file into ``out`` (each by an atomic rename), keeping other files."""
     out.mkdir(parents=True, exist_ok=True)
+    for p in sorted(stage.rglob("*")):
+        if p.is_file():
+            dest = out / p.relative_to(stage)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(p, dest)
+
+
+def _write_report(
+    stage, out, loaded, entries, tables, duplicates, warnings, seen, mixed,
+    formats, paper_rows, allow_mixed, ci, seed, figures, md_ci,
+) -> ReportResult:  # fmt: skip
+    """Write the report's files into ``stage``; the result names their final paths in ``out``."""
     notes = [
         f"{len(loaded)} runs, {len(entries)} experiments; metrics as the eval runs wrote "
         "them (SR, OSR, SPL in %, NE in m). Missing cells: -."
@@ -133,12 +171,12 @@ def build_report(
     notes += [f"Warning: {w}" for w in warnings]
     files: dict[str, Path] = {}
     if "md" in formats:
-        files["md"] = write_text(out / "leaderboard.md", render_markdown(tables, notes, md_ci))
+        files["md"] = write_text(stage / "leaderboard.md", render_markdown(tables, notes, md_ci))
     if "csv" in formats:
-        files["csv"] = write_text(out / "leaderboard.csv", render_csv(tables))
+        files["csv"] = write_text(stage / "leaderboard.csv", render_csv(tables))
     if "tex" in formats:
-        files["tex"] = write_text(out / "leaderboard.tex", render_latex(tables))
-    figs = make_figures_safe(tables, out, warnings) if figures else []
+        files["tex"] = write_text(stage / "leaderboard.tex", render_latex(tables))
+    figs = make_figures_safe(tables, stage, warnings) if figures else []
     report = {
         "nkbench_version": __version__,
         "results_spec_version": RESULTS_SPEC_VERSION,
@@ -161,11 +199,13 @@ def build_report(
         "warnings": warnings,
         "tables": [table_json(t) for t in tables],
         "files": {k: v.name for k, v in files.items()},
-        "figures": [str(p.relative_to(out)) for p in figs],
+        "figures": [str(p.relative_to(stage)) for p in figs],
     }
     files["json"] = write_text(
-        out / "report.json", json.dumps(report, indent=2, default=str) + "\n"
+        stage / "report.json", json.dumps(report, indent=2, default=str) + "\n"
     )
+    files = {k: out / v.relative_to(stage) for k, v in files.items()}
+    figs = [out / p.relative_to(stage) for p in figs]
     return ReportResult(out, files, figs, tables, loaded, duplicates, warnings)
 
 

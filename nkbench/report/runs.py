@@ -103,9 +103,23 @@ def validate_run_json(meta: Any, where: str) -> None:
             raise SpecError(
                 f"{where}: {f['name']} = {meta.get(f['name'])!r}, expected one of {allowed}"
             )
-    for obj, keys in (("model", ("name",)), ("dataset", ("fingerprint",)), ("sim", ("name",))):
-        if not isinstance(meta[obj], dict) or any(k not in meta[obj] for k in keys):
-            raise SpecError(f"{where}: {obj} must be an object with {list(keys)}")
+    types = {"string": str, "object": dict, "int": int, "bool": bool, "null": type(None)}
+    for f in raw["fields"]:
+        if f["name"] not in meta or not f.get("type"):
+            continue
+        want = tuple(types[t] for t in str(f["type"]).split("|") if t in types)
+        val = meta[f["name"]]
+        if want and (not isinstance(val, want) or (isinstance(val, bool) and bool not in want)):
+            raise SpecError(f"{where}: {f['name']} = {val!r:.60}, expected {f['type']}")
+    for obj, key, want in (
+        ("model", "name", (str,)),
+        ("dataset", "fingerprint", (str,)),
+        ("sim", "name", (str, type(None))),
+    ):
+        if not isinstance(meta[obj], dict) or key not in meta[obj]:
+            raise SpecError(f"{where}: {obj} must be an object with [{key!r}]")
+        if not isinstance(meta[obj][key], want):
+            raise SpecError(f"{where}: {obj}.{key} = {meta[obj][key]!r:.60} is not a string")
     if not isinstance(meta["settings"], dict):
         raise SpecError(f"{where}: settings must be an object")
     for name, typ in (("episodes", int), ("seed", int), ("complete", bool)):
@@ -242,7 +256,7 @@ class Run:
             raise ReportError(f"{self.path}: steps.parquet is missing")
         try:
             names = pq.read_schema(p).names
-        except (OSError, pa.ArrowInvalid) as e:
+        except (OSError, pa.ArrowException) as e:
             raise ReportError(f"{p}: unreadable ({e})") from None
         spec = load_table_spec("run_steps")
         missing = [c.name for c in spec.columns if c.required and c.name not in names]
@@ -252,7 +266,7 @@ class Run:
         if want not in self._steps:
             try:
                 self._steps[want] = pq.read_table(p, columns=list(want)).to_pandas()
-            except (OSError, pa.ArrowInvalid) as e:
+            except (OSError, pa.ArrowException) as e:
                 raise ReportError(f"{p}: unreadable ({e})") from None
         return self._steps[want]
 
@@ -276,8 +290,8 @@ def load_run(path: str | Path) -> Run:
             f"{root}: not a run directory (run.json is missing; is the run still going?)"
         )
     try:
-        meta = json.loads(meta_path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
         raise SpecError(f"{meta_path}: unreadable JSON ({e})") from None
     validate_run_json(meta, str(meta_path))
     if not meta["complete"]:
@@ -290,7 +304,7 @@ def load_run(path: str | Path) -> Run:
         raise ReportError(f"{root}: episodes.parquet is missing")
     try:
         table = pq.read_table(ep_path)
-    except (OSError, pa.ArrowInvalid) as e:
+    except (OSError, pa.ArrowException) as e:
         raise ReportError(f"{ep_path}: unreadable ({e})") from None
     validate_episodes_table(table, str(ep_path))
     if table.num_rows != int(meta["episodes"]):

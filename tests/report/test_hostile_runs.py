@@ -57,7 +57,8 @@ def test_two_setups_in_one_row_are_refused_in_either_order(runs, tmp_path, overr
         ("settings", 7),
         ("sim", {"name": 3}),
         ("seed", "zero"),
-        ("metrics", None),
+        ("metrics_version", None),
+        ("complete", "yes"),
     ],
 )
 def test_bad_values_in_run_json_are_one_line(runs, tmp_path, key, value):
@@ -87,10 +88,11 @@ def test_a_truncated_run_file_leaves_no_report(runs, tmp_path, name):
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out")] == []
 
 
-def test_a_report_replaces_an_old_one_whole(runs, tmp_path):
+def test_a_report_into_an_existing_folder_keeps_other_files(runs, tmp_path):
     _, _, a, b = runs
     build_report([a, b], tmp_path / "out", figures=False)
-    (tmp_path / "out" / "stale.txt").write_text("from an earlier report")
+    (tmp_path / "out" / "notes.txt").write_text("the user's own file")
     res = build_report([a], tmp_path / "out", figures=False)
-    assert res.files["json"].is_file()
-    assert not (tmp_path / "out" / "stale.txt").exists()
+    assert res.files["json"].is_file() and res.files["json"].parent == tmp_path / "out"
+    assert (tmp_path / "out" / "notes.txt").read_text() == "the user's own file"
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []

@@ -8,7 +8,7 @@
 - :mod:`.compat`: the guard against mixing runs whose settings differ
 """
 
-from nkbench.report.leaderboard.compat import check_compatible
+from nkbench.report.leaderboard.compat import check_compatible, check_duplicates
 from nkbench.report.leaderboard.entries import Entry, merge_runs
 from nkbench.report.leaderboard.paper_tables import SPLIT_NAMES, build_tables
 from nkbench.report.leaderboard.published import PAPER_LABEL, add_paper_rows, load_paper_tables
@@ -32,6 +32,7 @@ __all__ = [
     "add_paper_rows",
     "build_tables",
     "check_compatible",
+    "check_duplicates",
     "display_rows",
     "is_bold",
     "load_paper_tables",

@@ -33,3 +33,36 @@ def check_compatible(table: Table, allow_mixed: bool) -> dict[str, list[str]]:
                 "rerun on one setup or pass --allow-mixed"
             )
     return seen
+
+
+KINDS = {
+    "dataset fingerprints": lambda r: r.fingerprint,
+    "sim versions": lambda r: r.sim_version,
+    "metric versions": lambda r: r.metrics_version,
+}
+
+
+def check_duplicates(duplicates: list[dict], runs: dict[str, object], allow_mixed: bool) -> bool:
+    """Refuse two runs that meet in one row (one kept, one set aside) but differ in setup.
+
+    Which of the two a table keeps depends on the order the runs were given, so runs of
+    different datasets, sims or metric versions must never be settled by that order.
+    Returns whether any such pair was allowed (``allow_mixed``).
+    """
+    mixed = False
+    for d in duplicates:
+        kept, dropped = runs.get(d["kept"]), runs.get(d["dropped"])
+        if kept is None or dropped is None:
+            continue
+        for kind, get in KINDS.items():
+            a, b = get(kept), get(dropped)
+            if a == b:
+                continue
+            if not allow_mixed:
+                raise ReportError(
+                    f"runs {d['kept']} and {d['dropped']} meet in one row ({d['reason']}) but "
+                    f"have different {kind} ({a[:19]} vs {b[:19]}); rerun on one setup or "
+                    "pass --allow-mixed"
+                )
+            mixed = True
+    return mixed
