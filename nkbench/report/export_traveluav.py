@@ -32,6 +32,7 @@ from nkbench import __version__
 from nkbench.dataset.episode_record import EASY_MAX_M
 from nkbench.errors import ReportError
 from nkbench.geometry import enu_to_ned, path_length, quat_enu_flu_to_ned_frd, quat_from_yaw
+from nkbench.outputs import output_guard
 from nkbench.report.runs import Run, load_run, resolve_dataset
 
 EXPORT_FORMATS = ("traveluav",)
@@ -53,7 +54,9 @@ class ExportResult:
 
 
 def _safe_name(text: str) -> str:
-    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(text))
+    """One plain path component: no separators, never '.' or '..' (a hostile run.json)."""
+    name = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(text))
+    return name if name.strip(".") else f"_{name}"
 
 
 def _ned_xyzw(positions_enu: np.ndarray, yaw_enu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -107,6 +110,24 @@ def executed_trace(steps: Any) -> tuple[np.ndarray, np.ndarray, bool]:
 
 
 def export_run(
+    run: Path | str,
+    out: Path | str,
+    format: str = "traveluav",  # noqa: A002 - the CLI option's name
+    *,
+    dataset: Path | str | None = None,
+    overwrite: bool = False,
+    oracle: str = "visited",
+) -> ExportResult:
+    """Write a closed-loop run in TravelUAV's result layout (see :func:`_export_run`).
+
+    Runs under the output guard: a second writer of ``out`` is refused, and a full disk is
+    one line with nothing left behind.
+    """
+    with output_guard(out):
+        return _export_run(run, out, format, dataset=dataset, overwrite=overwrite, oracle=oracle)
+
+
+def _export_run(
     run: Path | str,
     out: Path | str,
     format: str = "traveluav",  # noqa: A002 - the CLI option's name
