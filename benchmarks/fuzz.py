@@ -39,6 +39,7 @@ import sys
 import tempfile
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -476,6 +477,7 @@ def campaign(
     mem_extra: int = 2 * 2**30,
     progress: bool = False,
     start: int = 0,
+    checkpoint: Callable[[Tally], None] | None = None,
 ) -> Tally:
     """Convert mutants ``start .. start + n - 1``, cycling through the corpus.
 
@@ -511,6 +513,8 @@ def campaign(
             tally.add(s.format, i, s.name, {**res, "options": opts})
             shutil.rmtree(work, ignore_errors=True)
             done = i + 1 - start
+            if checkpoint is not None and done % 500 == 0:
+                checkpoint(tally)  # a long run interrupted still leaves its counts
             if progress and done % 200 == 0:
                 rate = done / (time.monotonic() - t0)
                 bad = sum(tally.counts[b] for b in BAD)
@@ -580,6 +584,24 @@ def main() -> int:
             wall = max(wall, float(d.get("wall_s", 0.0)))
         args.mutants = tally.mutants
     else:
+
+        def dump(t: Tally) -> None:
+            if args.json:
+                Path(args.json).write_text(
+                    json.dumps(
+                        {
+                            "counts": t.counts,
+                            "per_format": t.per_format,
+                            "examples": t.examples,
+                            "wall_s": time.monotonic() - t0,
+                            "start": args.start,
+                            "seed": args.seed,
+                            "partial": True,
+                        },
+                        indent=2,
+                    )
+                )
+
         tally = campaign(
             args.mutants,
             args.seed,
@@ -588,6 +610,7 @@ def main() -> int:
             int(args.mem_gib * 2**30),
             progress=True,
             start=args.start,
+            checkpoint=dump,
         )
         wall = time.monotonic() - t0
     md = markdown(tally, args, wall)

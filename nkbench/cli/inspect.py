@@ -6,9 +6,9 @@ from pathlib import Path
 
 import typer
 from rich.markup import escape
-from rich.table import Table
 
 from nkbench.cli.common import console, handle_errors, one_line, print_json
+from nkbench.cli.terminal import TextTable, print_table
 
 
 def register(app: typer.Typer) -> None:
@@ -42,18 +42,24 @@ def register(app: typer.Typer) -> None:
         for w in info.get("warnings") or []:
             console.print(f"[yellow]warning[/]: {escape(one_line(w))}", highlight=False)
         if "topics" in info:
-            t = Table()
-            for c in ("topic", "schema", "encoding", "messages", "pose", "fast path"):
-                t.add_column(c, justify="right" if c == "messages" else "left")
-            for r in info["topics"]:
-                t.add_row(
-                    escape(one_line(r["topic"])),
-                    escape(one_line(r["schema"] or "-")),
+            rows = [
+                [
+                    r["topic"],
+                    r["schema"] or "-",
                     f"{r['message_encoding']} / {r['schema_encoding'] or '-'}",
                     str(r["messages"]),
                     r["pose"] or "",
                     "yes" if r["fast_path"] else "",
-                )
-            console.print(t)
+                ]
+                for r in info["topics"]
+            ]
+            table = TextTable(
+                title="",
+                header=["topic", "schema", "encoding", "messages", "pose", "fast path"],
+                rows=rows,
+                right_from=3,
+                wrap=(0, 1, 4),
+            )
+            print_table(table, console)
             if info.get("metadata"):
                 console.print("metadata: " + ", ".join(info["metadata"]))

@@ -6,9 +6,9 @@ import importlib
 from enum import Enum
 
 import typer
-from rich.table import Table
 
-from nkbench.cli.common import console, handle_errors
+from nkbench.cli.common import console, err_console, handle_errors
+from nkbench.cli.terminal import TextTable, print_table
 
 
 class What(str, Enum):
@@ -46,9 +46,24 @@ def register(app: typer.Typer) -> None:
             except (ImportError, AttributeError):
                 console.print(f"[yellow]{w.value}: not available in this install[/]")
                 continue
-            t = Table(title=w.value)
-            t.add_column("name")
-            t.add_column("description")
-            for name in reg.names():
-                t.add_row(name, reg.describe(name))
-            console.print(t)
+            if w == What.models:
+                print_table(_models_table(), console)
+                continue
+            rows = [[name, reg.describe(name)] for name in reg.names()]
+            print_table(
+                TextTable(title=w.value, header=["name", "description"], rows=rows, wrap=(1,)),
+                console,
+            )
+
+
+def _models_table() -> TextTable:
+    """Models with their origin: built in, an installed package's entry point, an import."""
+    from nkbench.models import MODELS, load_entry_points, model_origin
+
+    problems = load_entry_points()
+    for p in problems:
+        err_console.print(f"[yellow]warning:[/] {p}", soft_wrap=True)
+    rows = [[n, model_origin(n), MODELS.describe(n)] for n in MODELS.names()]
+    return TextTable(
+        title="models", header=["name", "origin", "description"], rows=rows, wrap=(1, 2)
+    )

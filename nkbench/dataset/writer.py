@@ -20,6 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nkbench import __version__
+from nkbench.dataset.card import write_dataset_card
 from nkbench.dataset.episode_record import EpisodeRecord, difficulty_of
 from nkbench.dataset.fingerprint import ASSET_DIRS, dataset_fingerprint
 from nkbench.errors import DatasetError
@@ -37,6 +38,12 @@ FRAMES = {
 STEP_OPTIONAL = ("velocity", "features", "image_refs", "hint")
 EPISODE_OPTIONAL = ("target_description", "render_seed")
 ROWS_PER_STEPS_FILE = 250_000
+# Rows per chunk handed to the parquet writer inside an episode's one row group: the writer
+# builds its repetition/definition levels per chunk, so a long episode needs no levels for
+# all its list values at once. Shorter episodes are written in one chunk, as before: chunking
+# moves page boundaries (same values, different bytes), so only episodes longer than this
+# (converted logs) are written in chunks.
+WRITE_CHUNK_ROWS = 65_536
 _EPISODE_BATCH = 256
 
 
@@ -79,6 +86,8 @@ class DatasetWriter:
         overwrite: Replace an existing dataset at ``path``.
         validate: Check the finished dataset with :func:`nkbench.dataset.validate` before it
             is moved into place, so a dataset that exists always validates.
+        license: License identifier the dataset card (``README.md``) declares to the
+            Hugging Face hub, e.g. ``cc-by-4.0`` (default ``unknown``).
     """
 
     def __init__(
@@ -95,6 +104,7 @@ class DatasetWriter:
         overwrite: bool = False,
         rows_per_file: int = ROWS_PER_STEPS_FILE,
         validate: bool = True,
+        license: str | None = None,  # noqa: A002 - the hub's field name
     ) -> None:
         self.path = Path(path)
         self.validate = validate
@@ -123,6 +133,7 @@ class DatasetWriter:
         self._steps_schema = schema_for("steps", sizes, self.step_columns)
         self._episodes_schema = schema_for("episodes", sizes, list(EPISODE_OPTIONAL))
         self.rows_per_file = rows_per_file
+        self.license = license
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.parent / f".{self.path.name}.tmp-{os.getpid()}"
         if self._tmp.exists():
@@ -186,6 +197,8 @@ class DatasetWriter:
         idx = self._n_episodes
         table = self._steps_table(rec, idx)
         writer, rel, rows, groups = self._writer_for(rec.split, t)
+        if t > WRITE_CHUNK_ROWS:
+            table = pa.Table.from_batches(table.to_batches(max_chunksize=WRITE_CHUNK_ROWS))
         writer.write_table(table, row_group_size=t)
         self._split_writers[rec.split] = (writer, rel, rows + t, groups + 1)
         counts = self._split_counts.setdefault(rec.split, {"episodes": 0, "steps": 0, "files": []})
@@ -344,6 +357,8 @@ class DatasetWriter:
             info["fingerprint"] = dataset_fingerprint(self._tmp, info)
             tmp_info = self._tmp / "meta" / "info.json"
             tmp_info.write_text(json.dumps(info, indent=2) + "\n")
+            # The card is generated from info.json; it is not part of the fingerprint.
+            write_dataset_card(self._tmp, info, self.license)
             if self.validate:
                 self._validate_pending()
         except BaseException:

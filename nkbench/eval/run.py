@@ -10,6 +10,7 @@ an uninterrupted run's byte for byte.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -40,7 +41,11 @@ Progress = Callable[[int, int, int], None]
 
 def _assistant(cfg: EvalConfig, plan: Plan, batch: Any) -> RunTimeAssistant:
     return RunTimeAssistant(
-        cfg.level, batch.reference_paths, plan.dataset.view_names, _targets(batch)
+        cfg.level,
+        batch.reference_paths,
+        plan.dataset.view_names,
+        _targets(batch),
+        variant=cfg.assistant,
     )
 
 
@@ -107,7 +112,9 @@ def _run_chunk_teacher(cfg: EvalConfig, plan: Plan, caches: EvalCaches, idxs: li
         hints = batch.hints  # the dataset's own L1 hints of the expert steps
     else:
         targets = _targets(batch)
-        assistant = RunTimeAssistant(cfg.level, batch.reference_paths, ds.view_names, targets)
+        assistant = RunTimeAssistant(
+            cfg.level, batch.reference_paths, ds.view_names, targets, variant=cfg.assistant
+        )
         hints = assistant.replay_hints(batch, plan.scenes, plan.render_config, targets)
     res = teacher_forced(plan.model, batch, hints, use_step=cfg.use_step, seed=cfg.seed)
     tables = teacher_forced_tables(
@@ -141,7 +148,10 @@ def evaluate(
 
 
 def _evaluate(config: EvalConfig, progress: Progress | None, caches: EvalCaches) -> Path:
-    cfg = config
+    from nkbench.models import model_name
+
+    # `pkg.module:Class` and entry-point models run under their registered name.
+    cfg = dataclasses.replace(config, model=model_name(config.model))
     plan = make_plan(cfg, caches)  # every input check happens here, before anything is written
     identity = {
         **cfg.identity(),

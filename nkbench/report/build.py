@@ -16,6 +16,7 @@ from nkbench.atomic import write_text
 from nkbench.errors import ReportError
 from nkbench.outputs import output_guard
 from nkbench.report.aggregate import CI_LEVEL, N_BOOT
+from nkbench.report.endings import endings, render_endings_markdown
 from nkbench.report.leaderboard import (
     PAPER_LABEL,
     Table,
@@ -32,7 +33,7 @@ from nkbench.report.leaderboard import (
 from nkbench.report.runs import Run, load_run
 from nkbench.spec import RESULTS_SPEC_VERSION
 
-FORMATS = ("md", "csv", "tex")
+FORMATS = ("md", "csv", "tex", "html")
 
 
 @dataclass
@@ -60,6 +61,7 @@ def _run_record(r: Run) -> dict[str, Any]:
         "mode": m["mode"],
         "localization": m["localization"],
         "stop_policy": m["stop_policy"],
+        "assistant": m.get("assistant", "paper"),
         "seed": m["seed"],
         "shard": m.get("shard"),
         "episodes": m["episodes"],
@@ -86,19 +88,24 @@ def build_report(
     *,
     figures: bool = True,
     md_ci: bool = False,
+    findings: Path | str | None = None,
 ) -> ReportResult:
     """Build the leaderboard of eval runs.
 
     Args:
         runs: Run directories (each with run.json, episodes.parquet, steps.parquet).
         out: Output directory (created; files in it are replaced atomically).
-        formats: Any of ``md``, ``csv``, ``tex``.
+        formats: Any of ``md``, ``csv``, ``tex``, ``html`` (``report.html``: one
+            self-contained page with the tables, the findings of ``out/findings.json`` when
+            present, the figures inline and the provenance).
         paper_rows: Add the paper's published numbers as separate, unranked reference rows.
         allow_mixed: Allow one table to mix dataset fingerprints, sim or metric versions.
         ci: Compute seeded 95% bootstrap CIs (SR, SPL, NE; ADE/FDE) into the CSV.
         seed: Bootstrap seed.
         figures: Write figures/*.png and their CSVs.
         md_ci: Show the CIs in the markdown too.
+        findings: A ``findings.json`` (``nkbench reproduce``) for report.html; default the
+            report folder's own ``findings.json`` when there is one.
 
     Raises:
         ReportError: no runs, an unknown format, incompatible runs in one table.
@@ -110,6 +117,13 @@ def build_report(
         raise ReportError(f"unknown format(s) {bad}; choose from {', '.join(FORMATS)}")
     loaded = [load_run(Path(p)) for p in runs]
     entries, duplicates, warnings = merge_runs(loaded)
+    for r in loaded:
+        comp = r.meta.get("compatibility") or {}
+        if comp.get("mismatches"):
+            warnings.append(
+                f"{r.path}: evaluated with --allow-mismatch on data unlike its checkpoint's "
+                f"training data ({'; '.join(comp['mismatches'])})"
+            )
     tables = build_tables(entries, ci, seed, duplicates)
     if not tables:
         raise ReportError("the runs produced no table")
@@ -129,7 +143,7 @@ def build_report(
         try:
             result = _write_report(
                 stage, out, loaded, entries, tables, duplicates, warnings, seen, mixed,
-                formats, paper_rows, allow_mixed, ci, seed, figures, md_ci,
+                formats, paper_rows, allow_mixed, ci, seed, figures, md_ci, findings,
             )  # fmt: skip
             _move_into(stage, out)
         finally:
@@ -149,7 +163,7 @@ def _move_into(stage: Path, out: Path) -> None:
 
 def _write_report(
     stage, out, loaded, entries, tables, duplicates, warnings, seen, mixed,
-    formats, paper_rows, allow_mixed, ci, seed, figures, md_ci,
+    formats, paper_rows, allow_mixed, ci, seed, figures, md_ci, findings,
 ) -> ReportResult:  # fmt: skip
     """Write the report's files into ``stage``; the result names their final paths in ``out``."""
     notes = [
@@ -170,13 +184,17 @@ def _write_report(
         notes.append(f"Duplicate: {d['dropped']} left out ({d['reason']}); kept {d['kept']}.")
     notes += [f"Warning: {w}" for w in warnings]
     files: dict[str, Path] = {}
+    ends = endings(loaded)
     if "md" in formats:
-        files["md"] = write_text(stage / "leaderboard.md", render_markdown(tables, notes, md_ci))
+        md = render_markdown(tables, notes, md_ci)
+        extra = render_endings_markdown(ends)
+        files["md"] = write_text(stage / "leaderboard.md", md + ("\n" + extra if extra else ""))
     if "csv" in formats:
         files["csv"] = write_text(stage / "leaderboard.csv", render_csv(tables))
     if "tex" in formats:
         files["tex"] = write_text(stage / "leaderboard.tex", render_latex(tables))
     figs = make_figures_safe(tables, stage, warnings) if figures else []
+    html_file = {"html": "report.html"} if "html" in formats else {}
     report = {
         "nkbench_version": __version__,
         "results_spec_version": RESULTS_SPEC_VERSION,
@@ -198,12 +216,19 @@ def _write_report(
         "duplicates": duplicates,
         "warnings": warnings,
         "tables": [table_json(t) for t in tables],
-        "files": {k: v.name for k, v in files.items()},
+        "endings": ends,
+        "files": {**{k: v.name for k, v in files.items()}, **html_file},
         "figures": [str(p.relative_to(stage)) for p in figs],
     }
     files["json"] = write_text(
-        stage / "report.json", json.dumps(report, indent=2, default=str) + "\n"
+        out / "report.json", json.dumps(report, indent=2, default=str) + "\n"
     )
+    if "html" in formats:
+        from nkbench.report.html_report import load_findings, render_html
+
+        found = load_findings(out, Path(findings) if findings is not None else None)
+        page = render_html(tables, notes, report, stage, figs, found)
+        files["html"] = write_text(stage / "report.html", page)
     files = {k: out / v.relative_to(stage) for k, v in files.items()}
     figs = [out / p.relative_to(stage) for p in figs]
     return ReportResult(out, files, figs, tables, loaded, duplicates, warnings)

@@ -25,7 +25,8 @@ import torch
 import torch.nn.functional as F
 
 from nkbench.dataset import Dataset
-from nkbench.errors import CheckpointError, DatasetError, TrainError
+from nkbench.dataset.layout import data_layout
+from nkbench.errors import DatasetError, TrainError
 from nkbench.models import (
     NavModule,
     SequenceBatch,
@@ -33,13 +34,16 @@ from nkbench.models import (
     build_model,
     load_weights,
     model_class,
+    model_name,
     read_checkpoint_config,
     save_checkpoint,
 )
 from nkbench.models.checkpoint import build_for_weights, checkpoint_hash
 from nkbench.models.core import config_from_dict
 from nkbench.outputs import output_guard
+from nkbench.sim.assistant_levels import LEVELS
 from nkbench.train.batching import sequence_batch, take_rows, to_device, with_observed_pose
+from nkbench.train.hints import draw_levels, level_hints
 from nkbench.train.localization_noise import NOISE_MODES, PositionNoise, perturb_positions
 from nkbench.train.subsets import select_subset, subset_digest
 
@@ -65,9 +69,15 @@ class TrainConfig:
         stop_pos_weight: Weight of the rare positive stop labels in the BCE.
         aux_weight: Coefficient of the auxiliary prior/measurement L1 (paper 0.2).
         noise: Localisation noise applied to the positions the model sees while training.
-        stop_radius_m: Stop label = the dataset's stop flag OR within this distance (m) of the
-            reference path's end. The flag alone marks only the last step, whose shortened
-            final displacement is a shortcut a model learns instead of recognising arrival.
+        stop_radius_m: Stop label = the dataset's stop flag OR within this distance (m, 3-D)
+            of the reference path's end. The flag alone marks only the last step, whose
+            shortened final displacement is a shortcut a model learns instead of recognising
+            arrival. 5 m (about 1.5 decisions) is well inside the 10 m (xy) at which the L1
+            ``landing`` hint starts, so the label is not a copy of that word.
+        levels: Assistant levels drawn per episode, uniformly, each time an episode enters a
+            batch (and per DAgger rollout), so every hint value and frequency the eval feeds
+            is seen in training (``nkbench.train.hints``).
+        assistant: Assistant variant of those hints (``paper`` or ``traveluav-code``).
         dagger_rounds: Rounds of DAgger (0 = pure teacher forcing; datasets without scenes
             skip it): at evenly spaced points of the run the model flies ``dagger_episodes``
             training episodes closed-loop and the expert-labelled states it visited join the
@@ -75,6 +85,8 @@ class TrainConfig:
         threads: torch intra-op threads while training (0 = torch's default). These networks
             are small: one thread avoids synchronisation costs that dominate on shared cores.
         model_config: Overrides of the model's config.
+        label: Row label of the checkpoint's runs in reports (None: the paper's name of the
+            model, with "-FT" when fine-tuned on a fraction from another checkpoint).
     """
 
     model: str
@@ -99,10 +111,13 @@ class TrainConfig:
     noise: PositionNoise = field(default_factory=PositionNoise)
     log_every: int = 10
     threads: int = 1
-    stop_radius_m: float = 10.0
+    stop_radius_m: float = 5.0
+    levels: tuple[str, ...] = ("L1", "L2", "L3")
+    assistant: str = "paper"
     dagger_rounds: int = 3
     dagger_episodes: int = 192
     model_config: dict[str, Any] = field(default_factory=dict)
+    label: str | None = None
 
 
 def sequence_loss(
@@ -124,6 +139,49 @@ def sequence_loss(
     loss = wp_l1 + cfg.stop_weight * stop + cfg.aux_weight * aux
     ade = (wp - target).norm(dim=-1)[m].mean()
     return {"loss": loss, "wp_l1": wp_l1, "stop_bce": stop, "aux_l1": aux, "ade": ade}
+
+
+def make_optimizer(
+    params: list[torch.nn.Parameter], cfg: TrainConfig, reference: bool = False
+) -> torch.optim.Optimizer:
+    """Adam over ``params``: torch's fused kernel where it exists (one call for all tensors
+    instead of a loop of small ones; the same update within float rounding), the per-tensor
+    loop when ``reference``."""
+    if not reference:
+        try:
+            return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
+        except (RuntimeError, ValueError, TypeError):  # a device or torch without it
+            pass
+    return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=False)
+
+
+def optimisation_step(
+    model: NavModule,
+    opt: torch.optim.Optimizer,
+    params: list[torch.nn.Parameter],
+    batch: SequenceBatch,
+    cfg: TrainConfig,
+    reference: bool = False,
+) -> dict[str, float]:
+    """One optimiser step on one batch: forward, loss, backward, clip, Adam; the loss parts.
+
+    ``reference``: the model's per-step reference forward and no cached instruction parsing,
+    i.e. the step as it ran before the training-speed work (benchmarks and tests compare).
+    """
+    if reference:
+        from nkbench.models.encoders import clear_instruction_cache
+
+        clear_instruction_cache()
+        out = model.forward_sequence_reference(batch)
+    else:
+        out = model.forward_sequence(batch)
+    parts = sequence_loss(out, batch, cfg)
+    opt.zero_grad(set_to_none=True)
+    parts["loss"].backward()
+    if cfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+    opt.step()
+    return {k: float(v.detach()) for k, v in parts.items()}
 
 
 def _window(batch: SequenceBatch, window: int, rng: np.random.Generator) -> SequenceBatch:
@@ -175,9 +233,14 @@ def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule,
         load_weights(model.inner, cfg.init)  # type: ignore[attr-defined]
         return model, init_meta
     if init_name != cfg.model:
-        raise CheckpointError(
-            f"{cfg.init}: --init checkpoint is for model {init_name!r}, not {cfg.model!r}"
-        )
+        # Another model sharing parts (TravelUAV's encoders into NeuroKalman): by name and shape.
+        from nkbench.models.transfer import shared_config, transfer_weights
+
+        src = dict(init_cfg.get("config") or {})
+        taken = shared_config(src, cls.config_class, cfg.model_config)
+        model = build_model(cfg.model, {**taken, **cfg.model_config}, ds, episodes=subset)
+        record = transfer_weights(model, cfg.init, str(init_name))
+        return model, {**init_meta, **record, "config_from_init": sorted(taken)}
     values = {**(init_cfg.get("config") or {}), **cfg.model_config}
     model = build_for_weights(cls, values, cfg.init)
     load_weights(model, cfg.init)
@@ -220,7 +283,8 @@ def train(config: TrainConfig, progress: Progress | None = None) -> Path:
 
 
 def _train(config: TrainConfig, progress: Progress | None) -> Path:
-    cfg = config
+    # `pkg.module:Class` and entry-point models are trained under their registered name.
+    cfg = dataclasses.replace(config, model=model_name(config.model))
     if cfg.noise.mode not in NOISE_MODES:
         raise TrainError(
             f"noise mode must be one of {', '.join(NOISE_MODES)}, not {cfg.noise.mode!r}"
@@ -246,10 +310,15 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
     history: list[dict[str, Any]] = []
     t_start = time.perf_counter()
     if model.trainable and params and n_total > 0:
-        full = with_stop_radius(
-            sequence_batch(ds.load_batch(subset), "cpu", seed=cfg.seed), cfg.stop_radius_m
-        )
-        opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        levels = tuple(cfg.levels)
+        bad = [lv for lv in levels if lv not in LEVELS]
+        if not levels or bad:
+            raise TrainError(f"levels must be a non-empty subset of {', '.join(LEVELS)}")
+        eb = ds.load_batch(subset)
+        full = with_stop_radius(sequence_batch(eb, "cpu", seed=cfg.seed), cfg.stop_radius_m)
+        # (N, levels, T) hints per level; each batch draws a level per episode.
+        hint_bank = torch.as_tensor(level_hints(ds, eb, levels, cfg.assistant))
+        opt = make_optimizer(params, cfg)
         order = rng.permutation(len(subset))
         cursor, epoch = 0, 0
         running: dict[str, float] = {}
@@ -258,28 +327,28 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
         dagger_log: list[dict[str, Any]] = []
         for step in range(1, n_total + 1):
             if step in collect_at:
-                full, info = _dagger_round(model, ds, subset, full, cfg, collect_at[step], rng)
+                full, new_hints, info = _dagger_round(
+                    model, ds, subset, full, cfg, collect_at[step], rng
+                )
+                hint_bank = _concat_hints(hint_bank, new_hints, len(levels))
                 dagger_log.append({"step": step, **info})
                 order, cursor = rng.permutation(len(full.mask)), 0
             if cursor + cfg.batch_size > len(order) and cursor > 0:
                 order, cursor, epoch = rng.permutation(len(full.mask)), 0, epoch + 1
             rows = order[cursor : cursor + cfg.batch_size].tolist()
             cursor += cfg.batch_size
-            batch = _window(take_rows(full, rows), cfg.window, rng)
+            picked = take_rows(full, rows)
+            lvl = torch.as_tensor(draw_levels(len(rows), levels, rng))
+            hints = hint_bank[torch.as_tensor(rows), lvl][:, : picked.hint.shape[1]]
+            picked = dataclasses.replace(picked, hint=hints)
+            batch = _window(picked, cfg.window, rng)
             if cfg.noise.mode != "none":
                 pos, yaw = perturb_positions(
                     batch.position.numpy(), batch.yaw.numpy(), batch.mask.numpy(), cfg.noise, rng
                 )
                 batch = with_observed_pose(batch, pos, yaw)
             batch = to_device(batch, cfg.device)
-            out = model.forward_sequence(batch)
-            parts = sequence_loss(out, batch, cfg)
-            opt.zero_grad(set_to_none=True)
-            parts["loss"].backward()
-            if cfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-            opt.step()
-            vals = {k: float(v.detach()) for k, v in parts.items()}
+            vals = optimisation_step(model, opt, params, batch, cfg)
             for k, v in vals.items():
                 running[k] = running.get(k, 0.0) + v
             elapsed = time.perf_counter() - t_start
@@ -308,6 +377,7 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
         "fraction": cfg.fraction,
         "subset_seed": cfg.subset_seed if cfg.fraction < 1.0 else None,
         "init": str(cfg.init) if cfg.init is not None else None,
+        "label": cfg.label,
         "data": {
             "path": str(ds.root),
             "fingerprint": ds.fingerprint,
@@ -319,6 +389,8 @@ def _train(config: TrainConfig, progress: Progress | None) -> Path:
                 str(k): int(v) for k, v in sub_eps["difficulty"].value_counts().sort_index().items()
             },
             "episode_ids_sha256": subset_digest(sub_eps["episode_id"].astype(str).tolist()),
+            # What eval compares with the dataset it is given (nkbench.dataset.layout).
+            "layout": data_layout(ds.info),
         },
         "init_checkpoint": init_meta or None,
         "train": {**_jsonable(dataclasses.asdict(cfg)), "total_steps": n_total},
@@ -352,19 +424,37 @@ def _dagger_round(
 
     n = min(cfg.dagger_episodes, len(subset))
     pick = sorted(int(i) for i in rng.choice(subset, size=n, replace=False))
+    levels = tuple(cfg.levels)
+    drawn = [levels[k] for k in draw_levels(n, levels, rng)]
     t0 = time.perf_counter()
     model.to("cpu")
     eb, observed = collect_rollouts(
-        model, ds, pick, seed=cfg.seed * 1000 + round_index, stop_radius_m=cfg.stop_radius_m
+        model,
+        ds,
+        pick,
+        seed=cfg.seed * 1000 + round_index,
+        stop_radius_m=cfg.stop_radius_m,
+        levels=drawn,
+        assistant=cfg.assistant,
     )
     model.to(cfg.device)
     new = sequence_batch(eb, "cpu", positions=observed, seed=cfg.seed)
     info = {
         "round": round_index,
         **rollout_summary(eb),
+        "levels": {lv: drawn.count(lv) for lv in levels},
         "seconds": round(time.perf_counter() - t0, 3),
     }
-    return concat_sequence_batches(pool, new), info
+    return concat_sequence_batches(pool, new), new.hint, info
+
+
+def _concat_hints(bank: torch.Tensor, new: torch.Tensor, n_levels: int) -> torch.Tensor:
+    """Hint bank rows of a DAgger round: each rollout keeps the hints of the level it flew
+    (the same in every level slot), padded to the longer T with -1."""
+    t = max(bank.shape[2], new.shape[1])
+    bank = torch.nn.functional.pad(bank, (0, t - bank.shape[2]), value=-1)
+    new = torch.nn.functional.pad(new, (0, t - new.shape[1]), value=-1)
+    return torch.cat([bank, new[:, None, :].expand(-1, n_levels, -1)], 0)
 
 
 def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
