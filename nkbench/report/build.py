@@ -221,7 +221,7 @@ def _write_report(
         "figures": [str(p.relative_to(stage)) for p in figs],
     }
     files["json"] = write_text(
-        out / "report.json", json.dumps(report, indent=2, default=str) + "\n"
+        stage / "report.json", json.dumps(report, indent=2, default=str) + "\n"
     )
     if "html" in formats:
         from nkbench.report.html_report import load_findings, render_html

@@ -49,7 +49,8 @@ def listing(folder: Path) -> set[str]:
 
 def assert_clean_failure(proc, folder: Path, before: set[str], out: Path) -> str:
     assert proc.returncode == 1, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
-    err = [s for s in proc.stderr.splitlines() if s.strip()]
+    # Progress bars (drawn on stderr when it is not a terminal) are not messages.
+    err = [s for s in proc.stderr.splitlines() if s.strip() and "━" not in s]
     assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
     assert len(err) == 1 and err[0].startswith("error: "), proc.stderr
     assert "File too large" in err[0] or "no space left" in err[0], err[0]
