@@ -43,3 +43,11 @@ class EvalError(NkbenchError):
 
 class ReportError(NkbenchError):
     """Runs cannot be combined into a report."""
+
+
+class BoundsError(NkbenchError):
+    """An input value, or the work it implies, lies beyond a documented bound."""
+
+
+class WriteError(NkbenchError):
+    """An output could not be written (disk full, I/O error, permissions); nothing was left."""

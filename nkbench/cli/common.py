@@ -10,8 +10,10 @@ from typing import Any, TypeVar
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from nkbench.errors import NkbenchError
+from nkbench.outputs import environment_errno, reason
 
 console = Console()
 err_console = Console(stderr=True)
@@ -48,10 +50,23 @@ def parse_sets(items: list[str] | None, option: str = "--set") -> dict[str, obje
         except json.JSONDecodeError:
             out[key.strip()] = raw
     return out
+def one_line(text: str) -> str:
+    """A message as one printable line (undecodable file-name bytes shown escaped)."""
+    text = " ".join(str(text).split())
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
+def os_error_message(e: BaseException, code: int) -> str:
+    """'<file>: <reason>' for a filesystem failure outside any output guard."""
+    name = getattr(e, "filename", None)
+    return f"{name}: {reason(code)}" if name else reason(code)
 
 
 def handle_errors(fn: F) -> F:
-    """Map NkbenchError to one red line on stderr and exit code 1 (``--debug`` re-raises)."""
+    """Map NkbenchError (and filesystem failures) to one red line on stderr and exit code 1.
+
+    ``--debug`` re-raises instead.
+    """
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -60,7 +75,19 @@ def handle_errors(fn: F) -> F:
         except NkbenchError as e:
             if _state["debug"]:
                 raise
-            err_console.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+            err_console.print(
+                f"[bold red]error:[/] {escape(one_line(e))}", highlight=False, soft_wrap=True
+            )
+            raise typer.Exit(1) from None
+        except OSError as e:
+            code = environment_errno(e)
+            if _state["debug"] or code is None:
+                raise
+            err_console.print(
+                f"[bold red]error:[/] {escape(one_line(os_error_message(e, code)))}",
+                highlight=False,
+                soft_wrap=True,
+            )
             raise typer.Exit(1) from None
         except KeyboardInterrupt:
             err_console.print("[yellow]interrupted[/]")

@@ -5,9 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from nkbench.cli.common import console, err_console, flag, handle_errors, print_json
+from nkbench.cli.common import console, err_console, flag, handle_errors, one_line, print_json
 from nkbench.cli.terminal import TextTable, print_table
 from nkbench.convert.sources import FORMATS
 
@@ -136,6 +137,11 @@ def register(app: typer.Typer) -> None:
             help="Compressed image topics: refs (references into the source log), files (copy "
             "the bytes into the dataset's images/ folder) or none.",
         ),
+        follow_symlinks: bool = flag(
+            "--follow-symlinks",
+            help="Read files that symlinks inside a source folder lead out of it to (by "
+            "default such links are skipped and listed).",
+        ),
         no_fast: bool = flag("--no-fast", help="Decode every message with the generic decoders."),
         as_json: bool = flag(
             "--json", help="Print a JSON summary (per-source outcomes) on stdout."
@@ -160,7 +166,7 @@ def register(app: typer.Typer) -> None:
             task = bar.add_task("converting", total=None, label="")
 
             def progress(done: int, total: int, label: str) -> None:
-                bar.update(task, completed=done, total=total, label=label)
+                bar.update(task, completed=done, total=total, label=escape(one_line(label)))
 
             result = convert_logs(
                 sources,
@@ -179,6 +185,7 @@ def register(app: typer.Typer) -> None:
                 times_file=times,
                 fast=not no_fast,
                 images=images,
+                follow_symlinks=follow_symlinks,
                 license=license_id,
             )
         if as_json:
@@ -188,7 +195,7 @@ def register(app: typer.Typer) -> None:
             return
         print_table(summary_table(result), console)
         console.print(
-            f"wrote [bold]{result.out}[/]: {result.episodes} episodes, {result.steps} steps "
+            f"wrote [bold]{escape(one_line(str(result.out)))}[/]: {result.episodes} episodes, {result.steps} steps "
             f"(lookahead spacing {result.spacing_m:.4g} m)"
         )
         if result.failed:

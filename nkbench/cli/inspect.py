@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 
-from nkbench.cli.common import console, flag, handle_errors, print_json
+from nkbench.cli.common import console, flag, handle_errors, one_line, print_json
 from nkbench.cli.terminal import TextTable, print_table
 
 
@@ -38,6 +39,8 @@ def register(app: typer.Typer) -> None:
                 f"[bold red]damaged[/]: {d['detail']} (readable {d['readable_bytes']} "
                 f"of {d['size']} bytes)"
             )
+        for w in info.get("warnings") or []:
+            console.print(f"[yellow]warning[/]: {escape(one_line(w))}", highlight=False)
         if "topics" in info:
             rows = [
                 [

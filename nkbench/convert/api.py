@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from nkbench.convert.paths import is_inside, safe_component, walk_files
+from nkbench.convert.quiet import captured
 from nkbench.convert.sources import FORMATS, SOURCES, load_all
 from nkbench.convert.sources.traveluav_folder import is_episode_dir
 from nkbench.convert.track import LogTrack, SourceOptions
@@ -32,7 +34,9 @@ from nkbench.convert.track_to_episodes import (
     parse_resample,
 )
 from nkbench.dataset import DatasetWriter, file_sha256, write_dataset_card
+from nkbench.dataset.writer import check_record
 from nkbench.errors import ConvertError, NkbenchError
+from nkbench.outputs import output_guard
 from nkbench.spec import FLY, LOOKAHEAD_K
 
 IMAGE_MODES = ("refs", "files", "none")
@@ -107,11 +111,18 @@ def detect_format(path: Path) -> str | None:
     return None
 
 
-def expand_sources(sources: Sequence[str | Path]) -> tuple[list[_Unit], list[FileOutcome]]:
-    """Files and TravelUAV folders named by SRC arguments (files, folders or globs)."""
+def expand_sources(
+    sources: Sequence[str | Path], follow_symlinks: bool = False
+) -> tuple[list[_Unit], list[FileOutcome]]:
+    """Files and TravelUAV folders named by SRC arguments (files, folders or globs).
+
+    Inside a folder, symlinks to outside it are skipped (listed as skipped) unless
+    ``follow_symlinks``; a folder reached twice through links is walked once.
+    """
     units: list[_Unit] = []
     missing: list[FileOutcome] = []
     seen: set[Path] = set()
+    walked: set[tuple[int, int]] = set()
 
     def add(p: Path, name: str, from_folder: bool) -> None:
         key = p.resolve()
@@ -128,7 +139,7 @@ def expand_sources(sources: Sequence[str | Path]) -> tuple[list[_Unit], list[Fil
             for h in hits:
                 p = Path(h)
                 if p.is_dir():
-                    _walk(p, p.name, add)
+                    _walk(p, p.name, add, p, follow_symlinks, walked, missing)
                 else:
                     add(p, p.name, False)
             continue
@@ -136,36 +147,61 @@ def expand_sources(sources: Sequence[str | Path]) -> tuple[list[_Unit], list[Fil
         if not p.exists():
             missing.append(FileOutcome(s, status="failed", error=f"{s}: no such file or folder"))
         elif p.is_dir():
-            _walk(p, p.resolve().name, add)
+            _walk(p, p.resolve().name, add, p, follow_symlinks, walked, missing)
         else:
             add(p, p.name, False)
     return units, missing
 
 
-def _walk(root: Path, label: str, add) -> None:
+def _walk(root: Path, label: str, add, top: Path, follow: bool, walked: set, skipped) -> None:
+    try:
+        st = root.stat()
+    except OSError:
+        return
+    if (st.st_dev, st.st_ino) in walked:  # a symlink loop, or a folder linked twice
+        return
+    walked.add((st.st_dev, st.st_ino))
     if is_episode_dir(root):
         add(root, label, False)
         return
-    for child in sorted(root.iterdir()):
+    try:
+        children = sorted(root.iterdir())
+    except OSError as e:
+        skipped.append(FileOutcome(label, status="skipped", error=f"unreadable folder ({e})"))
+        return
+    for child in children:
         if child.name.startswith("."):
             continue
         name = f"{label}/{child.name}"
+        if child.is_symlink() and not follow and not is_inside(child, top):
+            skipped.append(
+                FileOutcome(
+                    name,
+                    status="skipped",
+                    error="symlink to outside the source folder (pass --follow-symlinks)",
+                )
+            )
+            continue
         if child.is_dir():
             if is_episode_dir(child):
-                add(child, name, True)
+                cst = child.stat()
+                if (cst.st_dev, cst.st_ino) not in walked:
+                    walked.add((cst.st_dev, cst.st_ino))
+                    add(child, name, True)
             else:
-                _walk(child, name, add)
+                _walk(child, name, add, top, follow, walked, skipped)
         elif child.is_file():
             add(child, name, True)
 
 
-def content_hash(path: Path) -> str:
+def content_hash(path: Path, follow_symlinks: bool = False) -> str:
     """'sha256:<hex>' of a file, or of a folder's files (relative path, then bytes)."""
     if path.is_file():
         return file_sha256(path)
     h = hashlib.sha256()
-    for p in sorted(x for x in path.rglob("*") if x.is_file()):
-        h.update(p.relative_to(path).as_posix().encode() + b"\0")
+    for p in walk_files(path, follow_symlinks):
+        rel = p.relative_to(path).as_posix()
+        h.update(rel.encode("utf-8", "surrogateescape") + b"\0")
         h.update(p.read_bytes())
     return "sha256:" + h.hexdigest()
 
@@ -194,13 +230,29 @@ def load_topic_map(path: str | Path | dict | None) -> dict[str, Any]:
         )
     if "frame" in data and data["frame"] not in ("enu", "ned"):
         raise ConvertError(f"{where}: frame must be 'enu' or 'ned'")
-    if "images" in data and not isinstance(data["images"], dict):
-        raise ConvertError(f"{where}: images maps view names to topics")
+    if "images" in data:
+        if not isinstance(data["images"], dict):
+            raise ConvertError(f"{where}: images maps view names to topics")
+        for view, topic in data["images"].items():
+            # View names become folders under --out/images/: one plain component only.
+            safe_component(view, "image view name", where)
+            if not isinstance(topic, str):
+                raise ConvertError(f"{where}: images[{view!r}] must be a topic name (a string)")
+    for key in ("pose", "child_frame", "features", "instruction", "marker"):
+        if key in data and data[key] is not None and not isinstance(data[key], str):
+            raise ConvertError(f"{where}: {key} must be a string")
+    if "split_gap_s" in data and data["split_gap_s"] is not None:
+        g = data["split_gap_s"]
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0 < g < float("inf"):
+            raise ConvertError(f"{where}: split_gap_s must be a positive number of seconds")
     return data
 
 
-def _options(topic, tmap: dict[str, Any], salvage: bool, marker_topic, times_file, fast):
+def _options(
+    topic, tmap: dict[str, Any], salvage: bool, marker_topic, times_file, fast, follow=False
+):
     return SourceOptions(
+        follow_symlinks=follow,
         topic=topic or tmap.get("pose"),
         child_frame=tmap.get("child_frame"),
         frame=tmap.get("frame"),
@@ -232,12 +284,25 @@ def read_track(path: Path, fmt: str, opts: SourceOptions) -> tuple[str, LogTrack
         raise ConvertError(f"{path}: a TravelUAV episode is a folder")
     if fmt != "traveluav" and path.is_dir():
         raise ConvertError(f"{path}: is a folder, not a {fmt} file")
-    try:
-        track = source.read(path, opts)
-    except NkbenchError:
-        raise
-    except Exception as e:  # malformed input surfacing from a third-party parser
-        raise ConvertError(f"{path}: cannot read as {fmt} ({type(e).__name__}: {e})") from e
+    # Third-party parsers (pyulog, mcap, protobuf) print and warn on damaged input; what they
+    # say becomes part of nkbench's own warning or error line instead of reaching the user.
+    with captured("pyulog", "mcap", "mcap_ros2") as said:
+        try:
+            track = source.read(path, opts)
+            error = None
+        except NkbenchError as e:
+            error = e
+        except RecursionError:
+            error = ConvertError(f"{path}: cannot read as {fmt} (nesting too deep)")
+        except Exception as e:  # malformed input surfacing from a third-party parser
+            error = ConvertError(f"{path}: cannot read as {fmt} ({type(e).__name__}: {e})")
+    note = said.summary(f"the {fmt} reader")
+    if error is not None:
+        if note and isinstance(error, ConvertError) and note not in str(error):
+            raise type(error)(f"{error}; {note}") from None
+        raise error
+    if note:
+        track.warnings.append(note)
     return fmt, track
 
 
@@ -260,6 +325,7 @@ def convert_logs(
     fast: bool = True,
     images: str = "refs",
     license: str | None = None,  # noqa: A002 - the hub's field name
+    follow_symlinks: bool = False,
 ) -> ConvertResult:
     """Convert flight logs into one nkbench dataset at ``out``.
 
@@ -283,6 +349,8 @@ def convert_logs(
             the source), ``files`` (bytes copied into ``images/`` of the dataset, referenced
             by relative path) or ``none``.
         license: License the dataset card declares to the HF hub (default ``unknown``).
+        follow_symlinks: Read files that symlinks inside a source folder lead out of it to
+            (off: such links are skipped, and TravelUAV files linked from outside refused).
 
     Returns:
         A :class:`ConvertResult` with per-file outcomes.
@@ -296,23 +364,29 @@ def convert_logs(
         raise ConvertError(f"bad --split {split!r}: use lowercase letters, digits and _")
     if out.exists() and not overwrite:
         raise ConvertError(f"{out}: already exists (pass --overwrite to replace it)")
+    check_out_parent(out)
+    if split_gap_s is not None and not 0 < split_gap_s < float("inf"):
+        raise ConvertError(f"bad --split-gap {split_gap_s}: a positive number of seconds")
     tmap = load_topic_map(topic_map)
     gap = split_gap_s if split_gap_s is not None else tmap.get("split_gap_s")
-    opts = _options(topic, tmap, salvage, marker_topic, times_file, fast)
+    opts = _options(topic, tmap, salvage, marker_topic, times_file, fast, follow_symlinks)
     if images not in IMAGE_MODES:
         raise ConvertError(f"bad --images {images!r}; choose {', '.join(IMAGE_MODES)}")
     opts.images = images
     args = (out, opts, rule, gap, format, split, keep_going, overwrite, progress, resample)
-    if images != "files":
-        result = _convert(sources, *args)
-    else:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        # Image bytes are staged beside the output and removed whatever happens.
-        with tempfile.TemporaryDirectory(prefix=f".{out.name}.images-", dir=out.parent) as staging:
-            opts.staging = Path(staging)
+    # The output guard: a second writer of --out is refused, and any failure (a full disk
+    # included) is one line with nothing left behind.
+    with output_guard(out):
+        if images != "files":
             result = _convert(sources, *args)
-    if license:
-        write_dataset_card(out, license=license)
+        else:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            # Image bytes are staged beside the output and removed whatever happens.
+            with tempfile.TemporaryDirectory(prefix=f".{out.name}.images-", dir=out.parent) as tmp:
+                opts.staging = Path(tmp)
+                result = _convert(sources, *args)
+        if license:
+            write_dataset_card(out, license=license)
     return result
 
 
@@ -344,9 +418,10 @@ def _convert(
     a source whose track was not kept (beyond ``CACHE_POSES``) is read again. A single source
     is read once.
     """
-    units, outcomes = expand_sources(sources)
-    if outcomes and not keep_going:
-        raise ConvertError(outcomes[0].error)
+    units, outcomes = expand_sources(sources, opts.follow_symlinks)
+    failed = [o for o in outcomes if o.status == "failed"]
+    if failed and not keep_going:
+        raise ConvertError(failed[0].error)
     if not units and not outcomes:
         raise ConvertError("no sources given")
     tracks_views: dict[str, Any] | None = None
@@ -385,14 +460,17 @@ def _convert(
             fo.details = dict(track.meta)
             formats.add(fmt)
             for v in track.images:
+                safe_component(v, "image view name", str(unit.path))
                 if v not in image_views:
                     image_views.append(v)
             entry = _Read(unit, fo, track, warnings=list(track.warnings))
             if need_median:
                 # Episodes as pass 2 will build them (positions do not depend on the views).
                 try:
-                    recs = _episodes(unit, track, split, rule, gap, list(image_views))
-                except ConvertError as e:
+                    recs = _episodes(
+                        unit, track, split, rule, gap, list(image_views), opts.follow_symlinks
+                    )
+                except NkbenchError as e:
                     if not keep_going:
                         raise
                     fo.status, fo.error = "failed", str(e)
@@ -415,7 +493,7 @@ def _convert(
                     break
                 held -= old.track.n
                 old.track, old.records = None, None
-        except ConvertError as e:
+        except NkbenchError as e:
             if not keep_going:
                 raise
             fo.status = "failed"
@@ -482,8 +560,10 @@ def _convert(
                 else:
                     track.warnings = list(entry.warnings)  # as before pass 1 built from it
                 try:
-                    recs = _episodes(unit, track, split, rule, gap, image_views)
-                except ConvertError as e:
+                    recs = _episodes(
+                        unit, track, split, rule, gap, image_views, opts.follow_symlinks
+                    )
+                except NkbenchError as e:
                     if not keep_going:
                         raise
                     fo.status, fo.error = "failed", str(e)
@@ -523,16 +603,23 @@ def _convert(
     return result
 
 
-def _episodes(unit: _Unit, track: LogTrack, split, rule, gap, view_names: list[str]) -> list:
-    return build_episodes(
+def _episodes(
+    unit: _Unit, track: LogTrack, split, rule, gap, view_names: list[str], follow: bool = False
+) -> list:
+    recs = build_episodes(
         track,
         split=split,
         rule=rule,
         gap_s=gap,
         source=unit.name,
-        source_hash=content_hash(unit.path),
+        source_hash=content_hash(unit.path, follow),
         view_names=view_names,
     )
+    # The validator's per-step rules now, so one bad file fails alone (--keep-going)
+    # instead of failing the whole dataset at write time.
+    for r in recs:
+        check_record(r)
+    return recs
 
 
 def _copy_images(records, views: list[str], asset: Path) -> None:
@@ -548,10 +635,21 @@ def _copy_images(records, views: list[str], asset: Path) -> None:
                 if ref not in done:
                     rel = f"{r.episode_id}/{views[j]}/{Path(ref).name}"
                     dest = asset / rel
+                    if not is_inside(dest, asset):  # names were checked; this is the backstop
+                        raise ConvertError(f"image path {rel!r} would leave the dataset folder")
                     dest.parent.mkdir(parents=True, exist_ok=True)
                     shutil.copyfile(ref, dest)
                     done[ref] = f"{asset.name}/{rel}"
                 row[j] = done[ref]
+
+
+def check_out_parent(out: Path) -> None:
+    """Refuse an --out whose parent path runs through a file (``--out FILE/sub``)."""
+    for parent in out.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConvertError(f"{out}: {parent} is a file, not a folder")
+            return
 
 
 def _layout(views: dict[str, Any]) -> tuple[int, int]:

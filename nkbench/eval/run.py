@@ -24,11 +24,12 @@ import torch
 
 from nkbench.errors import EvalError
 from nkbench.eval.caches import EvalCaches
-from nkbench.eval.chunks import chunk_paths, finalize, prepare_out, write_chunk
+from nkbench.eval.chunks import check_chunks, chunk_paths, finalize, prepare_out, write_chunk
 from nkbench.eval.config import EvalConfig
 from nkbench.eval.plan import Plan, jsonable, make_plan
-from nkbench.eval.provenance import hash_list, load_run
+from nkbench.eval.provenance import hash_list, load_run, run_json
 from nkbench.eval.run_tables import closed_loop_tables, teacher_forced_tables
+from nkbench.outputs import output_guard
 from nkbench.replay import closed_loop, context_of, goal_positions, teacher_forced
 from nkbench.sim.assistant_levels import RunTimeAssistant
 from nkbench.sim.collision import SceneCollider
@@ -171,7 +172,11 @@ def evaluate_run(
     if config.threads:
         torch.set_num_threads(config.threads)
     try:
-        return _evaluate(config, progress, caches if caches is not None else EvalCaches())
+        # The lock keeps a second writer of this --out away whatever its flags; a full disk
+        # or I/O error is one line and removes what this call created. Any other stop
+        # (Ctrl-C, an error) keeps the committed chunks for --resume.
+        with output_guard(config.out, resumable=True):
+            return _evaluate(config, progress, caches if caches is not None else EvalCaches())
     finally:
         torch.set_num_threads(threads)
 
@@ -189,7 +194,7 @@ def _evaluate(config: EvalConfig, progress: Progress | None, caches: EvalCaches)
         "episode_list_hash": hash_list(plan.episodes),
     }
     identity = jsonable(identity)
-    partial, complete = prepare_out(cfg, identity)
+    partial, complete = prepare_out(cfg, identity, run_json(cfg, plan, complete=True))
     if complete:  # an earlier call finished it: its files are the result
         return EvalResult(
             cfg.out,
@@ -197,6 +202,7 @@ def _evaluate(config: EvalConfig, progress: Progress | None, caches: EvalCaches)
             pq.read_table(cfg.out / "episodes.parquet").to_pandas(),
             pq.read_table(cfg.out / "steps.parquet"),
         )
+    check_chunks(cfg.out, partial, len(plan.chunks))
     total = len(plan.episodes)
     done_eps = 0
     env_steps = 0

@@ -38,8 +38,9 @@ from nkbench.models import (
     read_checkpoint_config,
     save_checkpoint,
 )
-from nkbench.models.checkpoint import checkpoint_hash
+from nkbench.models.checkpoint import build_for_weights, checkpoint_hash
 from nkbench.models.core import config_from_dict
+from nkbench.outputs import output_guard
 from nkbench.replay.inputs import sequence_batch
 from nkbench.sim.assistant_levels import LEVELS
 from nkbench.train.batching import take_rows, to_device, with_observed_pose
@@ -229,7 +230,7 @@ def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule,
             "inner": init_name,
             "inner_config": dict(init_cfg.get("config") or {}),
         }
-        model = cls.from_config(values)
+        model = build_for_weights(cls, values, cfg.init)
         load_weights(model.inner, cfg.init)  # type: ignore[attr-defined]
         return model, init_meta
     if init_name != cfg.model:
@@ -242,7 +243,7 @@ def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule,
         record = transfer_weights(model, cfg.init, str(init_name))
         return model, {**init_meta, **record, "config_from_init": sorted(taken)}
     values = {**(init_cfg.get("config") or {}), **cfg.model_config}
-    model = cls.from_config(values)
+    model = build_for_weights(cls, values, cfg.init)
     load_weights(model, cfg.init)
     return model, init_meta
 
@@ -276,7 +277,8 @@ def train(config: TrainConfig, progress: Progress | None = None) -> Path:
     if config.threads > 0:
         torch.set_num_threads(config.threads)
     try:
-        return _train(config, progress)
+        with output_guard(config.out):
+            return _train(config, progress)
     finally:
         torch.set_num_threads(before)
 

@@ -115,4 +115,4 @@ def test_card_rewrite_keeps_license_and_convert_names_the_split(tiny, tmp_path):
     assert head["license"] == "cc0-1.0"
     assert [f["split"] for f in head["configs"][0]["data_files"]] == ["test_seen"]
     help_text = runner.invoke(app, ["convert", "--help"]).output
-    assert "Default: train" in " ".join(help_text.split())
+    assert "Default: train" in " ".join(help_text.replace("│", " ").split())  # wrap-proof
