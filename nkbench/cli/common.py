@@ -50,6 +50,8 @@ def parse_sets(items: list[str] | None, option: str = "--set") -> dict[str, obje
         except json.JSONDecodeError:
             out[key.strip()] = raw
     return out
+
+
 def one_line(text: str) -> str:
     """A message as one printable line (undecodable file-name bytes shown escaped)."""
     text = " ".join(str(text).split())
