@@ -240,7 +240,13 @@ def write_markdown(results: pd.DataFrame, seeds: list[int], verdicts: dict, meta
         "",
         f"Dataset `{meta['data']}` (fingerprint {meta['fingerprint'][:16]}...), Test-Seen "
         f"({meta['episodes']} episodes), seeds {seeds}, closed loop, detector stop, `paper` "
-        f"assistant. Training: {meta['train']}. Wall time {meta['seconds']:.0f} s.",
+        f"assistant. Training: {meta['train']}. "
+        + (
+            "Tables aggregated from the stored runs (--aggregate-only; the runs' own wall time "
+            "is not recorded here)."
+            if meta.get("aggregate_only")
+            else f"Wall time {meta['seconds']:.0f} s."
+        ),
         "Cells: across-seed mean ± 95% t-interval half width (n = number of seeds). SR in %.",
         "",
     ]
@@ -417,6 +423,7 @@ def main() -> None:
             f"{args.dagger_episodes} episodes, levels drawn per episode, default noise"
         ),
         "seconds": time.perf_counter() - t0,
+        "aggregate_only": args.aggregate_only,
     }
     md = write_markdown(results, args.seeds, verdicts, meta)
     (args.out / "STUDY.md").write_text(md)

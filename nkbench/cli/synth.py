@@ -66,7 +66,8 @@ def register(app: typer.Typer) -> None:
             TextColumn("episodes"),
             TimeElapsedColumn(),
             console=progress_console(),
-            transient=False,
+            # In a pipe or a file a bar's last frame is noise beside the messages.
+            transient=not progress_console().is_terminal,
         ) as bar:
             task = bar.add_task("synth", total=p.total)
 

@@ -80,7 +80,10 @@ def register(app: typer.Typer) -> None:
             TimeElapsedColumn(),
             TimeRemainingColumn(),
         )
-        with Progress(*columns, console=progress_console(), transient=False) as bar:
+        # In a pipe or a file a bar's last frame is noise beside the messages.
+        with Progress(
+            *columns, console=progress_console(), transient=not progress_console().is_terminal
+        ) as bar:
             task = bar.add_task("train", total=None, model=model, loss=0.0, l1=0.0, rate=0.0)
 
             def progress(step: int, total: int, metrics: dict[str, float]) -> None:
