@@ -113,14 +113,10 @@ def jsonable(obj: Any) -> Any:
 
 
 def render_config(ds: Dataset) -> Any:
-    from dataclasses import fields
+    """The renderer knobs of ``ds`` (see :func:`nkbench.world.render_config_of`)."""
+    from nkbench.world import render_config_of
 
-    from nkbench.world import RenderConfig
-
-    views = ds.info.get("views") or {}
-    rc = views.get("renderer") or {}
-    names = {f.name for f in fields(RenderConfig)}
-    return RenderConfig(**{k: v for k, v in rc.items() if k in names})
+    return render_config_of(ds.info)
 
 
 def make_plan(cfg: EvalConfig, caches: EvalCaches) -> Plan:

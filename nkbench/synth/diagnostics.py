@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from nkbench.dataset import Dataset
+from nkbench.world import render_config_of
 
 
 def horizon(ds: Dataset) -> dict[str, dict[str, dict[str, float]]]:
@@ -43,16 +44,6 @@ class OdometryDiagnostic:
 
     at: dict[int, dict[str, float]]  # decision -> {median, p25, p75, n}
     config: dict[str, Any] = field(default_factory=dict)
-
-
-def _render_config(ds: Dataset) -> Any:
-    from dataclasses import fields
-
-    from nkbench.world import RenderConfig
-
-    rc = (ds.info.get("views") or {}).get("renderer") or {}
-    names = {f.name for f in fields(RenderConfig)}
-    return RenderConfig(**{k: v for k, v in rc.items() if k in names})
 
 
 def expert_odometry_error(
@@ -90,7 +81,7 @@ def expert_odometry_error(
         ids,
         meta["render_seed"].to_numpy(np.int64),
         targets,
-        _render_config(ds),
+        render_config_of(ds.info),
         view_names=ds.view_names,
     )
     stack = scenes.stack
@@ -227,7 +218,7 @@ def place_estimator(
     batch = ds.load_batch(idx)
     if batch.features is None:
         raise ValueError(f"{ds.root}: the place diagnostic needs rendered views")
-    range_m = float(_render_config(ds).landmark_range_m)
+    range_m = float(render_config_of(ds.info).landmark_range_m)
     est, compass = odometry_track(
         batch.positions, batch.mask, loc, episode_rngs(seed, batch.episode_index, 2)
     )

@@ -14,7 +14,6 @@ Needs a dataset with scenes (the synth benchmark); converted logs cannot be flow
 
 from __future__ import annotations
 
-from dataclasses import fields
 from typing import Any
 
 import numpy as np
@@ -26,6 +25,7 @@ from nkbench.dataset.reader import EpisodeBatch
 from nkbench.errors import TrainError
 from nkbench.geometry import quat_from_yaw
 from nkbench.models.base import EpisodeContext, SequenceBatch
+from nkbench.world import render_config_of
 
 
 class _RecordingProvider:
@@ -43,14 +43,6 @@ class _RecordingProvider:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._inner, name)
-
-
-def _render_config(ds: Dataset) -> Any:
-    from nkbench.world import RenderConfig
-
-    rc = (ds.info.get("views") or {}).get("renderer") or {}
-    names = {f.name for f in fields(RenderConfig)}
-    return RenderConfig(**{k: v for k, v in rc.items() if k in names})
 
 
 def collect_rollouts(
@@ -97,7 +89,7 @@ def collect_rollouts(
             ids,
             meta["render_seed"].to_numpy(np.int64),
             targets,
-            _render_config(ds),
+            render_config_of(ds.info),
             view_names=ds.view_names,
         )
     )

@@ -9,22 +9,11 @@ computed here at the recorded poses by the same run-time assistant the eval uses
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from nkbench.dataset import Dataset, EpisodeBatch
 from nkbench.sim.assistant_levels import LEVELS, RunTimeAssistant
-
-
-def _render_config(ds: Dataset) -> Any:
-    from dataclasses import fields
-
-    from nkbench.world import RenderConfig
-
-    rc = (ds.info.get("views") or {}).get("renderer") or {}
-    names = {f.name for f in fields(RenderConfig)}
-    return RenderConfig(**{k: v for k, v in rc.items() if k in names})
+from nkbench.world import render_config_of
 
 
 def _targets(batch: EpisodeBatch) -> np.ndarray:
@@ -78,7 +67,7 @@ def level_hints(
             ids,
             meta["render_seed"].to_numpy(np.int64),
             targets,
-            _render_config(ds),
+            render_config_of(ds.info),
             view_names=ds.view_names,
         )
         helpers = {

@@ -6,6 +6,7 @@ from nkbench.world.render import (
     VIEW_NAMES,
     RenderConfig,
     RenderOutput,
+    render_config_of,
     render_views,
     view_layout,
 )
@@ -24,5 +25,6 @@ __all__ = [
     "load_scene",
     "render_views",
     "save_scene",
+    "render_config_of",
     "view_layout",
 ]

@@ -24,6 +24,7 @@ key is bit-identical. See data_specs/synth.md.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
@@ -130,6 +131,17 @@ def view_layout(config: RenderConfig | None = None) -> dict[str, Any]:
         "channels": [{"name": n, "size": s, "description": d} for n, s, d in CHANNELS],
         "renderer": {"name": "nkbench-heightgrid", "version": "2", **config.to_dict()},
     }
+
+
+def render_config_of(info: dict[str, Any]) -> RenderConfig:
+    """The renderer knobs a dataset was made with (its info.json ``views.renderer``).
+
+    Keys that are not knobs (name, version) are ignored; knobs a dataset does not record
+    keep their defaults.
+    """
+    rc = (info.get("views") or {}).get("renderer") or {}
+    names = {f.name for f in dataclasses.fields(RenderConfig)}
+    return RenderConfig(**{k: v for k, v in rc.items() if k in names})
 
 
 def _ray_table() -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:

@@ -15,8 +15,8 @@ from nkbench.sim.collision import SceneCollider
 from nkbench.sim.kinematic import KinematicSim, SimConfig
 from nkbench.sim.observations import RenderProvider
 from nkbench.spec import HINT_WORDS
-from nkbench.train.hints import _render_config, draw_levels, level_hints
-from nkbench.world import SceneSet
+from nkbench.train.hints import draw_levels, level_hints
+from nkbench.world import SceneSet, render_config_of
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +34,11 @@ def _eval_hints(ds: Dataset, model_name: str, level: str) -> set[int]:
     ids = batch.meta["scene_id"].astype(str).to_numpy()
     scenes = SceneSet.from_dataset(ds, sorted(set(ids.tolist())))
     provider = RenderProvider(
-        scenes, ids, batch.meta["render_seed"].to_numpy(np.int64), targets, _render_config(ds)
+        scenes,
+        ids,
+        batch.meta["render_seed"].to_numpy(np.int64),
+        targets,
+        render_config_of(ds.info),
     )
     sim = KinematicSim(
         SimConfig(max_steps=120), SceneCollider(scenes.stack, scenes.stack.index_of(ids))
