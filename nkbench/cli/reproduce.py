@@ -53,6 +53,30 @@ def _view(graph: Any, states: dict[str, str], started: dict[str, float], t0: flo
     return Group(*parts)
 
 
+def _line_reporter(t0: float) -> Any:
+    """A reporter printing ``[n/N] state kind name`` once per job that runs to an end."""
+    seen: set[str] = set()
+
+    def reporter(g: Any, states: dict[str, str], started: dict[str, float]) -> None:
+        by_id = g.by_id()
+        finished = [j for j, s in states.items() if s in ("done", "failed", "cached", "skipped")]
+        for jid in finished:
+            if jid in seen:
+                continue
+            seen.add(jid)
+            if states[jid] == "cached":  # the summary line counts them
+                continue
+            job = by_id[jid]
+            console.print(
+                f"[{len(seen)}/{len(states)}] {states[jid]:<7} {job.kind:<8} {job.name} "
+                f"({time.perf_counter() - t0:.0f} s)",
+                highlight=False,
+                soft_wrap=True,
+            )
+
+    return reporter
+
+
 def _dry_run(plan: Any, graph: Any, out: Path, workers: int) -> None:
     from nkbench.reproduce import estimate, read_done
     from nkbench.reproduce.cost import human_seconds
@@ -111,14 +135,16 @@ def register(app: typer.Typer) -> None:
             _dry_run(plan, graph, out, workers or default_workers())
             return
         t0 = time.perf_counter()
-        with Live(console=console, refresh_per_second=4, transient=False) as live:
+        if console.is_terminal:
+            with Live(console=console, refresh_per_second=4, transient=False) as live:
 
-            def reporter(g: Any, states: dict[str, str], started: dict[str, float]) -> None:
-                live.update(_view(g, states, started, t0))
+                def reporter(g: Any, states: dict[str, str], started: dict[str, float]) -> None:
+                    live.update(_view(g, states, started, t0))
 
-            summary = run_graph(plan, graph, out, backend, workers, address, reporter)
-        if not console.is_terminal:
-            console.print()  # the live view's last frame ends without a newline
+                summary = run_graph(plan, graph, out, backend, workers, address, reporter)
+        else:
+            # A log file gets one line per finished job instead of live frames.
+            summary = run_graph(plan, graph, out, backend, workers, address, _line_reporter(t0))
         ran = summary.count("done")
         console.print(
             f"[green]{ran} jobs run[/], {summary.count('cached')} already done, "

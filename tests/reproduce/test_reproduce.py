@@ -275,6 +275,9 @@ set = {{ no_such_key = 1 }}
     )
     assert res.exit_code == 1
     assert "failed:" in res.output and "no_such_key" in res.output
+    # Not a terminal: one plain line per job that ran, no live frames.
+    assert "] done    eval     eval expert" in res.output
+    assert "] failed  eval     eval broken" in res.output
     logs = list((tmp_path / "o" / "jobs" / "eval").glob("*/error.log"))
     assert len(logs) == 1 and "Traceback" in logs[0].read_text()
     done = list((tmp_path / "o" / "jobs" / "eval").glob("*/done.json"))
