@@ -67,7 +67,9 @@ def speedup(tmp: Path) -> dict:
     return {"title": "Local backend: 1 vs 2 workers (tiny.toml)", "rows": rows, "notes": notes}
 
 
-def _probe_plan(path: Path, preset: str, train_steps: int, episodes: int | None) -> Path:
+def _probe_plan(
+    path: Path, preset: str, train_steps: int, episodes: int | None, long_steps: int = 0
+) -> Path:
     """A fraction of the paper's protocol: one seed, each learned model trained briefly with
     and without a DAgger round, evaluated closed-loop and teacher-forced on Test-Seen."""
     ep = "" if episodes is None else f"episodes = {episodes}"
@@ -100,6 +102,15 @@ def _probe_plan(path: Path, preset: str, train_steps: int, episodes: int | None)
             'splits = ["test_seen"]',
             "train = { set = { dagger_rounds = 1, dagger_episodes = 64 } }",
         ]
+        if long_steps:  # the same training, longer: separates per-step from fixed costs
+            lines += [
+                "[[variants]]",
+                f'name = "{m}_long"',
+                f'model = "{m}"',
+                "teacher_forced = false",
+                'splits = ["test_seen"]',
+                f"train = {{ steps = {long_steps} }}",
+            ]
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -108,32 +119,58 @@ def _by_name(store: Path) -> dict[str, dict]:
     return {d["name"]: d for d in _done(store)}
 
 
-def calibrate(tmp: Path) -> tuple[dict, dict]:
-    """Per-unit CPU costs on the `small` preset (1-km maps, like `paper`)."""
-    from nkbench.reproduce import expand_plan, load_plan
+SHORT_STEPS, LONG_STEPS = 20, 120
 
-    plan = _probe_plan(tmp / "probe-small.toml", "small", 30, None)
+
+def calibrate(tmp: Path) -> tuple[dict, dict]:
+    """Per-unit CPU costs on the `small` preset (1-km maps, like `paper`).
+
+    Each model trains twice, 20 and 120 steps: the difference gives the cost per step x sample,
+    the rest of the short job the fixed cost of loading its training data (per episode)."""
+    from nkbench.reproduce import expand_plan, load_plan
+    from nkbench.reproduce.cost import JOB_OVERHEAD_S
+
+    plan = _probe_plan(tmp / "probe-small.toml", "small", SHORT_STEPS, None, LONG_STEPS)
     store = tmp / "probe-small"
     wall, _ = _run(plan, store, 2)
     graph = expand_plan(load_plan(plan))
     done = _by_name(store)
     units = {j.name: j.units for j in graph.jobs}
-    fit: dict = {"train": {}, "dagger": [], "eval": {"closed-loop": {}, "teacher-forced": {}}}
+    fit: dict = {
+        "train": {},
+        "train_load": [],
+        "dagger": [],
+        "eval": {"closed-loop": {}, "teacher-forced": {}},
+    }
     synth = next(d for n, d in done.items() if n.startswith("synth"))
     fit["synth"] = synth["cpu_seconds"] / units[synth["name"]]["episodes"]
     for m in MODELS:
-        plain = done[f"train {m} seed=0"]
+        short = done[f"train {m} seed=0"]
+        long = done[f"train {m}_long seed=0"]
         dag = done[f"train {m}_dagger seed=0"]
-        u = units[plain["name"]]
-        samples = u["steps"] * min(u["batch_size"], u["episodes"])
-        fit["train"][m] = plain["cpu_seconds"] / samples
-        fit["dagger"].append((dag["cpu_seconds"] - plain["cpu_seconds"]) / 64.0)
+        u = units[short["name"]]
+        batch = min(u["batch_size"], u["episodes"])
+        per = max(long["cpu_seconds"] - short["cpu_seconds"], 0.0) / (
+            (LONG_STEPS - SHORT_STEPS) * batch
+        )
+        fit["train"][m] = per
+        fixed = short["cpu_seconds"] - JOB_OVERHEAD_S - per * SHORT_STEPS * batch
+        fit["train_load"].append(max(fixed, 0.0) / u["data_episodes"])
+        fit["dagger"].append((dag["cpu_seconds"] - short["cpu_seconds"]) / 64.0)
         for mode, tag in (("closed-loop", "gps"), ("teacher-forced", "tf")):
             ev = done[f"eval {m} test_seen L1 {tag} seed=0"]
             fit["eval"][mode][m] = ev["cpu_seconds"] / units[ev["name"]]["episodes"]
     fit["dagger"] = max(sum(fit["dagger"]) / len(fit["dagger"]), 0.0)
+    fit["train_load"] = sum(fit["train_load"]) / len(fit["train_load"])
     rows = [("synth CPU per episode", fit["synth"], "s")]
     rows += [(f"train CPU per step x episode, {m}", fit["train"][m], "s") for m in MODELS]
+    rows.append(
+        (
+            "train fixed CPU per training-split episode (mean of the 3 models)",
+            fit["train_load"],
+            "s",
+        )
+    )
     rows.append(("DAgger CPU per rollout episode (mean of the 3 models)", fit["dagger"], "s"))
     for mode in ("closed-loop", "teacher-forced"):
         rows += [(f"eval CPU per episode, {mode}, {m}", fit["eval"][mode][m], "s") for m in MODELS]
@@ -143,8 +180,9 @@ def calibrate(tmp: Path) -> tuple[dict, dict]:
             "title": "Cost model: per-unit CPU costs measured on the small preset",
             "rows": rows,
             "notes": [
-                "one seed; each learned model trained 30 steps (batch 32) without and with one "
-                "DAgger round of 64 episodes, evaluated on all 150 Test-Seen episodes",
+                f"one seed; each learned model trained {SHORT_STEPS} and {LONG_STEPS} steps "
+                f"(batch 32), and {SHORT_STEPS} steps with one DAgger round of 64 episodes; "
+                "evaluated on all 150 Test-Seen episodes",
                 "nkbench/reproduce/cost.py holds these values (rounded); the small and paper "
                 "presets share the 1-km maps and episode lengths",
                 f"load average at the end: {_load()}",
@@ -154,10 +192,52 @@ def calibrate(tmp: Path) -> tuple[dict, dict]:
     )
 
 
+def _by_kind(graph, done: dict[str, dict]) -> list[tuple[str, float, str]]:
+    """Estimated against measured CPU seconds per job kind, for the jobs of ``done``."""
+    from nkbench.reproduce.cost import job_seconds
+
+    rows = []
+    tot_est = tot_meas = 0.0
+    for kind in ("synth", "train", "eval", "report", "findings"):
+        jobs = [j for j in graph.jobs if j.kind == kind and j.name in done]
+        if not jobs:
+            continue
+        est = sum(job_seconds(j) for j in jobs)
+        meas = sum(done[j.name]["cpu_seconds"] for j in jobs)
+        tot_est, tot_meas = tot_est + est, tot_meas + meas
+        rows += [
+            (f"{kind} ({len(jobs)} jobs): estimated CPU", est, "s"),
+            (f"{kind} ({len(jobs)} jobs): measured CPU", meas, "s"),
+            (f"{kind}: measured / estimated", meas / est if est else float("nan"), "ratio"),
+        ]
+    rows.append(("total: measured / estimated", tot_meas / tot_est, "ratio"))
+    return rows
+
+
+def check_small(store: Path) -> dict:
+    """A finished small.toml store: every job's measured CPU against the dry-run estimate."""
+    from nkbench.reproduce import expand_plan, load_plan
+
+    graph = expand_plan(load_plan(PLANS / "small.toml"))
+    done = _by_name(store)
+    missing = [j.name for j in graph.jobs if j.name not in done]
+    rows = _by_kind(graph, done)
+    return {
+        "title": "small.toml: the dry-run estimate against the measured jobs",
+        "rows": rows,
+        "notes": [
+            f"{len(done)} of {len(graph.jobs)} jobs of a `nkbench reproduce "
+            "examples/plans/small.toml` store"
+            + (f" ({len(missing)} missing: {missing[:3]})" if missing else ""),
+            "job CPU is the job process's own time (done.json); the run's wall time is in "
+            "RESULTS.md",
+        ],
+    }
+
+
 def check_paper(tmp: Path) -> dict:
     """The estimate of a fraction of paper-preset jobs against their measured CPU time."""
     from nkbench.reproduce import expand_plan, load_plan
-    from nkbench.reproduce.cost import job_seconds
 
     plan = _probe_plan(tmp / "probe-paper.toml", "paper", 20, 300)
     store = tmp / "probe-paper"
@@ -168,19 +248,7 @@ def check_paper(tmp: Path) -> dict:
     same_synth = {j.id for j in graph.jobs if j.kind == "synth"} == {
         j.id for j in paper_graph.jobs if j.kind == "synth"
     }
-    rows = []
-    tot_est = tot_meas = 0.0
-    for kind in ("synth", "train", "eval"):
-        est = sum(job_seconds(j) for j in graph.jobs if j.kind == kind)
-        meas = sum(done[j.name]["cpu_seconds"] for j in graph.jobs if j.kind == kind)
-        tot_est, tot_meas = tot_est + est, tot_meas + meas
-        n = sum(j.kind == kind for j in graph.jobs)
-        rows += [
-            (f"{kind} ({n} jobs): estimated CPU", est, "s"),
-            (f"{kind} ({n} jobs): measured CPU", meas, "s"),
-            (f"{kind}: measured / estimated", meas / est if est else float("nan"), "ratio"),
-        ]
-    rows.append(("fraction total: measured / estimated", tot_meas / tot_est, "ratio"))
+    rows = _by_kind(graph, done)
     rows.append(("fraction wall time (2 workers)", wall, "s"))
     return {
         "title": "paper.toml estimate checked against a measured fraction",
@@ -230,10 +298,15 @@ def main() -> int:
     ap.add_argument(
         "--only",
         nargs="*",
-        choices=("speedup", "calibrate", "paper"),
+        choices=("speedup", "calibrate", "paper", "small"),
         help="run only these parts (the dry-run estimates are always written)",
     )
     ap.add_argument("--out", default=str(HERE / "REPRODUCE.md"))
+    ap.add_argument(
+        "--small-store",
+        type=Path,
+        help="a finished `nkbench reproduce examples/plans/small.toml` store (part 'small')",
+    )
     args = ap.parse_args()
     sys.path.insert(0, str(HERE))
     from run import machine  # noqa: PLC0415 - the machine line of RESULTS.md
@@ -241,7 +314,9 @@ def main() -> int:
     sections = []
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
-        parts = args.only or ["speedup", "calibrate", "paper"]
+        parts = args.only or ["speedup", "calibrate", "paper"] + (
+            ["small"] if args.small_store else []
+        )
         if "speedup" in parts:
             print("== speedup", flush=True)
             sections.append(speedup(t))
@@ -253,6 +328,10 @@ def main() -> int:
         if "paper" in parts:
             print("== paper fraction", flush=True)
             sections.append(check_paper(t))
+        if "small" in parts:
+            if args.small_store is None:
+                ap.error("part 'small' needs --small-store DIR")
+            sections.append(check_small(args.small_store))
     sections.append(estimates())
     lines = [
         "# nkbench reproduce: measurements",

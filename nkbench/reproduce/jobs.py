@@ -232,6 +232,7 @@ def expand_plan(plan: Plan) -> JobGraph:
                         "steps": float(steps),
                         "batch_size": float(t.batch_size),
                         "episodes": float(n_sub),
+                        "data_episodes": float(n_train),
                         "dagger_episodes": float(
                             dagger * min(int(sets.get("dagger_episodes", 192)), n_sub)
                         ),
