@@ -17,6 +17,7 @@ from typing import Any
 
 from nkbench.atomic import write_text as atomic_write
 from nkbench.errors import NkbenchError
+from nkbench.outputs import output_lock
 from nkbench.reproduce.backends import make_backend
 from nkbench.reproduce.jobs import Job, JobGraph
 from nkbench.reproduce.plan import Plan
@@ -86,6 +87,21 @@ def run_graph(
     store = Path(out).resolve()
     if store.exists() and not store.is_dir():
         raise NkbenchError(f"{store}: exists and is not a directory")
+    # One driver per store: a second one would run the same jobs and delete the first one's
+    # in-flight temporary files below.
+    with output_lock(store):
+        return _run_locked(plan, graph, store, backend, workers, address, reporter)
+
+
+def _run_locked(
+    plan: Plan,
+    graph: JobGraph,
+    store: Path,
+    backend: str,
+    workers: int | None,
+    address: str | None,
+    reporter: Reporter | None,
+) -> RunSummary:
     store.mkdir(parents=True, exist_ok=True)
     for tmp in store.glob(".*.tmp-*"):  # left by a driver killed mid-write
         tmp.unlink(missing_ok=True)

@@ -296,3 +296,15 @@ def test_cost_estimate_schedules_the_graph():
     done = {j.id for j in g.jobs if j.kind == "synth"}
     assert estimate(g, 2, skip=done).cpu_seconds < two.cpu_seconds
     assert sum(n for n, _ in two.by_kind.values()) == len(g.jobs)
+
+
+def test_a_second_driver_on_the_same_store_fails_cleanly(mini_plan, tmp_path):
+    from nkbench.errors import WriteError
+    from nkbench.outputs import output_lock
+
+    out = tmp_path / "store"
+    with output_lock(out.resolve()):  # as a running driver holds it
+        with pytest.raises(WriteError, match="another nkbench process"):
+            reproduce(mini_plan, out, workers=1)
+    res = CliRunner().invoke(app, ["reproduce", str(mini_plan), "--out", str(out), "--dry-run"])
+    assert res.exit_code == 0  # a dry run reads the store without the lock
