@@ -303,8 +303,8 @@ def test_a_second_driver_on_the_same_store_fails_cleanly(mini_plan, tmp_path):
     from nkbench.outputs import output_lock
 
     out = tmp_path / "store"
-    with output_lock(out.resolve()):  # as a running driver holds it
-        with pytest.raises(WriteError, match="another nkbench process"):
-            reproduce(mini_plan, out, workers=1)
+    # As a running driver holds it:
+    with output_lock(out.resolve()), pytest.raises(WriteError, match="another nkbench process"):
+        reproduce(mini_plan, out, workers=1)
     res = CliRunner().invoke(app, ["reproduce", str(mini_plan), "--out", str(out), "--dry-run"])
     assert res.exit_code == 0  # a dry run reads the store without the lock
