@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import tempfile
 import time
@@ -119,7 +120,7 @@ def _by_name(store: Path) -> dict[str, dict]:
     return {d["name"]: d for d in _done(store)}
 
 
-SHORT_STEPS, LONG_STEPS = 20, 120
+SHORT_STEPS, LONG_STEPS = 20, 320
 
 
 def calibrate(tmp: Path) -> tuple[dict, dict]:
@@ -285,8 +286,18 @@ def estimates() -> dict:
     }
 
 
+_SECTION = re.compile(r"<!-- part:(\w+) -->\n(.*?)<!-- /part:\1 -->\n", re.S)
+
+
 def _section(res: dict) -> list[str]:
-    lines = [f"## {res['title']}", "", "| measurement | value | unit |", "|---|---:|---|"]
+    lines = [
+        f"## {res['title']}",
+        "",
+        f"Measured {time.strftime('%Y-%m-%d %H:%M')}.",
+        "",
+        "| measurement | value | unit |",
+        "|---|---:|---|",
+    ]
     for name, val, unit in res["rows"]:
         v = f"{val:.4g}" if isinstance(val, float) else str(val)
         lines.append(f"| {name} | {v} | {unit} |")
@@ -311,7 +322,10 @@ def main() -> int:
     sys.path.insert(0, str(HERE))
     from run import machine  # noqa: PLC0415 - the machine line of RESULTS.md
 
-    sections = []
+    # Parts not run this time keep their section from the existing file (with its own date).
+    out = Path(args.out)
+    kept = dict(_SECTION.findall(out.read_text())) if out.is_file() else {}
+    sections: dict[str, str] = {}
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
         parts = args.only or ["speedup", "calibrate", "paper"] + (
@@ -319,31 +333,33 @@ def main() -> int:
         )
         if "speedup" in parts:
             print("== speedup", flush=True)
-            sections.append(speedup(t))
+            sections["speedup"] = "\n".join(_section(speedup(t)))
         if "calibrate" in parts:
             print("== calibrate", flush=True)
             res, fit = calibrate(t)
-            sections.append(res)
+            sections["calibrate"] = "\n".join(_section(res))
             print(json.dumps(fit, indent=1), flush=True)
         if "paper" in parts:
             print("== paper fraction", flush=True)
-            sections.append(check_paper(t))
+            sections["paper"] = "\n".join(_section(check_paper(t)))
         if "small" in parts:
             if args.small_store is None:
                 ap.error("part 'small' needs --small-store DIR")
-            sections.append(check_small(args.small_store))
-    sections.append(estimates())
+            sections["small"] = "\n".join(_section(check_small(args.small_store)))
+    sections["estimates"] = "\n".join(_section(estimates()))
     lines = [
         "# nkbench reproduce: measurements",
         "",
-        f"Measured by `python benchmarks/bench_reproduce.py` on {time.strftime('%Y-%m-%d')} "
-        "(this file is written by that script alone; benchmarks/run.py writes RESULTS.md).",
+        "Written by `python benchmarks/bench_reproduce.py` alone (benchmarks/run.py writes "
+        "RESULTS.md); `--only PART ...` reruns some parts and keeps the others' sections.",
         "",
         f"Machine: {machine()}.",
         "",
     ]
-    for res in sections:
-        lines += _section(res)
+    for name in ("speedup", "calibrate", "paper", "small", "estimates"):
+        text = sections.get(name, kept.get(name))
+        if text:
+            lines.append(f"<!-- part:{name} -->\n{text.rstrip()}\n<!-- /part:{name} -->\n")
     Path(args.out).write_text("\n".join(lines))
     print(f"wrote {args.out}")
     return 0
