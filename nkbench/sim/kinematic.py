@@ -14,7 +14,6 @@ episode's noise does not depend on which other episodes share its batch, shard o
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -23,6 +22,7 @@ import numpy as np
 
 from nkbench.errors import EvalError
 from nkbench.sim.collision import Collider
+from nkbench.sim.flight import fly_rows, yaw_rows
 from nkbench.spec import FLY
 
 SIM_NAME = "kinematic-v2"
@@ -40,8 +40,6 @@ STOP_REASONS = (
     "no_motion",
     "proximity",
 )
-# Rows still flying at or below which a decision finishes row by row in scalar floats.
-_SCALAR_ROWS = 32
 
 
 @dataclass(frozen=True)
@@ -340,96 +338,39 @@ class KinematicSim:
         flown_yaw = np.empty((cap, b))
         n_flown = np.zeros(b, dtype=np.int64)
         wi = np.zeros(b, dtype=np.int64)
-        # Drop waypoints a row already sits on, so a zero action flies nothing.
         idx = np.nonzero(fly_mask)[0]
-        wi[idx] = self._advance(np.zeros(len(idx), np.int64), pos[idx], world[idx], seg_dir[idx])
-        idx = idx[wi[idx] < f]
-        lim_v = cfg.max_accel * dt
-        lim_y = cfg.max_yaw_rate * dt
-        two_a = 2.0 * cfg.max_accel
-        vmax, vz = cfg.max_speed, cfg.max_vertical_speed
-        pass2, arrive2 = cfg.pass_radius**2, cfg.arrive_radius**2
-        two_pi = 2 * np.pi
-        n_sub = 0
-        # The loop works on a compacted copy of the rows still flying; rows that arrive are
-        # frozen by a mask and dropped only when a quarter of the copy has arrived, so the
-        # per-row gathers happen a few times per decision rather than every sub-step. Each
-        # sub-step is a fixed sequence of whole-array operations: the waypoint pointer moves
-        # by one test of every waypoint at once (see _reached), not by a loop.
-        while len(idx) and n_sub < cap:
-            n = len(idx)
-            if n <= _SCALAR_ROWS:
-                # A few rows left: plain float arithmetic per row beats whole-array calls,
-                # whose fixed cost per call dominates here. Same operations, same results.
-                n_sub = max(
-                    n_sub,
-                    max(
-                        self._fly_row(
-                            int(r),
-                            n_sub,
-                            world,
-                            seg_dir,
-                            rem_after,
-                            pos,
-                            vel,
-                            yaw,
-                            wi,
-                            gain_dt,
-                            wind_dt,
-                            flown,
-                            flown_yaw,
-                            n_flown,
-                        )
-                        for r in idx
-                    ),
-                )
-                break
-            p, v, y, w = pos[idx], vel[idx], yaw[idx], wi[idx]
-            wld, sdir = world[idx], seg_dir[idx]
-            wld_flat, rem_flat = wld.reshape(-1, 3), rem_after[idx].reshape(-1)
-            base = np.arange(n) * f
-            g_dt, w_dt = gain_dt[idx, None], wind_dt[idx]
-            live = np.ones(n, dtype=bool)
-            cnt = np.zeros(n, dtype=np.int64)
-            # This round's points go to a contiguous buffer, scattered once at its end.
-            s_round = n_sub
-            buf_p = np.empty((cap - n_sub, n, 3))
-            buf_y = np.empty((cap - n_sub, n))
-            n_live = n
-            while n_live > max(0.75 * n, _SCALAR_ROWS) and n_sub < cap:
-                k = base + np.minimum(w, f - 1)  # arrived rows point past the end
-                to = wld_flat[k] - p
-                d = np.sqrt(_sq3(to))
-                remaining = d + rem_flat[k]
-                speed = np.minimum(np.minimum(vmax, np.sqrt(two_a * remaining)), remaining / dt)
-                v_des = to * (speed / np.maximum(d, 1e-9))[:, None]
-                vd_z = v_des[:, 2]
-                np.minimum(np.maximum(vd_z, -vz, out=vd_z), vz, out=vd_z)
-                dv = v_des - v
-                dvn = np.sqrt(_sq3(dv))
-                scale = np.minimum(1.0, lim_v / np.maximum(dvn, 1e-12)) * live
-                v_new = v + dv * scale[:, None]
-                # Projection onto the speed ball never increases the velocity change.
-                sp = np.sqrt(_sq3(v_new))
-                v_new *= np.minimum(1.0, vmax / np.maximum(sp, 1e-12))[:, None]
-                p = p + (v_new * g_dt + w_dt) * live[:, None]
-                v = v_new
-                hs2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]
-                want = np.where((hs2 > 0.04) & live, np.arctan2(v[:, 1], v[:, 0]), y)
-                dyaw = (want - y + np.pi) % two_pi - np.pi
-                y = (y + np.clip(dyaw, -lim_y, lim_y) + np.pi) % two_pi - np.pi
-                buf_p[n_sub - s_round] = p
-                buf_y[n_sub - s_round] = y
-                cnt += live
-                w = np.where(live, _reached(w, p, wld, sdir, pass2, arrive2), w)
-                live &= w < f
-                n_live = int(np.count_nonzero(live))
-                n_sub += 1
-            pos[idx], vel[idx], yaw[idx], wi[idx] = p, v, y, w
-            flown[s_round:n_sub, idx] = buf_p[: n_sub - s_round]
-            flown_yaw[s_round:n_sub, idx] = buf_y[: n_sub - s_round]
-            n_flown[idx] += cnt
-            idx = idx[live]
+        params = np.array(
+            [
+                dt,
+                cfg.max_speed,
+                cfg.max_vertical_speed,
+                cfg.max_accel * dt,
+                2.0 * cfg.max_accel,
+                cfg.pass_radius**2,
+                cfg.arrive_radius**2,
+            ]
+        )
+        vxy = np.empty((cap * len(idx), 2))
+        n_v = fly_rows(
+            idx,
+            np.ascontiguousarray(world),
+            seg_dir,
+            rem_after,
+            pos,
+            vel,
+            wi,
+            gain_dt,
+            np.ascontiguousarray(wind_dt),
+            params,
+            cap,
+            flown,
+            n_flown,
+            vxy,
+        )
+        # numpy's atan2 (not libm's): the heading's bits stay those of the whole-array loop.
+        want = np.arctan2(vxy[:n_v, 1], vxy[:n_v, 0])
+        yaw_rows(idx, n_flown, vxy, want, yaw, cfg.max_yaw_rate * dt, flown_yaw)
+        n_sub = int(n_flown.max(initial=0))
         flown, flown_yaw = flown[:n_sub], flown_yaw[:n_sub]
         collided = self._collide(flown, n_flown, fly_mask)
         if collided is not None:
@@ -445,104 +386,6 @@ class KinematicSim:
             s.reason[hit_rows] = COLLISION
         s.position, s.velocity, s.yaw = pos, vel, yaw
         return flown, flown_yaw, n_flown
-
-    def _fly_row(
-        self,
-        r: int,
-        s0: int,
-        world: np.ndarray,
-        seg_dir: np.ndarray,
-        rem_after: np.ndarray,
-        pos: np.ndarray,
-        vel: np.ndarray,
-        yaw: np.ndarray,
-        wi: np.ndarray,
-        gain_dt: np.ndarray,
-        wind_dt: np.ndarray,
-        flown: np.ndarray,
-        flown_yaw: np.ndarray,
-        n_flown: np.ndarray,
-    ) -> int:
-        """Fly row ``r`` from sub-step ``s0`` to arrival in scalar floats; returns the end.
-
-        Exactly the arithmetic of the batched loop in ``_fly`` (same operations in the same
-        order, IEEE doubles either way), so a row's flight does not depend on which path ran.
-        """
-        cfg = self.config
-        f = world.shape[1]
-        dt, vmax, vz = cfg.dt, cfg.max_speed, cfg.max_vertical_speed
-        lim_v, lim_y = cfg.max_accel * dt, cfg.max_yaw_rate * dt
-        two_a = 2.0 * cfg.max_accel
-        pass2, arrive2 = cfg.pass_radius**2, cfg.arrive_radius**2
-        pi, two_pi = math.pi, 2 * math.pi
-        sqrt, atan2 = math.sqrt, np.arctan2  # numpy: the batched loop's exact atan2
-        wld, sdir, rem = world[r].tolist(), seg_dir[r].tolist(), rem_after[r].tolist()
-        px, py, pz = pos[r].tolist()
-        vx, vy, vzz = vel[r].tolist()
-        y = float(yaw[r])
-        w = int(wi[r])
-        g = float(gain_dt[r])
-        wx, wy, wz = wind_dt[r].tolist()
-        out_p: list[tuple[float, float, float]] = []
-        out_y: list[float] = []
-        s = s0
-        cap = cfg.max_substeps
-        while w < f and s < cap:
-            tx, ty, tz = wld[w]
-            ox, oy, oz = tx - px, ty - py, tz - pz
-            d = sqrt(ox * ox + oy * oy + oz * oz)
-            remaining = d + rem[w]
-            speed = min(min(vmax, sqrt(two_a * remaining)), remaining / dt)
-            fac = speed / max(d, 1e-9)
-            dx, dy, dz = ox * fac - vx, oy * fac - vy, min(max(oz * fac, -vz), vz) - vzz
-            dvn = sqrt(dx * dx + dy * dy + dz * dz)
-            sc = min(1.0, lim_v / max(dvn, 1e-12))
-            vx, vy, vzz = vx + dx * sc, vy + dy * sc, vzz + dz * sc
-            sp = sqrt(vx * vx + vy * vy + vzz * vzz)
-            sc = min(1.0, vmax / max(sp, 1e-12))
-            vx, vy, vzz = vx * sc, vy * sc, vzz * sc
-            px, py, pz = px + (vx * g + wx), py + (vy * g + wy), pz + (vzz * g + wz)
-            want = float(atan2(vy, vx)) if vx * vx + vy * vy > 0.04 else y
-            dyaw = (want - y + pi) % two_pi - pi
-            y = (y + min(max(dyaw, -lim_y), lim_y) + pi) % two_pi - pi
-            out_p.append((px, py, pz))
-            out_y.append(y)
-            s += 1
-            while w < f:
-                qx, qy, qz = wld[w]
-                rx, ry, rz = px - qx, py - qy, pz - qz
-                d2 = rx * rx + ry * ry + rz * rz
-                if w == f - 1:
-                    hit = d2 <= arrive2
-                else:
-                    ax, ay, az = sdir[w]
-                    hit = d2 <= pass2 or rx * ax + ry * ay + rz * az >= 0.0
-                if not hit:
-                    break
-                w += 1
-        if out_p:
-            flown[s0:s, r] = out_p
-            flown_yaw[s0:s, r] = out_y
-        pos[r] = (px, py, pz)
-        vel[r] = (vx, vy, vzz)
-        yaw[r] = y
-        wi[r] = w
-        n_flown[r] += s - s0
-        return s
-
-    def _advance(
-        self, wi: np.ndarray, pos: np.ndarray, world: np.ndarray, seg_dir: np.ndarray
-    ) -> np.ndarray:
-        """Waypoint pointers (n,) moved past the reached (or passed) waypoints of n rows."""
-        cfg = self.config
-        return _reached(
-            wi,
-            pos,
-            world,
-            seg_dir,
-            cfg.pass_radius**2,
-            cfg.arrive_radius**2,
-        )
 
     def _collide(self, flown: np.ndarray, n_flown: np.ndarray, fly_mask: np.ndarray):
         """First colliding sub-step of each row, checking every flown segment."""
@@ -576,41 +419,3 @@ class KinematicSim:
         np.minimum.at(first, hr, hk)
         rows = np.nonzero(first <= n_sub)[0]
         return rows, first[rows]
-
-
-def _reached(
-    wi: np.ndarray,
-    pos: np.ndarray,
-    world: np.ndarray,
-    seg_dir: np.ndarray,
-    pass2: float,
-    arrive2: float,
-) -> np.ndarray:
-    """Pointers (n,) past every reached waypoint from ``wi`` on, all waypoints tested at once.
-
-    An intermediate waypoint is reached within the pass radius or once passed (the position
-    lies beyond it along its segment), the last one within the arrive radius. The pointer
-    moves to the first waypoint at or after ``wi`` that is not reached (``f`` if none is):
-    the same as testing the current one and moving on while it is reached.
-    """
-    n, f = world.shape[:2]
-    rel = pos[:, None, :] - world
-    d2 = _sq3(rel)
-    passed = _dot3(rel, seg_dir) >= 0.0
-    reached = d2 <= pass2
-    reached |= passed
-    reached[:, -1] = d2[:, -1] <= arrive2  # the last waypoint: arrive radius only
-    reached |= np.arange(f) < wi[:, None]
-    return np.logical_and.accumulate(reached, axis=1).sum(axis=1)
-
-
-# Sums over the last axis of 3 in a fixed order, (x0 + x1) + x2, the order the scalar path
-# uses (einsum's own order is an implementation detail), so both paths agree to the bit.
-def _sq3(a: np.ndarray) -> np.ndarray:
-    t = a * a
-    return (t[..., 0] + t[..., 1]) + t[..., 2]
-
-
-def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    t = a * b
-    return (t[..., 0] + t[..., 1]) + t[..., 2]

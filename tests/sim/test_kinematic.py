@@ -180,12 +180,9 @@ def test_noise_is_seeded_per_episode_and_batch_independent():
 
 
 def test_batched_flight_loop_equals_each_episode_alone():
-    """96 rows take the whole-array loop (above the scalar threshold) and must fly exactly as
-    each row does alone (the scalar path), noise, collisions and arrivals included."""
-    from nkbench.sim.kinematic import _SCALAR_ROWS
-
+    """96 rows flown as one batch must fly exactly as each row does alone, noise, collisions
+    and arrivals included."""
     b = 96
-    assert b >= 2 * _SCALAR_ROWS
     h = np.zeros((200, 200), dtype=np.float32)
     h[:, 130] = 60.0  # a wall some rows fly into
     scene = Scene("wall", "test", np.array([-100.0, -100.0]), 1.0, h)

@@ -1,0 +1,139 @@
+"""Compiled per-row flight loop of ``kinematic-v2`` (numba).
+
+A decision's flight is a short recursion per row (velocity toward the next waypoint under
+speed, acceleration and yaw-rate limits, waypoint pointer advanced as they are reached);
+whole-array numpy steps it row-parallel at a fixed cost per call and sub-step, a compiled
+loop per row runs only the arithmetic. The arithmetic is IEEE double operations in a fixed
+order, so it gives the same bits as the numpy formulation it replaced.
+
+The heading needs ``atan2``, whose last bit differs between libm and numpy's vectorised
+implementation. The heading never feeds back into the position within a decision, so the
+flight runs in two compiled passes around one numpy ``arctan2`` over every flown velocity:
+:func:`fly_rows` (positions, velocities, waypoint pointers), then :func:`yaw_rows`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_PI = np.pi
+_TWO_PI = 2 * np.pi
+
+
+@njit(cache=True, nogil=True)
+def fly_rows(
+    idx: np.ndarray,
+    world: np.ndarray,
+    seg_dir: np.ndarray,
+    rem_after: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    wi: np.ndarray,
+    gain_dt: np.ndarray,
+    wind_dt: np.ndarray,
+    params: np.ndarray,
+    cap: int,
+    flown: np.ndarray,
+    n_flown: np.ndarray,
+    vxy: np.ndarray,
+) -> int:
+    """Fly rows ``idx`` until they reach their last waypoint or ``cap`` sub-steps.
+
+    Updates ``pos``, ``vel``, ``wi`` and ``n_flown`` of those rows in place, writes their
+    sub-step positions to ``flown[s, r]`` and their horizontal velocities, row by row, to
+    ``vxy`` (for the heading pass). ``params``: dt, vmax, vz, lim_v, two_a, pass2, arrive2.
+    Returns the number of velocities written.
+    """
+    dt, vmax, vz, lim_v, two_a, pass2, arrive2 = (
+        params[0],
+        params[1],
+        params[2],
+        params[3],
+        params[4],
+        params[5],
+        params[6],
+    )
+    f = world.shape[1]
+    out = 0
+    for r in idx:
+        px, py, pz = pos[r, 0], pos[r, 1], pos[r, 2]
+        # Drop waypoints the row already sits on, so a zero action flies nothing.
+        w = _advance(r, wi[r], px, py, pz, world, seg_dir, f, pass2, arrive2)
+        vx, vy, vzz = vel[r, 0], vel[r, 1], vel[r, 2]
+        g = gain_dt[r]
+        wx, wy, wz = wind_dt[r, 0], wind_dt[r, 1], wind_dt[r, 2]
+        s = 0
+        while w < f and s < cap:
+            ox, oy, oz = world[r, w, 0] - px, world[r, w, 1] - py, world[r, w, 2] - pz
+            d = np.sqrt((ox * ox + oy * oy) + oz * oz)
+            remaining = d + rem_after[r, w]
+            speed = min(min(vmax, np.sqrt(two_a * remaining)), remaining / dt)
+            fac = speed / max(d, 1e-9)
+            dx = ox * fac - vx
+            dy = oy * fac - vy
+            dz = min(max(oz * fac, -vz), vz) - vzz
+            dvn = np.sqrt((dx * dx + dy * dy) + dz * dz)
+            sc = min(1.0, lim_v / max(dvn, 1e-12))
+            vx, vy, vzz = vx + dx * sc, vy + dy * sc, vzz + dz * sc
+            sp = np.sqrt((vx * vx + vy * vy) + vzz * vzz)
+            sc = min(1.0, vmax / max(sp, 1e-12))
+            vx, vy, vzz = vx * sc, vy * sc, vzz * sc
+            px, py, pz = px + (vx * g + wx), py + (vy * g + wy), pz + (vzz * g + wz)
+            flown[s, r, 0] = px
+            flown[s, r, 1] = py
+            flown[s, r, 2] = pz
+            vxy[out, 0] = vx
+            vxy[out, 1] = vy
+            out += 1
+            s += 1
+            w = _advance(r, w, px, py, pz, world, seg_dir, f, pass2, arrive2)
+        pos[r, 0], pos[r, 1], pos[r, 2] = px, py, pz
+        vel[r, 0], vel[r, 1], vel[r, 2] = vx, vy, vzz
+        wi[r] = w
+        n_flown[r] = s
+    return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _advance(r, w, px, py, pz, world, seg_dir, f, pass2, arrive2):
+    """The pointer past every reached waypoint from ``w`` on (intermediate: within the pass
+    radius or passed along its segment; the last: within the arrive radius)."""
+    while w < f:
+        rx, ry, rz = px - world[r, w, 0], py - world[r, w, 1], pz - world[r, w, 2]
+        d2 = (rx * rx + ry * ry) + rz * rz
+        if w == f - 1:
+            hit = d2 <= arrive2
+        else:
+            dot = (rx * seg_dir[r, w, 0] + ry * seg_dir[r, w, 1]) + rz * seg_dir[r, w, 2]
+            hit = d2 <= pass2 or dot >= 0.0
+        if not hit:
+            break
+        w += 1
+    return w
+
+
+@njit(cache=True, nogil=True)
+def yaw_rows(
+    idx: np.ndarray,
+    n_flown: np.ndarray,
+    vxy: np.ndarray,
+    want: np.ndarray,
+    yaw: np.ndarray,
+    lim_y: float,
+    flown_yaw: np.ndarray,
+) -> None:
+    """The heading of rows ``idx`` after each sub-step: toward the horizontal velocity
+    (``want`` = its atan2, in :func:`fly_rows` order) when faster than 0.2 m/s, turning at
+    most ``lim_y`` per sub-step. Updates ``yaw`` in place and fills ``flown_yaw[s, r]``."""
+    k = 0
+    for r in idx:
+        y = yaw[r]
+        for s in range(n_flown[r]):
+            vx, vy = vxy[k, 0], vxy[k, 1]
+            target = want[k] if vx * vx + vy * vy > 0.04 else y
+            dyaw = (target - y + _PI) % _TWO_PI - _PI
+            y = (y + min(max(dyaw, -lim_y), lim_y) + _PI) % _TWO_PI - _PI
+            flown_yaw[s, r] = y
+            k += 1
+        yaw[r] = y
