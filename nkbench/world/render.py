@@ -35,6 +35,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from nkbench.world.counter_rng import counter_hash, gaussian_pair, splitmix64, uniform01
 from nkbench.world.embedding import EMBED_DIM
+from nkbench.world.render_kernels import (
+    line_of_sight_clear,
+    march_first_hits,
+    near_objects,
+    object_channels,
+)
 from nkbench.world.scene_stack import SceneSet, SceneStack
 
 VIEW_NAMES: tuple[str, ...] = ("front", "rear", "left", "right", "down")
@@ -320,64 +326,41 @@ def _march_group(
         reach_r = np.maximum(pz, 0.0) / -np.minimum(sin_el, np.float32(-1e-6))
         scale = np.minimum(np.float32(1.0), (reach_r + 1.0) / np.float32(max_depth))
         scale = scale.astype(np.float32)
-    dist = scale[:, None] * s  # (B, S) sample distances
-    rz = pz[:, None] + sin_el * dist  # height of each sample
     lvl_all = np.ceil(np.log2(np.maximum(gap[None, :] * scale[:, None], 1.0))).astype(np.int32)
     lvl_all = np.minimum(lvl_all, rows.mip_levels - 1)
     # Each sample's bound: the tier reaching past its cell and pyramid block (+0.5 for
-    # float32 rounding of the index), made non-decreasing along the ray.
+    # float32 rounding of the index), made non-decreasing along the ray (see
+    # march_first_hits).
     bnd, reach = bounds
-    extent = dist * np.float32(rows.inv_stack) + np.left_shift(1, lvl_all) + np.float32(1.5)
-    tier = np.searchsorted(reach, extent.reshape(-1), side="right").reshape(extent.shape)
-    bound = np.maximum.accumulate(np.take_along_axis(bnd, tier, axis=1), axis=1)
-    # Rays descend (or stay level) and bounds only grow, so the samples that can hit are a
-    # suffix per row.
-    cand = rz <= bound
-    pb, pk = np.nonzero(cand)
-    result = np.full((b, nr), np.float32(max_depth))
-    if len(pb) == 0:
-        return result
-    counts = np.bincount(pb, minlength=b)  # pairs come row by row: repeat beats gathers
-    lvl = lvl_all[cand]
-    key = lvl + pb.astype(np.int32) * rows.mip_levels
-    nxl = np.take(rows.mip_nx, key)[:, None]
-    offl = np.take(rows.mip_off, key)[:, None]
     ray_yaw = (yaw[:, None] + RAY_AZ[rays][None, :]).astype(np.float32)
     step = cos_el * rows.inv * scale  # (B,)
     cx = np.cos(ray_yaw) * step[:, None]
     cy = np.sin(ray_yaw) * step[:, None]
-    sk = s[pk][:, None]
-    fi = np.repeat(cx, counts, axis=0)
-    fi *= sk
-    fi += np.repeat(fi0, counts)[:, None]
-    ii = fi.astype(np.int32)
-    fj = np.repeat(cy, counts, axis=0)
-    fj *= sk
-    fj += np.repeat(fj0, counts)[:, None]
-    jj = fj.astype(np.int32)
-    o = np.nonzero(out[pb])[0]
-    if len(o):
-        # astype truncates toward zero; anything left of the grid lands in the zero border.
-        q = pb[o]
-        ii[o] = np.clip(ii[o], 0, (rows.nx[q] - 1).astype(np.int32)[:, None])
-        jj[o] = np.clip(jj[o], 0, (rows.ny[q] - 1).astype(np.int32)[:, None])
-    lv = lvl[:, None]
-    np.right_shift(jj, lv, out=jj)
-    jj *= nxl
-    np.right_shift(ii, lv, out=ii)
-    ii += jj
-    ii += offl
-    hp = np.take(rows.mip_flat, ii)  # (P, R)
-    # Heights are >= 0 everywhere (the border is 0), so this also catches the ground plane.
-    hit = rz[cand][:, None] <= hp  # (P, R)
-    # Pairs come row by row, each row's candidates a suffix k0..S-1 of its samples: the
-    # first hit of a ray is the smallest hit sample index within its row's segment.
-    has = np.nonzero(counts)[0]
-    starts = np.zeros(b, np.int64)
-    starts[has] = np.concatenate([[0], np.cumsum(counts[has])[:-1]])
-    kk = np.where(hit, pk.astype(np.int32)[:, None], np.int32(ns))
-    first = np.full((b, nr), ns, np.int64)
-    first[has] = np.minimum.reduceat(kk, starts[has], axis=0)
+    first = np.empty((b, nr), np.int64)
+    h_first = np.empty((b, nr), np.float32)
+    march_first_hits(
+        pz,
+        scale,
+        sin_el,
+        s,
+        lvl_all,
+        np.float32(rows.inv_stack),
+        bnd,
+        reach,
+        cx,
+        cy,
+        fi0,
+        fj0,
+        out,
+        (rows.nx - 1).astype(np.int32),
+        (rows.ny - 1).astype(np.int32),
+        rows.mip_nx,
+        rows.mip_off,
+        rows.mip_flat,
+        rows.mip_levels,
+        first,
+        h_first,
+    )
     any_hit = first < ns
     first = np.where(any_hit, first, 0)
     # The surface lies between the last free sample and the first hit: report the midpoint.
@@ -385,15 +368,12 @@ def _march_group(
     d = s_mid[first] * scale[:, None]
     if not level:
         # Descending onto a flat top (ground, roof): the crossing of that plane is exact.
-        p_first = starts[:, None] + first - (ns - counts)[:, None]
-        p_first = np.where(any_hit, p_first, 0)
-        h_hit = np.take(hp, p_first * nr + np.arange(nr))
-        t_top = (pz[:, None] - h_hit) / -sin_el
+        t_top = (pz[:, None] - h_first) / -sin_el
         sc = scale[:, None]
         s_prev = np.where(first > 0, s[np.maximum(first - 1, 0)], 0.0) * sc
         on_top = (t_top >= s_prev) & (t_top <= s[first] * sc)
         d = np.where(on_top, t_top, d)
-    return np.where(any_hit, d, result)
+    return np.where(any_hit, d, np.float32(max_depth))
 
 
 def _line_of_sight(
@@ -406,15 +386,26 @@ def _line_of_sight(
     dq = q.astype(np.float32) - p
     d = np.sqrt((dq * dq).sum(axis=1))
     fmax = np.clip(1.0 - keep_out / np.maximum(d, 1e-6), 0.0, 1.0).astype(np.float32)
-    f = ((np.arange(n, dtype=np.float32) + 0.5) / n)[None, :] * fmax[:, None]  # (P, n)
-    x = dq[:, 0:1] * f
-    x += p[:, 0:1]
-    y = dq[:, 1:2] * f
-    y += p[:, 1:2]
-    h = rows.heights(b, x, y)
-    z = np.multiply(dq[:, 2:3], f, out=x)
-    z += p[:, 2:3]
-    return ~(z <= h).any(axis=1)
+    fk = (np.arange(n, dtype=np.float32) + 0.5) / n
+    clear = np.empty(len(b), bool)
+    line_of_sight_clear(
+        p,
+        dq,
+        fmax,
+        fk,
+        b,
+        rows.ox,
+        rows.oy,
+        rows.inv,
+        rows.pad,
+        (rows.nx - 1).astype(np.float32),
+        (rows.ny - 1).astype(np.float32),
+        rows.nx32,
+        rows.off32,
+        rows.flat,
+        clear,
+    )
+    return clear
 
 
 def _assign_view(rel: NDArray, yaw: NDArray) -> tuple[NDArray[np.int64], NDArray]:
@@ -569,23 +560,28 @@ def _render(
     # -- objects near each row (bucketed candidates)
     bi = np.floor((pos[:, 0] - st.origin[si, 0]) / st.bucket_m).astype(np.int64)
     bj = np.floor((pos[:, 1] - st.origin[si, 1]) / st.bucket_m).astype(np.int64)
-    di, dj = np.meshgrid([-1, 0, 1], [-1, 0, 1])
-    ci = bi[:, None] + di.reshape(-1)[None, :]
-    cj = bj[:, None] + dj.reshape(-1)[None, :]
-    gx, gy = st.gx[si][:, None], st.gy[si][:, None]
-    okb = (ci >= 0) & (ci < gx) & (cj >= 0) & (cj < gy)
-    bucket = st.bucket_offset[si][:, None] + np.clip(cj, 0, gy - 1) * gx + np.clip(ci, 0, gx - 1)
     # Range test on the buckets' coordinate tables (NaN marks empty slots), then gather the
     # objects in range only.
     bx, by = st.bucket_xy()
-    dx = bx[bucket] - pos[:, 0, None, None]
-    dy = by[bucket] - pos[:, 1, None, None]
-    dx *= dx
-    dy *= dy
-    dx += dy
-    near = (dx <= cfg.semantic_range_m**2) & okb[..., None]  # (B, 9, cap)
-    cb, cn, cs = np.nonzero(near)
-    oi = st.buckets[bucket[cb, cn], cs]
+    near_args = (
+        pos[:, 0].copy(),
+        pos[:, 1].copy(),
+        bi,
+        bj,
+        st.gx[si],
+        st.gy[si],
+        st.bucket_offset[si],
+        bx,
+        by,
+        st.buckets,
+        float(cfg.semantic_range_m**2),
+    )
+    cb, oi = np.empty(16 * b, np.int64), np.empty(16 * b, np.int64)
+    n_near = near_objects(*near_args, cb, oi)
+    if n_near > len(cb):
+        cb, oi = np.empty(n_near, np.int64), np.empty(n_near, np.int64)
+        near_objects(*near_args, cb, oi)
+    cb, oi = cb[:n_near], oi[:n_near]
     osi = si[cb]
     centre = st.obj_pos[osi, oi]
     top = centre.copy()
@@ -603,21 +599,19 @@ def _render(
     w = np.clip(2.0 * radius / np.maximum(d3, 1.0), 0.0, 1.0)
     grp = cb * nv + view
     ng = b * nv
-    wsum = np.bincount(grp, weights=w, minlength=ng)
-    emb = st.obj_emb[osi, oi]
-    sem = np.stack(
-        [np.bincount(grp, weights=w * emb[:, e], minlength=ng) for e in range(EMBED_DIM)], axis=1
-    )
-    rgb = st.obj_rgb[osi, oi]
-    col = np.stack([np.bincount(grp, weights=w * rgb[:, e], minlength=ng) for e in range(3)], 1)
+    wsum = np.zeros(ng)
+    sem = np.zeros((ng, EMBED_DIM))
+    col = np.zeros((ng, 3))
+    best = np.full(ng, -1, np.int64)
+    object_channels(grp, w, st.obj_emb[osi, oi], st.obj_rgb[osi, oi], wsum, sem, col, best)
     col = col / np.maximum(wsum, 1e-9)[:, None]
     objc = np.zeros((ng, 3))
     objc[:, 2] = 1.0
-    if len(grp):
-        order = np.lexsort((-w, grp))
-        first = order[np.r_[True, grp[order][1:] != grp[order][:-1]]]
-        objc[grp[first], 1] = inview[first] / HALF_FOV
-        objc[grp[first], 2] = d3[first] / cfg.semantic_range_m
+    # The most salient object of each (row, view): its bearing and range.
+    has_obj = np.nonzero(best >= 0)[0]
+    first = best[has_obj]
+    objc[has_obj, 1] = inview[first] / HALF_FOV
+    objc[has_obj, 2] = d3[first] / cfg.semantic_range_m
     objc[:, 0] = np.tanh(wsum)
     feats[:, :, _OFF["semantic"]] = sem.reshape(b, nv, -1)
     feats[:, :, _OFF["colour"]] = col.reshape(b, nv, 3)

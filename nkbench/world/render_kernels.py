@@ -1,0 +1,199 @@
+"""Compiled inner loops of the renderer (numba).
+
+Only exact arithmetic runs here (float32 products and sums in the numpy formulation's order,
+integer index arithmetic, comparisons, table lookups): the trigonometry stays in numpy, whose
+vectorised functions differ from libm's in the last bit, so a compiled loop returns the same
+bits as the whole-array numpy code it replaced.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def march_first_hits(
+    pz: np.ndarray,
+    scale: np.ndarray,
+    sin_el: np.float32,
+    s: np.ndarray,
+    lvl: np.ndarray,
+    inv_stack: np.float32,
+    bnd: np.ndarray,
+    reach: np.ndarray,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    fi0: np.ndarray,
+    fj0: np.ndarray,
+    out: np.ndarray,
+    nx_max: np.ndarray,
+    ny_max: np.ndarray,
+    mip_nx: np.ndarray,
+    mip_off: np.ndarray,
+    mip_flat: np.ndarray,
+    n_levels: int,
+    first: np.ndarray,
+    h_first: np.ndarray,
+) -> None:
+    """First sample at or below the height grid along each ray of one elevation.
+
+    Row ``r``'s sample ``k`` lies ``scale[r] * s[k]`` along the ray, at height ``pz[r] +
+    sin_el * dist`` and grid index ``cx[r, j] * s[k] + fi0[r]`` (likewise ``cy``, ``fj0``),
+    and reads pyramid level ``lvl[r, k]`` (indices clipped into the grid for rows ``out``).
+    A sample is looked up only when its height is at most its bound: the largest height
+    within its reach (``bnd[r, t]`` for the first tier ``t`` whose ``reach`` exceeds the
+    sample's extent in cells), made non-decreasing along the ray. Writes the first hit's
+    sample index to ``first[r, j]`` (``len(s)`` if none) and the height read there to
+    ``h_first[r, j]``.
+    """
+    b, ns = lvl.shape
+    nr = cx.shape[1]
+    n_tiers = len(reach)
+    for r in range(b):
+        for j in range(nr):
+            first[r, j] = ns
+            h_first[r, j] = 0.0
+        left = nr
+        bound = -np.inf
+        for k in range(ns):
+            lv = lvl[r, k]
+            dist = scale[r] * s[k]
+            z = pz[r] + sin_el * dist
+            extent = np.float64(dist * inv_stack) + np.float64(1 << lv) + 1.5
+            t = 0
+            while t < n_tiers and reach[t] <= extent:
+                t += 1
+            bound = max(bound, bnd[r, t])
+            if not z <= bound:
+                continue
+            key = lv + r * n_levels
+            nxl = mip_nx[key]
+            offl = mip_off[key]
+            sk = s[k]
+            for j in range(nr):
+                if first[r, j] < ns:
+                    continue
+                ii = np.int32(cx[r, j] * sk + fi0[r])
+                jj = np.int32(cy[r, j] * sk + fj0[r])
+                if out[r]:
+                    ii = min(max(ii, 0), nx_max[r])
+                    jj = min(max(jj, 0), ny_max[r])
+                h = mip_flat[((jj >> lv) * nxl + (ii >> lv)) + offl]
+                if z <= h:
+                    first[r, j] = k
+                    h_first[r, j] = h
+                    left -= 1
+            if left == 0:
+                break
+
+
+@njit(cache=True, nogil=True)
+def line_of_sight_clear(
+    p: np.ndarray,
+    dq: np.ndarray,
+    fmax: np.ndarray,
+    fk: np.ndarray,
+    rows: np.ndarray,
+    ox: np.ndarray,
+    oy: np.ndarray,
+    inv: np.ndarray,
+    pad: np.float32,
+    nx_max: np.ndarray,
+    ny_max: np.ndarray,
+    nx: np.ndarray,
+    off: np.ndarray,
+    flat: np.ndarray,
+    clear: np.ndarray,
+) -> None:
+    """Whether every sample ``p + dq * fk[k] * fmax`` (float32) of each segment lies above
+    the height grid of its row (``rows``); grid indices are clipped into the padded grid."""
+    zero = np.float32(0.0)
+    for q in range(len(rows)):
+        r = rows[q]
+        ok = True
+        for k in range(len(fk)):
+            f = fk[k] * fmax[q]
+            x = dq[q, 0] * f + p[q, 0]
+            y = dq[q, 1] * f + p[q, 1]
+            z = dq[q, 2] * f + p[q, 2]
+            fi = (x - ox[r]) * inv[r] + pad
+            fj = (y - oy[r]) * inv[r] + pad
+            i = np.int32(min(max(fi, zero), nx_max[r]))
+            j = np.int32(min(max(fj, zero), ny_max[r]))
+            if z <= flat[(i + j * nx[r]) + off[r]]:
+                ok = False
+                break
+        clear[q] = ok
+
+
+@njit(cache=True, nogil=True)
+def near_objects(
+    px: np.ndarray,
+    py: np.ndarray,
+    bi: np.ndarray,
+    bj: np.ndarray,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    bucket_offset: np.ndarray,
+    bx: np.ndarray,
+    by: np.ndarray,
+    buckets: np.ndarray,
+    r2: float,
+    cb: np.ndarray,
+    oi: np.ndarray,
+) -> int:
+    """Objects within horizontal range sqrt(r2) in the 3 x 3 buckets around each row.
+
+    Row ``r`` sits in bucket ``(bi[r], bj[r])`` of a ``gx[r]`` x ``gy[r]`` grid; ``bx``/``by``
+    hold the buckets' object coordinates (NaN: empty slot). Pairs are written to ``cb``
+    (row) and ``oi`` (object) in row, bucket (y then x offset), slot order, at most
+    ``len(cb)`` of them; returns how many there are (call again with room when larger).
+    """
+    n = 0
+    cap = bx.shape[1]
+    room = len(cb)
+    for r in range(len(px)):
+        for dj in range(-1, 2):
+            cj = bj[r] + dj
+            if cj < 0 or cj >= gy[r]:
+                continue
+            for di in range(-1, 2):
+                ci = bi[r] + di
+                if ci < 0 or ci >= gx[r]:
+                    continue
+                bucket = bucket_offset[r] + cj * gx[r] + ci
+                for k in range(cap):
+                    dx = bx[bucket, k] - px[r]
+                    dy = by[bucket, k] - py[r]
+                    if dx * dx + dy * dy <= r2:
+                        if n < room:
+                            cb[n] = r
+                            oi[n] = buckets[bucket, k]
+                        n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def object_channels(
+    grp: np.ndarray,
+    w: np.ndarray,
+    emb: np.ndarray,
+    rgb: np.ndarray,
+    wsum: np.ndarray,
+    sem: np.ndarray,
+    col: np.ndarray,
+    best: np.ndarray,
+) -> None:
+    """Per (row, view) group: the sums of ``w``, ``w * emb`` and ``w * rgb`` (float64, in
+    input order) and ``best``, the first input of largest ``w`` (-1: empty group)."""
+    for i in range(len(grp)):
+        g = grp[i]
+        wi = w[i]
+        wsum[g] += wi
+        for e in range(emb.shape[1]):
+            sem[g, e] += wi * np.float64(emb[i, e])
+        for e in range(rgb.shape[1]):
+            col[g, e] += wi * np.float64(rgb[i, e])
+        if best[g] < 0 or wi > w[best[g]]:
+            best[g] = i
