@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from nkbench.spec import HINT_WORDS
+from nkbench.world.kernels import look_ahead_rows
 
 TAKE_OFF, CRUISE, LEFT, RIGHT, LANDING = (
     HINT_WORDS.index(w) for w in ("take off", "cruise", "left", "right", "landing")
@@ -222,22 +223,27 @@ class ReferenceIndex:
             best[redo] = full[np.arange(len(redo)), idx[redo]]
         return idx.astype(np.int64), best
 
-    def look_ahead(self, positions: ArrayLike, window: int = 8) -> NDArray[np.int64]:
+    def look_ahead(self, positions: ArrayLike) -> NDArray[np.int64]:
         """:func:`reference_hint`'s goal index: first point at/after the nearest > 3 m away."""
         p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-        nearest, _ = self.nearest(p, 2)
-        j = nearest[:, None] + np.arange(window)
-        ok = j < self.lengths[:, None]
-        d = self._dist_at(j, p, 2)
-        ahead = ok & (d > LOOK_AHEAD_M)
-        found = ahead.any(axis=1)
-        last = self.lengths - 1
-        tgt = np.where(found, nearest + np.argmax(ahead, axis=1), last)
-        # Not found within the window and the path goes on: scan the rest.
-        redo = np.nonzero(~found & (nearest + window <= last))[0]
-        if len(redo):
-            tgt[redo] = _look_ahead_brute(p[redo], self.ref[redo], self.lengths[redo])
-        return tgt
+        (cx, cy), rad = self._bounds[2]
+        out = np.empty(len(p), np.int64)
+        look_ahead_rows(
+            np.ascontiguousarray(p[:, 0]),
+            np.ascontiguousarray(p[:, 1]),
+            self._x,
+            self._y,
+            self.ref.shape[1],
+            self.lengths,
+            self.chunk,
+            cx,
+            cy,
+            rad,
+            self.chunk_valid,
+            LOOK_AHEAD_M,
+            out,
+        )
+        return out
 
 
 def rule_hint(

@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from nkbench.world.counter_rng import counter_hash, gaussian_pair, splitmix64, uniform01
 from nkbench.world.embedding import EMBED_DIM
-from nkbench.world.render_kernels import (
+from nkbench.world.kernels import (
     line_of_sight_clear,
     march_first_hits,
     near_objects,
