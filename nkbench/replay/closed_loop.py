@@ -140,7 +140,7 @@ def closed_loop(
     hints_fn = assistant.hints if assistant is not None else _hints_none
     timing = {"render": 0.0, "assistant": 0.0, "model": 0.0, "sim": 0.0, "record": 0.0}
 
-    with torch.no_grad():
+    with torch.inference_mode():
         state = model.init_state(context)
     t_max = cfg.max_steps
     k = int(getattr(model, "k", 7))
@@ -151,7 +151,7 @@ def closed_loop(
     rec_stop = np.full((t_max, b), np.nan)
     rec_hint = np.full((t_max, b), -1, dtype=np.int64)
     rec_diag: dict[str, np.ndarray] = {}
-    flown_chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    flown_chunks: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
     commanded_chunks: list[np.ndarray] = []
     prev_wp = np.zeros((b, 3))
     st = sim.state
@@ -178,7 +178,7 @@ def closed_loop(
             step=torch.from_numpy(steps_vec),
             active=torch.from_numpy(active),
         )
-        with torch.no_grad():
+        with torch.inference_mode():
             action, state, diag = model.step(obs, state)
         wp = action.waypoints.detach().cpu().numpy()
         stop_prob = torch.sigmoid(action.stop_logit.detach().float()).cpu().numpy()
@@ -211,7 +211,7 @@ def closed_loop(
         # Flown points, grouped row-major: (row, substep) for substeps < n_flown.
         if res.flown.shape[0]:
             rr, kk = np.nonzero(np.arange(res.flown.shape[0])[None, :] < res.n_flown[:, None])
-            flown_chunks.append((rr, np.full(len(rr), t), res.flown[kk, rr], res.flown_yaw[kk, rr]))
+            flown_chunks.append((t, res.n_flown.copy(), res.flown[kk, rr], res.flown_yaw[kk, rr]))
         commanded_chunks.append(res.commanded)
         t6 = time.perf_counter()
         timing["render"] += t1 - t0
@@ -225,17 +225,22 @@ def closed_loop(
 
     t_used = max(t, 1)
     steps = st.steps.copy()
-    # Flown points ordered by (row, step): one stable sort; counts per (row, step).
+    # Flown points ordered by (row, step, sub-step). Each step's chunk holds its rows in
+    # order, so a point's place is its (row, step) group's start (counts in row-major
+    # order) plus its offset in the chunk's group: one scatter per step, no sort.
     counts = np.zeros((b, t_used), dtype=np.int64)
-    if flown_chunks:
-        rr = np.concatenate([c[0] for c in flown_chunks])
-        tt = np.concatenate([c[1] for c in flown_chunks])
-        order = np.lexsort((tt, rr))  # stable: sub-steps keep their order
-        pts = np.concatenate([c[2] for c in flown_chunks])[order]
-        yy = np.concatenate([c[3] for c in flown_chunks])[order]
-        counts = np.bincount(rr * t_used + tt, minlength=b * t_used).reshape(b, t_used)
-    else:
-        pts, yy = np.zeros((0, 3)), np.zeros(0)
+    for tc, n_fl, _, _ in flown_chunks:
+        counts[:, tc] = n_fl
+    start = np.zeros(b * t_used + 1, dtype=np.int64)
+    np.cumsum(counts.reshape(-1), out=start[1:])
+    start = start[:-1].reshape(b, t_used)
+    pts = np.empty((int(counts.sum()), 3))
+    yy = np.empty(len(pts))
+    for tc, n_fl, p_c, y_c in flown_chunks:
+        chunk_start = np.cumsum(n_fl) - n_fl
+        dest = np.repeat(start[:, tc] - chunk_start, n_fl) + np.arange(len(p_c))
+        pts[dest] = p_c
+        yy[dest] = y_c
     com = np.stack(commanded_chunks, axis=0) if commanded_chunks else np.zeros((0, b, 1, 3))
     commanded = []
     for i in range(b):
