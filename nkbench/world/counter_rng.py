@@ -58,6 +58,12 @@ def gaussian_pair(h: ArrayLike) -> NDArray[np.float32]:
     u1 = ((h >> np.uint64(40)).astype(np.float32) + np.float32(0.5)) * np.float32(2.0**-24)
     u2 = ((h >> np.uint64(8)) & np.uint64(0xFFFFFF)).astype(np.float32) + np.float32(0.5)
     u2 *= np.float32(2.0 * np.pi * 2.0**-24)
+    return box_muller_pair(u1, u2)
+
+
+def box_muller_pair(u1: NDArray[np.float32], u2: NDArray[np.float32]) -> NDArray[np.float32]:
+    """The (..., 2) normals of :func:`gaussian_pair` from its float32 uniforms ``u1`` (0, 1)
+    and angles ``u2`` (0, 2 pi) (the renderer computes those in a compiled loop)."""
     r = np.sqrt(np.float32(-2.0) * np.log(u1))
     return np.stack([r * np.cos(u2), r * np.sin(u2)], axis=-1)
 

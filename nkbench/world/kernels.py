@@ -257,3 +257,40 @@ def look_ahead_rows(
                 tgt = j
                 break
         out[r] = tgt
+
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _splitmix64(x: np.uint64) -> np.uint64:
+    z = x + _GOLDEN
+    z ^= z >> np.uint64(30)
+    z *= _M1
+    z ^= z >> np.uint64(27)
+    z *= _M2
+    z ^= z >> np.uint64(31)
+    return z
+
+
+@njit(cache=True, nogil=True)
+def frame_uniforms(keys: np.ndarray, ctr: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> None:
+    """The Box-Muller inputs of every (row, view, pair) of a frame's noise.
+
+    ``h = splitmix64(splitmix64(key) ^ ctr[v, c])``; ``u1`` from its top 24 bits and ``u2``
+    (times 2 pi) from bits 8-31, as float32: the compiled twin of ``counter_rng``'s
+    ``splitmix64`` and ``gaussian_pair`` up to ``box_muller_pair``, which stays in numpy.
+    """
+    half = np.float32(0.5)
+    s1 = np.float32(2.0**-24)
+    s2 = np.float32(2.0 * np.pi * 2.0**-24)
+    mask = np.uint64(0xFFFFFF)
+    for r in range(len(keys)):
+        kh = _splitmix64(keys[r])
+        for v in range(ctr.shape[0]):
+            for c in range(ctr.shape[1]):
+                h = _splitmix64(kh ^ ctr[v, c])
+                u1[r, v, c] = (np.float32(h >> np.uint64(40)) + half) * s1
+                u2[r, v, c] = (np.float32((h >> np.uint64(8)) & mask) + half) * s2

@@ -33,9 +33,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from nkbench.world.counter_rng import counter_hash, gaussian_pair, splitmix64, uniform01
+from nkbench.world.counter_rng import box_muller_pair, counter_hash, splitmix64, uniform01
 from nkbench.world.embedding import EMBED_DIM
 from nkbench.world.kernels import (
+    frame_uniforms,
     line_of_sight_clear,
     march_first_hits,
     near_objects,
@@ -648,9 +649,10 @@ def _render(
         tvis[cand_t[clear], tv[cand_t[clear]]] = True
 
     # -- noise and glitches (counter-based: identical for the same key)
-    kh = splitmix64(keys.view(np.uint64))
-    hsh = splitmix64(kh[:, None, None] ^ _CTR[None])
-    g = gaussian_pair(hsh).reshape(b, nv, 2 * _HALF_D)[:, :, :dd]
+    u1 = np.empty((b,) + _CTR.shape, np.float32)
+    u2 = np.empty_like(u1)
+    frame_uniforms(keys.view(np.uint64), _CTR, u1, u2)
+    g = box_muller_pair(u1, u2).reshape(b, nv, 2 * _HALF_D)[:, :, :dd]
     scale = np.full(dd, cfg.noise_std, np.float32)
     noisy = feats + g * scale
     dsl = _OFF["depth"]
