@@ -4,7 +4,8 @@
 sim. Two cheap exact shortcuts keep it fast without letting anything tunnel:
 
 - points higher than every obstacle of their scene (and above the ground) cannot collide,
-  so only the others are looked up in the height grid;
+  so only the others are looked up in the height grid (a compiled loop,
+  ``nkbench.world.kernels.stack_point_hits``);
 - when every segment is at most half a cell long, sampling both ends of each segment is
   what ``Scene.segment_hits`` does, and consecutive sub-steps share their ends, so each
   flown point is tested once. Longer segments go through ``segment_hits`` itself.
@@ -15,6 +16,8 @@ from __future__ import annotations
 from typing import Any, Protocol
 
 import numpy as np
+
+from nkbench.world.kernels import stack_point_hits
 
 
 class Collider(Protocol):
@@ -46,11 +49,23 @@ class SceneCollider:
 
     def point_hits(self, points: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """(N,) True where points (N, 3) of episode ``rows`` (N,) are inside geometry."""
-        p = np.asarray(points, dtype=np.float64)
-        out = p[:, 2] <= 0.0
-        low = np.nonzero(~out & (p[:, 2] <= self._top[rows]))[0]
-        if len(low):
-            out[low] = self.stack.collides(self.scene_rows[rows[low]], p[low])
+        p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        st = self.stack
+        out = np.empty(len(p), dtype=bool)
+        stack_point_hits(
+            p,
+            self.scene_rows[rows],
+            self._top[rows],
+            st.origin,
+            st.res,
+            int(st.pad),
+            st.nx,
+            st.ny,
+            st.offset,
+            st.flat_height,
+            out,
+        )
         return out
 
     def segment_hits(

@@ -137,3 +137,31 @@ def yaw_rows(
             flown_yaw[s, r] = y
             k += 1
         yaw[r] = y
+
+
+@njit(cache=True, nogil=True)
+def flown_row_major(
+    flown: np.ndarray,
+    n_flown: np.ndarray,
+    start: np.ndarray,
+    p1: np.ndarray,
+    rs: np.ndarray,
+    ks: np.ndarray,
+) -> float:
+    """Every row's flown sub-step points in (row, sub-step) order into ``p1`` (with their row
+    ``rs`` and sub-step ``ks``); returns the squared length of the longest segment, each row's
+    first from ``start``."""
+    k = 0
+    longest = 0.0
+    for r in range(flown.shape[1]):
+        px, py, pz = start[r, 0], start[r, 1], start[r, 2]
+        for s in range(n_flown[r]):
+            x, y, z = flown[s, r, 0], flown[s, r, 1], flown[s, r, 2]
+            p1[k, 0], p1[k, 1], p1[k, 2] = x, y, z
+            rs[k] = r
+            ks[k] = s
+            dx, dy, dz = x - px, y - py, z - pz
+            longest = max(longest, (dx * dx + dy * dy) + dz * dz)
+            px, py, pz = x, y, z
+            k += 1
+    return longest

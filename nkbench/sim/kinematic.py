@@ -14,6 +14,7 @@ episode's noise does not depend on which other episodes share its batch, shard o
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -22,7 +23,7 @@ import numpy as np
 
 from nkbench.errors import EvalError
 from nkbench.sim.collision import Collider
-from nkbench.sim.flight import fly_rows, yaw_rows
+from nkbench.sim.flight import flown_row_major, fly_rows, yaw_rows
 from nkbench.spec import FLY
 
 SIM_NAME = "kinematic-v2"
@@ -334,8 +335,10 @@ class KinematicSim:
         gain_dt = (1.0 + s.noise["gain"][rows_all, step_idx]) * dt
         wind_dt = (s.noise["wind"] + s.noise["gust"][rows_all, step_idx]) * dt
         cap = cfg.max_substeps
-        flown = np.empty((cap, b, 3))
-        flown_yaw = np.empty((cap, b))
+        # (S, B) views of row-major buffers: each row's sub-steps lie together in memory
+        # (a row flies its sub-steps one after another; (S, B) order would stride by B).
+        flown = np.empty((b, cap, 3)).transpose(1, 0, 2)
+        flown_yaw = np.empty((b, cap)).T
         n_flown = np.zeros(b, dtype=np.int64)
         wi = np.zeros(b, dtype=np.int64)
         idx = np.nonzero(fly_mask)[0]
@@ -393,29 +396,30 @@ class KinematicSim:
         if col is None or len(flown) == 0:
             return None
         s = self.state
-        n_sub, b = flown.shape[:2]
-        rs, ks = np.nonzero(np.arange(n_sub)[None, :] < n_flown[:, None])  # row-major
-        if len(ks) == 0:
+        n = int(n_flown.sum())
+        if n == 0:
             return None
-        p1 = flown[ks, rs]
-        first_of_row = np.r_[True, rs[1:] != rs[:-1]]
-        p0 = np.empty_like(p1)
-        p0[1:] = p1[:-1]
-        p0[first_of_row] = s.position[rs[first_of_row]]
-        seg = p1 - p0
-        longest = float(np.sqrt(np.einsum("ij,ij->i", seg, seg).max()))
+        p1 = np.empty((n, 3))
+        rs = np.empty(n, np.int64)
+        ks = np.empty(n, np.int64)
+        longest = math.sqrt(flown_row_major(flown, n_flown, s.position, p1, rs, ks))
+        first_of_row = ks == 0
         if longest <= col.max_step_m:
             # Both ends of every segment are sampled: the row starts plus every flown point.
             starts = np.nonzero(fly_mask)[0]
-            start_hit = col.point_hits(s.position[starts], starts)
+            start_hit = np.zeros(len(fly_mask), dtype=bool)
+            start_hit[starts] = col.point_hits(s.position[starts], starts)
             hit = col.point_hits(p1, rs)
-            hit |= np.isin(rs, starts[start_hit]) & first_of_row
+            hit[first_of_row] |= start_hit[rs[first_of_row]]
         else:
+            p0 = np.empty_like(p1)
+            p0[1:] = p1[:-1]
+            p0[first_of_row] = s.position[rs[first_of_row]]
             hit, _ = col.segment_hits(p0, p1, rs)
-        if not hit.any():
+        hits = np.nonzero(hit)[0]
+        if len(hits) == 0:
             return None
-        hk, hr = ks[hit], rs[hit]
-        first = np.full(b, n_sub + 1, dtype=np.int64)
-        np.minimum.at(first, hr, hk)
-        rows = np.nonzero(first <= n_sub)[0]
-        return rows, first[rows]
+        # Points come row by row, sub-steps in order: a row's first hit is its first entry.
+        hr = rs[hits]
+        lead = np.r_[True, hr[1:] != hr[:-1]]
+        return hr[lead], ks[hits[lead]]
