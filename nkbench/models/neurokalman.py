@@ -187,10 +187,11 @@ class NeuroKalman(NavModule):
         m = memory.shape[1]
         if m == 0 or not bool(mask.any()):
             return memory, count
-        f = f.detach()
-        slot = torch.remainder(count, m)
-        hit = (torch.arange(m, device=f.device)[None, :] == slot[:, None]) & mask[:, None]
-        memory = torch.where(hit[..., None], f[:, None, :], memory)
+        # A copy with the inserting rows' slots overwritten: the same values as a masked
+        # select over the whole bank, at the cost of one copy.
+        rows = mask.nonzero().squeeze(1)
+        memory = memory.clone()
+        memory[rows, torch.remainder(count[rows], m)] = f.detach()[rows]
         return memory, count + mask.long()
 
     def _measure_pre(self, f: torch.Tensor, ctx: torch.Tensor) -> torch.Tensor:
