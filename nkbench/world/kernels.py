@@ -13,6 +13,9 @@ import math
 import numpy as np
 from numba import njit
 
+# Pyramid level (8 x 8 cells) a ray sample is checked against before its own finer level.
+PROBE_LEVEL = 3
+
 
 @njit(cache=True, nogil=True)
 def march_first_hits(
@@ -52,6 +55,7 @@ def march_first_hits(
     b, ns = lvl.shape
     nr = cx.shape[1]
     n_tiers = len(reach)
+    probe = min(PROBE_LEVEL, n_levels - 1)
     for r in range(b):
         for j in range(nr):
             first[r, j] = ns
@@ -72,6 +76,8 @@ def march_first_hits(
             key = lv + r * n_levels
             nxl = mip_nx[key]
             offl = mip_off[key]
+            nxp = mip_nx[probe + r * n_levels]
+            offp = mip_off[probe + r * n_levels]
             sk = s[k]
             for j in range(nr):
                 if first[r, j] < ns:
@@ -81,6 +87,12 @@ def march_first_hits(
                 if out[r]:
                     ii = min(max(ii, 0), nx_max[r])
                     jj = min(max(jj, 0), ny_max[r])
+                if lv < probe:
+                    # The coarse level is the max over its blocks and small enough to stay
+                    # in cache: a sample above it cannot hit the finer level either.
+                    hc = mip_flat[((jj >> probe) * nxp + (ii >> probe)) + offp]
+                    if z > hc:
+                        continue
                 h = mip_flat[((jj >> lv) * nxl + (ii >> lv)) + offl]
                 if z <= h:
                     first[r, j] = k
