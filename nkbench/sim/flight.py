@@ -113,6 +113,16 @@ def _advance(r, w, px, py, pz, world, seg_dir, f, pass2, arrive2):
     return w
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _wrap(x: float) -> float:
+    """``(x + pi) % (2 pi) - pi`` with Python's modulo; the usual case, an argument already
+    in (0, 2 pi), skips the (slow) floating remainder, whose result it is exactly."""
+    a = x + _PI
+    if not (a > 0.0 and a < _TWO_PI):
+        a = a % _TWO_PI
+    return a - _PI
+
+
 @njit(cache=True, nogil=True)
 def yaw_rows(
     idx: np.ndarray,
@@ -132,8 +142,8 @@ def yaw_rows(
         for s in range(n_flown[r]):
             vx, vy = vxy[k, 0], vxy[k, 1]
             target = want[k] if vx * vx + vy * vy > 0.04 else y
-            dyaw = (target - y + _PI) % _TWO_PI - _PI
-            y = (y + min(max(dyaw, -lim_y), lim_y) + _PI) % _TWO_PI - _PI
+            dyaw = _wrap(target - y)
+            y = _wrap(y + min(max(dyaw, -lim_y), lim_y))
             flown_yaw[s, r] = y
             k += 1
         yaw[r] = y
