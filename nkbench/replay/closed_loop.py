@@ -242,10 +242,12 @@ def closed_loop(
         pts[dest] = p_c
         yy[dest] = y_c
     com = np.stack(commanded_chunks, axis=0) if commanded_chunks else np.zeros((0, b, 1, 3))
-    commanded = []
-    for i in range(b):
-        c_i = com[:, i].reshape(-1, 3)
-        commanded.append(c_i[np.isfinite(c_i).all(axis=1)])
+    # Per row, its finite commanded waypoints in (step, waypoint) order.
+    commanded: list[np.ndarray] = []
+    if b:
+        com = np.ascontiguousarray(com.swapaxes(0, 1)).reshape(b, -1, 3)
+        finite = np.isfinite(com).all(axis=2)
+        commanded = np.split(com[finite], np.cumsum(finite.sum(axis=1))[:-1])
     return ClosedLoopResult(
         episode_index=ep_idx,
         steps=steps,
