@@ -102,6 +102,25 @@ def march_first_hits(
                 break
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _clear(p0, p1, p2, dq0, dq1, dq2, fmax, fk, ox, oy, inv, pad, nx_max, ny_max, nx, off, flat):
+    """Every float32 sample ``p + dq * fk[k] * fmax`` lies above the height grid (indices
+    clipped into the padded grid)."""
+    zero = np.float32(0.0)
+    for k in range(len(fk)):
+        f = fk[k] * fmax
+        x = dq0 * f + p0
+        y = dq1 * f + p1
+        z = dq2 * f + p2
+        fi = (x - ox) * inv + pad
+        fj = (y - oy) * inv + pad
+        i = np.int32(min(max(fi, zero), nx_max))
+        j = np.int32(min(max(fj, zero), ny_max))
+        if z <= flat[(i + j * nx) + off]:
+            return False
+    return True
+
+
 @njit(cache=True, nogil=True)
 def line_of_sight_clear(
     p: np.ndarray,
@@ -122,23 +141,120 @@ def line_of_sight_clear(
 ) -> None:
     """Whether every sample ``p + dq * fk[k] * fmax`` (float32) of each segment lies above
     the height grid of its row (``rows``); grid indices are clipped into the padded grid."""
-    zero = np.float32(0.0)
     for q in range(len(rows)):
         r = rows[q]
-        ok = True
-        for k in range(len(fk)):
-            f = fk[k] * fmax[q]
-            x = dq[q, 0] * f + p[q, 0]
-            y = dq[q, 1] * f + p[q, 1]
-            z = dq[q, 2] * f + p[q, 2]
-            fi = (x - ox[r]) * inv[r] + pad
-            fj = (y - oy[r]) * inv[r] + pad
-            i = np.int32(min(max(fi, zero), nx_max[r]))
-            j = np.int32(min(max(fj, zero), ny_max[r]))
-            if z <= flat[(i + j * nx[r]) + off[r]]:
-                ok = False
-                break
-        clear[q] = ok
+        clear[q] = _clear(
+            p[q, 0],
+            p[q, 1],
+            p[q, 2],
+            dq[q, 0],
+            dq[q, 1],
+            dq[q, 2],
+            fmax[q],
+            fk,
+            ox[r],
+            oy[r],
+            inv[r],
+            pad,
+            nx_max[r],
+            ny_max[r],
+            nx[r],
+            off[r],
+            flat,
+        )
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _salience(radius: np.float32, d3: float) -> float:
+    """``clip(2 radius / max(d3, 1), 0, 1)`` (float32 radius, float64 range)."""
+    return min(max(np.float64(np.float32(2.0) * radius) / max(d3, 1.0), 0.0), 1.0)
+
+
+@njit(cache=True, nogil=True)
+def visible_object_channels(
+    cb: np.ndarray,
+    oi: np.ndarray,
+    osi: np.ndarray,
+    top: np.ndarray,
+    d3: np.ndarray,
+    view: np.ndarray,
+    pos: np.ndarray,
+    obj_radius: np.ndarray,
+    res: np.ndarray,
+    obj_emb: np.ndarray,
+    obj_rgb: np.ndarray,
+    range_m: float,
+    n_views: int,
+    fk: np.ndarray,
+    ox: np.ndarray,
+    oy: np.ndarray,
+    inv: np.ndarray,
+    pad: np.float32,
+    nx_max: np.ndarray,
+    ny_max: np.ndarray,
+    nx: np.ndarray,
+    off: np.ndarray,
+    flat: np.ndarray,
+    wsum: np.ndarray,
+    sem: np.ndarray,
+    col: np.ndarray,
+    best: np.ndarray,
+) -> None:
+    """The object channels' sums over the candidates (row ``cb``, object ``oi`` of scene
+    ``osi``, top point ``top``, range ``d3``, ``view``) that are in a view, in range and in
+    line of sight (to the top, ignoring the object's radius plus two cells).
+
+    Per (row, view) group ``g``: ``wsum[g]``, ``sem[g]`` and ``col[g]`` are the sums of the
+    salience ``w = clip(2 radius / max(d3, 1), 0, 1)`` and of ``w`` times the object's code
+    and colour (float64, in candidate order); ``best[g]`` is the first candidate of largest
+    ``w`` (-1: none). The arithmetic is the numpy formulation's, dtype for dtype.
+    """
+    one32 = np.float32(1e-6)
+    for q in range(len(cb)):
+        v = view[q]
+        if v < 0 or not d3[q] <= range_m or not d3[q] > 0.5:
+            continue
+        r = cb[q]
+        k = osi[q]
+        o = oi[q]
+        radius = obj_radius[k, o]
+        p0, p1, p2 = np.float32(pos[r, 0]), np.float32(pos[r, 1]), np.float32(pos[r, 2])
+        dq0 = np.float32(top[q, 0]) - p0
+        dq1 = np.float32(top[q, 1]) - p1
+        dq2 = np.float32(top[q, 2]) - p2
+        d = np.sqrt((dq0 * dq0 + dq1 * dq1) + dq2 * dq2)
+        keep_out = np.float64(radius) + 2.0 * res[k]
+        fmax = np.float32(min(max(1.0 - keep_out / np.float64(max(d, one32)), 0.0), 1.0))
+        if not _clear(
+            p0,
+            p1,
+            p2,
+            dq0,
+            dq1,
+            dq2,
+            fmax,
+            fk,
+            ox[r],
+            oy[r],
+            inv[r],
+            pad,
+            nx_max[r],
+            ny_max[r],
+            nx[r],
+            off[r],
+            flat,
+        ):
+            continue
+        w = _salience(radius, d3[q])
+        g = r * n_views + v
+        wsum[g] += w
+        for e in range(obj_emb.shape[2]):
+            sem[g, e] += w * np.float64(obj_emb[k, o, e])
+        for e in range(obj_rgb.shape[2]):
+            col[g, e] += w * np.float64(obj_rgb[k, o, e])
+        j = best[g]
+        if j < 0 or w > _salience(obj_radius[osi[j], oi[j]], d3[j]):
+            best[g] = q
 
 
 @njit(cache=True, nogil=True)
@@ -186,31 +302,6 @@ def near_objects(
                             oi[n] = buckets[bucket, k]
                         n += 1
     return n
-
-
-@njit(cache=True, nogil=True)
-def object_channels(
-    grp: np.ndarray,
-    w: np.ndarray,
-    emb: np.ndarray,
-    rgb: np.ndarray,
-    wsum: np.ndarray,
-    sem: np.ndarray,
-    col: np.ndarray,
-    best: np.ndarray,
-) -> None:
-    """Per (row, view) group: the sums of ``w``, ``w * emb`` and ``w * rgb`` (float64, in
-    input order) and ``best``, the first input of largest ``w`` (-1: empty group)."""
-    for i in range(len(grp)):
-        g = grp[i]
-        wi = w[i]
-        wsum[g] += wi
-        for e in range(emb.shape[1]):
-            sem[g, e] += wi * np.float64(emb[i, e])
-        for e in range(rgb.shape[1]):
-            col[g, e] += wi * np.float64(rgb[i, e])
-        if best[g] < 0 or wi > w[best[g]]:
-            best[g] = i
 
 
 @njit(cache=True, nogil=True)

@@ -40,7 +40,7 @@ from nkbench.world.kernels import (
     line_of_sight_clear,
     march_first_hits,
     near_objects,
-    object_channels,
+    visible_object_channels,
 )
 from nkbench.world.scene_stack import SceneSet, SceneStack
 
@@ -209,6 +209,20 @@ class _Rows:
         self.mip_nx_at = st.mip_nx[si].astype(np.int32)  # (B, L)
         self.stack = st
         self.inv_stack = 1.0 / float(st.res.min())
+
+    def grid_args(self) -> tuple[Any, ...]:
+        """The per-row grid constants the compiled line-of-sight loops take."""
+        return (
+            self.ox,
+            self.oy,
+            self.inv,
+            self.pad,
+            (self.nx - 1).astype(np.float32),
+            (self.ny - 1).astype(np.float32),
+            self.nx32,
+            self.off32,
+            self.flat,
+        )
 
     def inside(self, fi: NDArray, fj: NDArray) -> NDArray[np.bool_]:
         """Rows whose padded-grid index (fi, fj) lies inside their map (no clipping needed)."""
@@ -389,23 +403,7 @@ def _line_of_sight(
     fmax = np.clip(1.0 - keep_out / np.maximum(d, 1e-6), 0.0, 1.0).astype(np.float32)
     fk = (np.arange(n, dtype=np.float32) + 0.5) / n
     clear = np.empty(len(b), bool)
-    line_of_sight_clear(
-        p,
-        dq,
-        fmax,
-        fk,
-        b,
-        rows.ox,
-        rows.oy,
-        rows.inv,
-        rows.pad,
-        (rows.nx - 1).astype(np.float32),
-        (rows.ny - 1).astype(np.float32),
-        rows.nx32,
-        rows.off32,
-        rows.flat,
-        clear,
-    )
+    line_of_sight_clear(p, dq, fmax, fk, b, *rows.grid_args(), clear)
     return clear
 
 
@@ -590,21 +588,32 @@ def _render(
     rel = top - pos[cb]
     d3 = np.linalg.norm(rel, axis=1)
     view, inview = _assign_view(rel, yaw[cb])
-    keep = (view >= 0) & (d3 <= cfg.semantic_range_m) & (d3 > 0.5)
-    cb, oi, osi, top, d3, view, inview = (a[keep] for a in (cb, oi, osi, top, d3, view, inview))
-    radius = st.obj_radius[osi, oi]
-    vis = _line_of_sight(rows, cb, pos[cb], top, radius + 2.0 * st.res[osi], cfg.los_samples)
-    cb, oi, osi, d3, view, inview, radius = (
-        a[vis] for a in (cb, oi, osi, d3, view, inview, radius)
-    )
-    w = np.clip(2.0 * radius / np.maximum(d3, 1.0), 0.0, 1.0)
-    grp = cb * nv + view
     ng = b * nv
     wsum = np.zeros(ng)
     sem = np.zeros((ng, EMBED_DIM))
     col = np.zeros((ng, 3))
     best = np.full(ng, -1, np.int64)
-    object_channels(grp, w, st.obj_emb[osi, oi], st.obj_rgb[osi, oi], wsum, sem, col, best)
+    visible_object_channels(
+        cb,
+        oi,
+        osi,
+        top,
+        d3,
+        view,
+        pos,
+        st.obj_radius,
+        st.res,
+        st.obj_emb,
+        st.obj_rgb,
+        float(cfg.semantic_range_m),
+        nv,
+        (np.arange(cfg.los_samples, dtype=np.float32) + 0.5) / cfg.los_samples,
+        *rows.grid_args(),
+        wsum,
+        sem,
+        col,
+        best,
+    )
     col = col / np.maximum(wsum, 1e-9)[:, None]
     objc = np.zeros((ng, 3))
     objc[:, 2] = 1.0
