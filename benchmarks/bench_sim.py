@@ -94,7 +94,7 @@ def measure(
     ids, ctx, target, paths = _episodes(scenes, b, part=part)
     stack = scenes.stack
     rows = stack.index_of(ids)
-    sim = KinematicSim(SimConfig(max_steps=max_steps), SceneCollider(stack, rows))
+    sim = KinematicSim(SimConfig(max_steps=max_steps), SceneCollider(stack, rows), workers=workers)
     seeds = ctx.episode_index.numpy() + 7
     prov = RenderProvider(scenes, ids, seeds, target, RenderConfig(), workers=workers)
     asst = RunTimeAssistant("L1", paths, list(VIEW_NAMES), target)
@@ -269,7 +269,8 @@ def run(
             "scenes: 4 procedural 1 km maps (2 m grid, 120 blocks, 200 objects each)",
             "B = 1 is the same engine on 3 single episodes, run one after another",
             "time shares are of the single-process B run; one process uses 1 torch thread and "
-            "the renderer's default threads, each of the 2 processes 1 of each",
+            "the renderer's and the sim's default row threads (2; compiled loops release the "
+            "GIL), each of the 2 processes 1 of each",
             "ceiling: a bare GRUCell with the model's recurrent sizes, forward under no_grad, "
             "the same batch, same run: one cell update per env-step and nothing else",
             f"1-minute load average at the end: {load:.1f} (other work on the machine slows "

@@ -25,6 +25,8 @@ from nkbench.errors import EvalError
 from nkbench.sim.collision import Collider
 from nkbench.sim.flight import flown_row_major, fly_rows, yaw_rows
 from nkbench.spec import FLY
+from nkbench.world.threads import pool as thread_pool
+from nkbench.world.threads import row_parts
 
 SIM_NAME = "kinematic-v2"
 
@@ -163,13 +165,21 @@ class KinematicSim:
         config: Sim settings.
         collider: Collision tests against the scenes (:class:`nkbench.sim.collision.Collider`,
             e.g. ``SceneCollider``); None disables collisions (log replay, open sky).
+        workers: Threads a large batch's flight is split over (default
+            :func:`nkbench.world.threads.default_workers`); results do not depend on it.
     """
 
     name = SIM_NAME
 
-    def __init__(self, config: SimConfig | None = None, collider: Collider | None = None) -> None:
+    def __init__(
+        self,
+        config: SimConfig | None = None,
+        collider: Collider | None = None,
+        workers: int | None = None,
+    ) -> None:
         self.config = config or SimConfig()
         self.collider = collider
+        self.workers = workers
         self.state: SimState | None = None
 
     # -- episodes
@@ -353,26 +363,37 @@ class KinematicSim:
                 cfg.arrive_radius**2,
             ]
         )
-        vxy = np.empty((cap * len(idx), 2))
-        n_v = fly_rows(
-            idx,
-            np.ascontiguousarray(world),
-            seg_dir,
-            rem_after,
-            pos,
-            vel,
-            wi,
-            gain_dt,
-            np.ascontiguousarray(wind_dt),
-            params,
-            cap,
-            flown,
-            n_flown,
-            vxy,
-        )
-        # numpy's atan2 (not libm's): the heading's bits stay those of the whole-array loop.
-        want = np.arctan2(vxy[:n_v, 1], vxy[:n_v, 0])
-        yaw_rows(idx, n_flown, vxy, want, yaw, cfg.max_yaw_rate * dt, flown_yaw)
+        world_c, wind_c = np.ascontiguousarray(world), np.ascontiguousarray(wind_dt)
+        lim_y = cfg.max_yaw_rate * dt
+
+        def fly(rows: np.ndarray) -> None:
+            vxy = np.empty((cap * len(rows), 2))
+            n_v = fly_rows(
+                rows,
+                world_c,
+                seg_dir,
+                rem_after,
+                pos,
+                vel,
+                wi,
+                gain_dt,
+                wind_c,
+                params,
+                cap,
+                flown,
+                n_flown,
+                vxy,
+            )
+            # numpy's atan2 (not libm's): the heading keeps the whole-array loop's bits.
+            want = np.arctan2(vxy[:n_v, 1], vxy[:n_v, 0])
+            yaw_rows(rows, n_flown, vxy, want, yaw, lim_y, flown_yaw)
+
+        # Rows fly independently (each writes only its own entries): split over threads.
+        parts = [idx[lo:hi] for lo, hi in row_parts(len(idx), self.workers)]
+        if len(parts) == 1:
+            fly(parts[0])
+        else:
+            list(thread_pool(len(parts)).map(fly, parts))
         n_sub = int(n_flown.max(initial=0))
         flown, flown_yaw = flown[:n_sub], flown_yaw[:n_sub]
         collided = self._collide(flown, n_flown, fly_mask)

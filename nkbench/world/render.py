@@ -25,8 +25,6 @@ key is bit-identical. See data_specs/synth.md.
 from __future__ import annotations
 
 import dataclasses
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -43,6 +41,8 @@ from nkbench.world.kernels import (
     visible_object_channels,
 )
 from nkbench.world.scene_stack import SceneSet, SceneStack
+from nkbench.world.threads import pool as thread_pool
+from nkbench.world.threads import row_parts
 
 VIEW_NAMES: tuple[str, ...] = ("front", "rear", "left", "right", "down")
 # ENU heading offset of each horizontal view's axis (left is +90 deg, counter-clockwise).
@@ -426,21 +426,6 @@ def _assign_view(rel: NDArray, yaw: NDArray) -> tuple[NDArray[np.int64], NDArray
     return view.astype(np.int64), np.where(view == 4, down_b, inview)
 
 
-_POOL: list[ThreadPoolExecutor] = []
-PARALLEL_MIN_ROWS = 256
-
-
-def _pool(workers: int) -> ThreadPoolExecutor:
-    if not _POOL or _POOL[0]._max_workers < workers:  # noqa: SLF001
-        _POOL[:] = [ThreadPoolExecutor(max_workers=workers, thread_name_prefix="nkbench-render")]
-    return _POOL[0]
-
-
-def default_workers() -> int:
-    """Render threads used by default: up to 2 (numpy releases the GIL in its loops)."""
-    return max(1, min(2, os.cpu_count() or 1))
-
-
 def render_views(
     scenes: SceneSet,
     scene_ids: ArrayLike,
@@ -464,22 +449,22 @@ def render_views(
         noise_keys: (B,) int64 counter keys (see :func:`nkbench.world.counter_rng.frame_noise_keys`).
         targets: Optional (B, 3) target positions for ``target_visible``/``target_distance``.
         config: Renderer knobs.
-        workers: Threads to split large batches over (default :func:`default_workers`).
+        workers: Threads to split large batches over (default
+            :func:`nkbench.world.threads.default_workers`).
 
     Returns:
         A :class:`RenderOutput`.
     """
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     b = len(pos)
-    n_workers = default_workers() if workers is None else max(1, int(workers))
-    if n_workers > 1 and b >= PARALLEL_MIN_ROWS:
+    cuts = row_parts(b, workers)
+    if len(cuts) > 1:
         ids = np.asarray(scene_ids).reshape(b)
         yw = np.asarray(yaws, dtype=np.float64).reshape(b)
         ky = np.asarray(noise_keys, dtype=np.int64).reshape(b)
         tg = None if targets is None else np.asarray(targets, dtype=np.float64).reshape(b, 3)
-        cuts = np.linspace(0, b, n_workers + 1).astype(int)
         parts = [
-            _pool(n_workers).submit(
+            thread_pool(len(cuts)).submit(
                 _render,
                 scenes,
                 ids[lo:hi],
@@ -489,7 +474,7 @@ def render_views(
                 None if tg is None else tg[lo:hi],
                 config,
             )
-            for lo, hi in zip(cuts[:-1], cuts[1:], strict=True)
+            for lo, hi in cuts
         ]
         outs = [p.result() for p in parts]
         return RenderOutput(

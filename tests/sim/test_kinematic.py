@@ -218,6 +218,39 @@ def test_batched_flight_loop_equals_each_episode_alone():
             np.testing.assert_array_equal(flown[d][r], f1[d][0])
 
 
+def test_flight_split_over_threads_equals_one_thread():
+    """A batch large enough to be split over threads flies exactly as on one thread."""
+    from nkbench.world.threads import PARALLEL_MIN_ROWS
+
+    b = 2 * PARALLEL_MIN_ROWS + 7
+    h = np.zeros((200, 200), dtype=np.float32)
+    h[:, 130] = 60.0  # a wall some rows fly into
+    scene = Scene("wall", "test", np.array([-100.0, -100.0]), 1.0, h)
+    cfg = SimConfig(actuation_noise=0.1, wind_sigma=1.0, gust_sigma=0.5)
+    g = np.random.default_rng(4)
+    start = np.column_stack([g.uniform(-20, 20, b), g.uniform(-20, 20, b), g.uniform(5, 30, b)])
+    yaw = g.uniform(-np.pi, np.pi, b)
+    wps = [g.uniform(0.5, 12.0, (b, 1, 1)) * g.normal(0, 1, (b, 7, 3)).cumsum(1) for _ in range(3)]
+
+    def fly(workers):
+        col = SceneCollider(SceneSet([scene]).stack, np.zeros(b, int))
+        sim = KinematicSim(cfg, col, workers=workers)
+        sim.reset(start, yaw, np.full((b, 3), 1e4), episode_rngs(2, range(b)))
+        flown = []
+        for wp in wps:
+            res = sim.step(wp, np.zeros(b, bool))
+            for i in range(b):
+                flown.append(res.flown[: res.n_flown[i], i].copy())
+                flown.append(res.flown_yaw[: res.n_flown[i], i].copy())
+        s = sim.state
+        return [s.position, s.yaw, s.velocity, s.reason], flown
+
+    (state1, flown1), (state2, flown2) = fly(1), fly(2)
+    assert len(set(state1[3].tolist())) > 1  # several outcomes, collisions included
+    for x, y in zip(state1 + flown1, state2 + flown2, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_travelUAV_endings_no_progress_no_motion_proximity():
     """TravelUAV's endings: distance to the target not decreasing for 10 decisions, a
     decision that moved < 0.1 m, and a view closer than 0.4 m each end with their reason."""
