@@ -538,7 +538,11 @@ def _render(
         ground = np.where(RAY_SIN_EL < 0, pos[:, 2:3] / -np.minimum(RAY_SIN_EL, -1e-9), np.inf)
     depth = np.minimum(depth, ground).astype(np.float32)
     depth = np.clip(depth, 0.0, cfg.max_depth_m).reshape(b, nv, N_RAYS)
-    min_depth = depth.min(axis=2)
+    # The minimum over each view's rays as pairwise minima (a reduction along a short last
+    # axis costs numpy far more per element; the minimum is exact either way).
+    min_depth = depth[:, :, 0]
+    for k in range(1, N_RAYS):
+        min_depth = np.minimum(min_depth, depth[:, :, k])
     feats[:, :, _OFF["depth"]] = depth / cfg.max_depth_m
 
     # -- objects near each row (bucketed candidates)
