@@ -17,8 +17,6 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from nkbench.world.kernels import stack_point_hits
-
 
 class Collider(Protocol):
     """What the sim needs from the world: segment and point tests per episode row."""
@@ -49,6 +47,8 @@ class SceneCollider:
 
     def point_hits(self, points: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """(N,) True where points (N, 3) of episode ``rows`` (N,) are inside geometry."""
+        from nkbench.world.kernels import stack_point_hits  # noqa: PLC0415 (numba: lazy)
+
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         rows = np.asarray(rows, dtype=np.int64).reshape(-1)
         st = self.stack

@@ -23,7 +23,6 @@ import numpy as np
 
 from nkbench.errors import EvalError
 from nkbench.sim.collision import Collider
-from nkbench.sim.flight import flown_row_major, fly_rows, yaw_rows
 from nkbench.spec import FLY
 from nkbench.world.threads import pool as thread_pool
 from nkbench.world.threads import row_parts
@@ -363,6 +362,9 @@ class KinematicSim:
                 cfg.arrive_radius**2,
             ]
         )
+        # The compiled loops import numba (half a second): on first use, not with the package.
+        from nkbench.sim.flight import fly_rows, yaw_rows  # noqa: PLC0415
+
         world_c, wind_c = np.ascontiguousarray(world), np.ascontiguousarray(wind_dt)
         lim_y = cfg.max_yaw_rate * dt
 
@@ -423,6 +425,8 @@ class KinematicSim:
         p1 = np.empty((n, 3))
         rs = np.empty(n, np.int64)
         ks = np.empty(n, np.int64)
+        from nkbench.sim.flight import flown_row_major  # noqa: PLC0415 (numba: lazy)
+
         longest = math.sqrt(flown_row_major(flown, n_flown, s.position, p1, rs, ks))
         first_of_row = ks == 0
         if longest <= col.max_step_m:

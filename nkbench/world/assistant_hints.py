@@ -26,7 +26,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from nkbench.spec import HINT_WORDS
-from nkbench.world.kernels import look_ahead_rows
 
 TAKE_OFF, CRUISE, LEFT, RIGHT, LANDING = (
     HINT_WORDS.index(w) for w in ("take off", "cruise", "left", "right", "landing")
@@ -226,6 +225,8 @@ class ReferenceIndex:
     def look_ahead(self, positions: ArrayLike) -> NDArray[np.int64]:
         """:func:`reference_hint`'s goal index: first point at/after the nearest > 3 m away."""
         p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        from nkbench.world.kernels import look_ahead_rows  # noqa: PLC0415 (numba: lazy)
+
         (cx, cy), rad = self._bounds[2]
         out = np.empty(len(p), np.int64)
         look_ahead_rows(

@@ -33,13 +33,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from nkbench.world.counter_rng import box_muller_pair, counter_hash, splitmix64, uniform01
 from nkbench.world.embedding import EMBED_DIM
-from nkbench.world.kernels import (
-    frame_uniforms,
-    line_of_sight_clear,
-    march_first_hits,
-    near_objects,
-    visible_object_channels,
-)
 from nkbench.world.scene_stack import SceneSet, SceneStack
 from nkbench.world.threads import pool as thread_pool
 from nkbench.world.threads import row_parts
@@ -353,6 +346,8 @@ def _march_group(
     cy = np.sin(ray_yaw) * step[:, None]
     first = np.empty((b, nr), np.int64)
     h_first = np.empty((b, nr), np.float32)
+    from nkbench.world.kernels import march_first_hits  # noqa: PLC0415 (numba: lazy)
+
     march_first_hits(
         pz,
         scale,
@@ -403,6 +398,8 @@ def _line_of_sight(
     fmax = np.clip(1.0 - keep_out / np.maximum(d, 1e-6), 0.0, 1.0).astype(np.float32)
     fk = (np.arange(n, dtype=np.float32) + 0.5) / n
     clear = np.empty(len(b), bool)
+    from nkbench.world.kernels import line_of_sight_clear  # noqa: PLC0415 (numba: lazy)
+
     line_of_sight_clear(p, dq, fmax, fk, b, *rows.grid_args(), clear)
     return clear
 
@@ -512,6 +509,13 @@ def _render(
     targets: ArrayLike | None,
     config: RenderConfig | None,
 ) -> RenderOutput:
+    # The compiled loops import numba (half a second): on first use, not with the package.
+    from nkbench.world.kernels import (  # noqa: PLC0415
+        frame_uniforms,
+        near_objects,
+        visible_object_channels,
+    )
+
     cfg = config or RenderConfig()
     st = scenes.stack
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
