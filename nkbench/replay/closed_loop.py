@@ -123,6 +123,8 @@ def closed_loop(
     """
     if stop_policy not in STOP_POLICIES:
         raise ValueError(f"unknown stop policy {stop_policy!r}")
+    from nkbench.sim.flight import compact_flown, place_row_blocks  # noqa: PLC0415 (numba)
+
     cfg = sim.config
     ep_idx = context.episode_index.cpu().numpy().astype(np.int64)
     b = len(ep_idx)
@@ -151,7 +153,7 @@ def closed_loop(
     rec_stop = np.full((t_max, b), np.nan)
     rec_hint = np.full((t_max, b), -1, dtype=np.int64)
     rec_diag: dict[str, np.ndarray] = {}
-    flown_chunks: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+    flown_chunks: list[tuple[int, np.ndarray, np.ndarray]] = []
     commanded_chunks: list[np.ndarray] = []
     prev_wp = np.zeros((b, 3))
     st = sim.state
@@ -208,10 +210,12 @@ def closed_loop(
         d = loc.est_position - est_prev
         prev_wp = yaw_rotate_to_body(d, yaw_prev)
         t5 = time.perf_counter()
-        # Flown points, grouped row-major: (row, substep) for substeps < n_flown.
+        # Flown points and yaws, grouped row-major: (row, substep) for substeps < n_flown.
         if res.flown.shape[0]:
-            rr, kk = np.nonzero(np.arange(res.flown.shape[0])[None, :] < res.n_flown[:, None])
-            flown_chunks.append((t, res.n_flown.copy(), res.flown[kk, rr], res.flown_yaw[kk, rr]))
+            n_fl = res.n_flown.copy()
+            chunk = np.empty((int(n_fl.sum()), 4))
+            compact_flown(res.flown, res.flown_yaw, n_fl, chunk)
+            flown_chunks.append((t, n_fl, chunk))
         commanded_chunks.append(res.commanded)
         t6 = time.perf_counter()
         timing["render"] += t1 - t0
@@ -226,21 +230,18 @@ def closed_loop(
     t_used = max(t, 1)
     steps = st.steps.copy()
     # Flown points ordered by (row, step, sub-step). Each step's chunk holds its rows in
-    # order, so a point's place is its (row, step) group's start (counts in row-major
-    # order) plus its offset in the chunk's group: one scatter per step, no sort.
+    # order, so each (row, step) block is copied whole to its start (counts in row-major
+    # order): one pass over the points, no sort.
     counts = np.zeros((b, t_used), dtype=np.int64)
-    for tc, n_fl, _, _ in flown_chunks:
+    for tc, n_fl, _ in flown_chunks:
         counts[:, tc] = n_fl
     start = np.zeros(b * t_used + 1, dtype=np.int64)
     np.cumsum(counts.reshape(-1), out=start[1:])
     start = start[:-1].reshape(b, t_used)
     pts = np.empty((int(counts.sum()), 3))
     yy = np.empty(len(pts))
-    for tc, n_fl, p_c, y_c in flown_chunks:
-        chunk_start = np.cumsum(n_fl) - n_fl
-        dest = np.repeat(start[:, tc] - chunk_start, n_fl) + np.arange(len(p_c))
-        pts[dest] = p_c
-        yy[dest] = y_c
+    for tc, n_fl, chunk in flown_chunks:
+        place_row_blocks(chunk, n_fl, np.ascontiguousarray(start[:, tc]), pts, yy)
     com = np.stack(commanded_chunks, axis=0) if commanded_chunks else np.zeros((0, b, 1, 3))
     # Per row, its finite commanded waypoints in (step, waypoint) order.
     commanded: list[np.ndarray] = []

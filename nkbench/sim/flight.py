@@ -175,3 +175,35 @@ def flown_row_major(
             px, py, pz = x, y, z
             k += 1
     return longest
+
+
+@njit(cache=True, nogil=True)
+def compact_flown(
+    flown: np.ndarray, flown_yaw: np.ndarray, n_flown: np.ndarray, out: np.ndarray
+) -> None:
+    """A decision's flown sub-steps in (row, sub-step) order: ``out[k]`` = (x, y, z, yaw)."""
+    k = 0
+    for r in range(flown.shape[1]):
+        for s in range(n_flown[r]):
+            out[k, 0] = flown[s, r, 0]
+            out[k, 1] = flown[s, r, 1]
+            out[k, 2] = flown[s, r, 2]
+            out[k, 3] = flown_yaw[s, r]
+            k += 1
+
+
+@njit(cache=True, nogil=True)
+def place_row_blocks(
+    src: np.ndarray, counts: np.ndarray, start: np.ndarray, points: np.ndarray, yaws: np.ndarray
+) -> None:
+    """Copy row ``r``'s ``counts[r]`` consecutive entries of ``src`` (a :func:`compact_flown`
+    chunk) to ``points``/``yaws`` from index ``start[r]`` on."""
+    k = 0
+    for r in range(len(counts)):
+        d = start[r]
+        for i in range(counts[r]):
+            points[d + i, 0] = src[k, 0]
+            points[d + i, 1] = src[k, 1]
+            points[d + i, 2] = src[k, 2]
+            yaws[d + i] = src[k, 3]
+            k += 1
