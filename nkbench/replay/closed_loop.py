@@ -123,6 +123,8 @@ def closed_loop(
     """
     if stop_policy not in STOP_POLICIES:
         raise ValueError(f"unknown stop policy {stop_policy!r}")
+    from nkbench.sim.flight import compact_flown, place_row_blocks  # noqa: PLC0415 (numba)
+
     cfg = sim.config
     ep_idx = context.episode_index.cpu().numpy().astype(np.int64)
     b = len(ep_idx)
@@ -140,7 +142,7 @@ def closed_loop(
     hints_fn = assistant.hints if assistant is not None else _hints_none
     timing = {"render": 0.0, "assistant": 0.0, "model": 0.0, "sim": 0.0, "record": 0.0}
 
-    with torch.no_grad():
+    with torch.inference_mode():
         state = model.init_state(context)
     t_max = cfg.max_steps
     k = int(getattr(model, "k", 7))
@@ -151,7 +153,7 @@ def closed_loop(
     rec_stop = np.full((t_max, b), np.nan)
     rec_hint = np.full((t_max, b), -1, dtype=np.int64)
     rec_diag: dict[str, np.ndarray] = {}
-    flown_chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    flown_chunks: list[tuple[int, np.ndarray, np.ndarray]] = []
     commanded_chunks: list[np.ndarray] = []
     prev_wp = np.zeros((b, 3))
     st = sim.state
@@ -178,7 +180,7 @@ def closed_loop(
             step=torch.from_numpy(steps_vec),
             active=torch.from_numpy(active),
         )
-        with torch.no_grad():
+        with torch.inference_mode():
             action, state, diag = model.step(obs, state)
         wp = action.waypoints.detach().cpu().numpy()
         stop_prob = torch.sigmoid(action.stop_logit.detach().float()).cpu().numpy()
@@ -208,10 +210,12 @@ def closed_loop(
         d = loc.est_position - est_prev
         prev_wp = yaw_rotate_to_body(d, yaw_prev)
         t5 = time.perf_counter()
-        # Flown points, grouped row-major: (row, substep) for substeps < n_flown.
+        # Flown points and yaws, grouped row-major: (row, substep) for substeps < n_flown.
         if res.flown.shape[0]:
-            rr, kk = np.nonzero(np.arange(res.flown.shape[0])[None, :] < res.n_flown[:, None])
-            flown_chunks.append((rr, np.full(len(rr), t), res.flown[kk, rr], res.flown_yaw[kk, rr]))
+            n_fl = res.n_flown.copy()
+            chunk = np.empty((int(n_fl.sum()), 4))
+            compact_flown(res.flown, res.flown_yaw, n_fl, chunk)
+            flown_chunks.append((t, n_fl, chunk))
         commanded_chunks.append(res.commanded)
         t6 = time.perf_counter()
         timing["render"] += t1 - t0
@@ -225,22 +229,26 @@ def closed_loop(
 
     t_used = max(t, 1)
     steps = st.steps.copy()
-    # Flown points ordered by (row, step): one stable sort; counts per (row, step).
+    # Flown points ordered by (row, step, sub-step). Each step's chunk holds its rows in
+    # order, so each (row, step) block is copied whole to its start (counts in row-major
+    # order): one pass over the points, no sort.
     counts = np.zeros((b, t_used), dtype=np.int64)
-    if flown_chunks:
-        rr = np.concatenate([c[0] for c in flown_chunks])
-        tt = np.concatenate([c[1] for c in flown_chunks])
-        order = np.lexsort((tt, rr))  # stable: sub-steps keep their order
-        pts = np.concatenate([c[2] for c in flown_chunks])[order]
-        yy = np.concatenate([c[3] for c in flown_chunks])[order]
-        counts = np.bincount(rr * t_used + tt, minlength=b * t_used).reshape(b, t_used)
-    else:
-        pts, yy = np.zeros((0, 3)), np.zeros(0)
+    for tc, n_fl, _ in flown_chunks:
+        counts[:, tc] = n_fl
+    start = np.zeros(b * t_used + 1, dtype=np.int64)
+    np.cumsum(counts.reshape(-1), out=start[1:])
+    start = start[:-1].reshape(b, t_used)
+    pts = np.empty((int(counts.sum()), 3))
+    yy = np.empty(len(pts))
+    for tc, n_fl, chunk in flown_chunks:
+        place_row_blocks(chunk, n_fl, np.ascontiguousarray(start[:, tc]), pts, yy)
     com = np.stack(commanded_chunks, axis=0) if commanded_chunks else np.zeros((0, b, 1, 3))
-    commanded = []
-    for i in range(b):
-        c_i = com[:, i].reshape(-1, 3)
-        commanded.append(c_i[np.isfinite(c_i).all(axis=1)])
+    # Per row, its finite commanded waypoints in (step, waypoint) order.
+    commanded: list[np.ndarray] = []
+    if b:
+        com = np.ascontiguousarray(com.swapaxes(0, 1)).reshape(b, -1, 3)
+        finite = np.isfinite(com).all(axis=2)
+        commanded = np.split(com[finite], np.cumsum(finite.sum(axis=1))[:-1])
     return ClosedLoopResult(
         episode_index=ep_idx,
         steps=steps,
