@@ -34,6 +34,7 @@ from nkbench.models.encoders import (
     mlp,
     pose_features,
 )
+from nkbench.models.recurrence import PackedSteps, pack_steps, packed_gru
 
 
 @dataclass
@@ -186,16 +187,56 @@ class CMA(NavModule):
         return Action(wp[:, 0], stop[:, 0]), new, {}
 
     def forward_sequence(self, batch: SequenceBatch) -> SequenceOutput:
-        """Teacher-forced outputs, the instruction BiLSTM on padded runs (``_bilstm_padded``)."""
-        return self._sequence(batch, padded_lstm=True)
+        """Teacher-forced outputs over the real steps only (zeros on padding).
+
+        The same network as ``_run``, restructured for training: the steps are packed
+        (:func:`~nkbench.models.recurrence.pack_steps`), everything without recurrence runs
+        once over them, both GRUs run through ``packed_gru`` (hand-written backward), and the
+        instruction BiLSTM through two padded runs (``_bilstm_padded``). ``vis_proj`` is
+        affine, so the mean visual token and the attended one are ``vis_proj`` of the mean and
+        of the attended per-view features, and the query's product with its bias is the same
+        for every view (softmax ignores it): the (.., V, H) tokens are never formed. Outputs on
+        real steps equal ``forward_sequence_reference`` within float rounding (tests).
+        """
+        self._check_batch(batch)
+        c = self.config
+        state = self.init_state(batch.context, padded_lstm=True)
+        steps = pack_steps(batch.mask)
+        n = len(steps.index)
+        pv = self.views_enc.per_view_features(steps.pick(batch.views), (n,))  # (N, V, view_dim)
+        prev_wp = steps.pick(batch.prev_waypoint)
+        prev = self.prev_enc(prev_wp.float() / c.wp_scale)
+        h1 = packed_gru(self.gru1, torch.cat([self.vis_proj(pv.mean(1)), prev], -1), steps)
+        txt = self._attend_text(self.q_text(h1), state, steps)
+        q = self.q_vis(txt) @ self.vis_proj.weight  # (N, view_dim)
+        alpha = torch.softmax((pv * q[:, None, :]).sum(-1) / math.sqrt(c.hidden), dim=-1)
+        vis = self.vis_proj((alpha[..., None] * pv).sum(1))
+        pose = pose_features(
+            steps.pick(batch.position),
+            steps.pick(batch.yaw),
+            prev_wp,
+            steps.per_episode(state["start_position"]),
+            steps.per_episode(state["start_yaw"]),
+            steps.per_episode(state["angle"]),
+            c.pos_scale,
+            c.wp_scale,
+        )
+        hint = self.hint_enc(steps.pick(batch.hint))
+        h2 = packed_gru(self.gru2, torch.cat([h1, txt, vis, prev, hint, pose], dim=-1), steps)
+        wp = self.wp_head(h2).view(n, c.k, 3) * c.wp_scale
+        return SequenceOutput(steps.unpack(wp), steps.unpack(self.stop_head(h2).squeeze(-1)))
+
+    def _attend_text(self, q: torch.Tensor, state: State, steps: PackedSteps) -> torch.Tensor:
+        """``_attend`` over the instruction of packed queries (N, E): one batched product per
+        episode on the padded layout, back to the packed steps."""
+        out = self._attend(steps.unpack(q), state["text_tokens"], state["text_mask"])
+        return steps.pick(out)
 
     def forward_sequence_reference(self, batch: SequenceBatch) -> SequenceOutput:
-        """Teacher-forced outputs with the packed BiLSTM that ``step`` uses."""
-        return self._sequence(batch, padded_lstm=False)
-
-    def _sequence(self, batch: SequenceBatch, padded_lstm: bool) -> SequenceOutput:
+        """Teacher-forced outputs as ``step`` computes them: ``_run`` over every (B, T) step
+        with the packed instruction BiLSTM."""
         self._check_batch(batch)
-        state = self.init_state(batch.context, padded_lstm=padded_lstm)
+        state = self.init_state(batch.context)
         lead = tuple(batch.position.shape[:2])
         # Padding sits after each episode's last step, so it cannot affect real steps.
         wp, stop, _, _ = self._run(

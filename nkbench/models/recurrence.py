@@ -1,0 +1,164 @@
+"""Teacher-forced sequences as packed steps, and a GRU through them with a hand-written backward.
+
+Training batches pad episodes of 20 to 150 steps to the longest, so about 40% of a (B, T)
+batch is padding. :func:`pack_steps` lists the real steps time major, rows sorted by length
+(torch's ``PackedSequence`` layout): step t is a contiguous block of its n_t still-running
+episodes, and anything without recurrence runs once over the real steps only.
+
+On CPU, autograd through a GRU costs a dozen graph nodes per step, and torch's ``nn.GRU`` has
+no fused CPU training kernel (oneDNN's covers the LSTM only). :func:`packed_gru` runs the
+forward without a graph and saves what the backward needs; the backward walks the steps in
+reverse with four tensor ops each, and the weight gradients are one matrix product over all
+steps after the loop. Outputs and gradients equal ``nn.GRU``'s within float rounding (tests).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+
+@dataclass(frozen=True)
+class PackedSteps:
+    """Where the real steps of a (B, T) batch lie, packed time major.
+
+    Attributes:
+        index: (N,) flat index ``row * T + t`` of each packed step in the (B, T) batch.
+        episode: (N,) batch row of each packed step.
+        order: (B,) batch rows by decreasing length (step t holds ``order[:n_t]``).
+        sizes: n_t per step, non-increasing, zero-length steps dropped.
+        shape: (B, T) of the batch.
+    """
+
+    index: torch.Tensor
+    episode: torch.Tensor
+    order: torch.Tensor
+    sizes: tuple[int, ...]
+    shape: tuple[int, int]
+
+    def pick(self, x: torch.Tensor | None) -> torch.Tensor | None:
+        """The packed steps (N, ...) of a (B, T, ...) tensor."""
+        if x is None:
+            return None
+        b, t = self.shape
+        return x.reshape(b * t, *x.shape[2:]).index_select(0, self.index)
+
+    def per_episode(self, x: torch.Tensor) -> torch.Tensor:
+        """Each packed step's row of a per-episode (B, ...) tensor."""
+        return x.index_select(0, self.episode)
+
+    def unpack(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, T, ...) from packed (N, ...): zeros on the steps not packed."""
+        b, t = self.shape
+        out = x.new_zeros(b * t, *x.shape[1:]).index_copy(0, self.index, x)
+        return out.view(b, t, *x.shape[1:])
+
+
+def pack_steps(mask: torch.Tensor) -> PackedSteps:
+    """Pack the real steps of ``mask`` (B, T); any other mask packs every step of every row.
+
+    Batches are built with prefix masks (an episode runs from t = 0 until it ends), so a
+    row's packed steps are exactly its real ones and the recurrence over them is the
+    recurrence over the padded row up to its end. Masks with gaps keep all (B, T) steps.
+    """
+    b, t = mask.shape
+    dev = mask.device
+    prefix = bool(mask[:, 0].all()) and bool((mask[:, 1:] <= mask[:, :-1]).all())
+    if prefix:
+        lengths = mask.sum(1)
+        order = torch.argsort(lengths, descending=True, stable=True)
+        counts = (lengths[None, :] > torch.arange(t, device=dev)[:, None]).sum(1).tolist()
+        sizes = tuple(int(n) for n in counts if n > 0)
+    else:
+        order = torch.arange(b, device=dev)
+        sizes = (b,) * t
+    index = torch.cat([order[:n] * t + i for i, n in enumerate(sizes)])
+    episode = torch.div(index, t, rounding_mode="floor")
+    return PackedSteps(index, episode, order, sizes, (b, t))
+
+
+class _PackedGRU(torch.autograd.Function):
+    """h = GRU(gi, h_prev) over packed steps, given gi = W_ih x + b_ih of every step."""
+
+    @staticmethod
+    def forward(ctx, gi, h0, w_hh, b_hh, sizes):  # type: ignore[override]
+        # gi (N, 3H) packed; h0 (sizes[0], H). Gates in torch's order r, z, n.
+        hid = w_hh.shape[1]
+        # One product per step gives [gi_rz + gh_rz, gh_n]: the input side of r and z and
+        # both biases join the product's addend, prepared for all steps at once.
+        acc = torch.cat(
+            [gi[:, : 2 * hid] + b_hh[: 2 * hid], b_hh[2 * hid :].expand(gi.shape[0], hid)], 1
+        )
+        n = gi[:, 2 * hid :].clone()
+        hs = torch.empty_like(n)
+        w_t = w_hh.t()
+        h, off = h0, 0
+        for size in sizes:
+            g, n_t, end = acc[off : off + size], n[off : off + size], off + size
+            h = h[:size]
+            torch.addmm(g, h, w_t, out=g)
+            g[:, : 2 * hid].sigmoid_()  # r, z
+            n_t.addcmul_(g[:, :hid], g[:, 2 * hid :]).tanh_()
+            h = torch.lerp(n_t, h, g[:, hid : 2 * hid], out=hs[off:end])  # n + z (h - n)
+            off = end
+        ctx.sizes = sizes
+        ctx.save_for_backward(h0, w_hh, hs, acc, n)
+        return hs
+
+    @staticmethod
+    def backward(ctx, d_hs):  # type: ignore[override]
+        h0, w_hh, hs, acc, n = ctx.saved_tensors
+        sizes = ctx.sizes
+        n_all, hid = hs.shape
+        offs = [0]
+        for size in sizes[:-1]:
+            offs.append(offs[-1] + size)
+        # Each packed step's previous hidden state: the same sorted row one step earlier.
+        prev_idx = torch.cat(
+            [
+                torch.arange(size, device=hs.device) + (offs[i - 1] + h0.shape[0] if i else 0)
+                for i, size in enumerate(sizes)
+            ]
+        )
+        h_prev = torch.cat([h0, hs]).index_select(0, prev_idx)
+        r, z, gh_n = acc[:, :hid], acc[:, hid : 2 * hid], acc[:, 2 * hid :]
+        # d pre-activation = d h * a coefficient known before the loop (the chain rule of
+        # h = n + z (h_prev - n), n = tanh(gi_n + r gh_n), r, z = sigmoid(gi + gh)):
+        # n: (1 - z)(1 - n^2); z: (h_prev - n) z (1 - z); r: n's * gh_n r (1 - r);
+        # the hidden side's n gate is n's times r.
+        one_z = 1 - z
+        c_n = one_z * (1 - n * n)
+        c_gh = hs.new_empty(n_all, 3, hid)
+        torch.mul(c_n * gh_n, r * (1 - r), out=c_gh[:, 0])
+        torch.mul((h_prev - n) * z, one_z, out=c_gh[:, 1])
+        torch.mul(c_n, r, out=c_gh[:, 2])
+        dh_all = d_hs.clone()  # + the gradient through the next step, added below
+        d_gh = torch.empty_like(c_gh)
+        d_h0 = torch.zeros_like(h0)
+        for i in range(len(sizes) - 1, -1, -1):
+            off, size = offs[i], sizes[i]
+            dh = dh_all[off : off + size]
+            torch.mul(dh[:, None, :], c_gh[off : off + size], out=d_gh[off : off + size])
+            # d h_prev += dh z + d_gh W_hh (rows past ``size`` ended at the previous step)
+            prev = dh_all[offs[i - 1] : offs[i - 1] + size] if i else d_h0
+            prev.addcmul_(dh, z[off : off + size])
+            prev.addmm_(d_gh[off : off + size].view(size, 3 * hid), w_hh)
+        d_gi = d_gh.clone()
+        torch.mul(dh_all, c_n, out=d_gi[:, 2])  # the input side's n gate has no r
+        d_gh2 = d_gh.view(n_all, 3 * hid)
+        return d_gi.view(n_all, 3 * hid), d_h0, d_gh2.t() @ h_prev, d_gh2.sum(0), None
+
+
+def packed_gru(gru: nn.GRU, x: torch.Tensor, steps: PackedSteps, h0: torch.Tensor | None = None):
+    """Outputs (N, H) of the one-layer ``gru`` over packed inputs ``x`` (N, I) of ``steps``,
+    from ``h0`` (1, B, H) in batch order or zeros: ``gru``'s outputs on those steps."""
+    if gru.num_layers != 1 or gru.bidirectional or not gru.bias:
+        raise ValueError("packed_gru: one unidirectional layer with biases only")
+    n0 = steps.sizes[0] if steps.sizes else 0
+    h = x.new_zeros(n0, gru.hidden_size) if h0 is None else h0[0].index_select(0, steps.order[:n0])
+    if not steps.sizes:
+        return x.new_zeros(0, gru.hidden_size)
+    gi = torch.nn.functional.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)
+    return _PackedGRU.apply(gi, h, gru.weight_hh_l0, gru.bias_hh_l0, steps.sizes)
