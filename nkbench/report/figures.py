@@ -141,17 +141,20 @@ def executed_path(entry: Entry, episode_index: int) -> np.ndarray:
     """(N, 3) ENU path of one episode: decision positions, or the sim-rate path when the
     trace has ``flown``."""
     for r in entry.runs:
-        st = r.steps(("episode_index", "step", "position", "flown"))
-        rows = st[st["episode_index"] == episode_index].sort_values("step")
-        if len(rows):
-            pts = [np.asarray(rows["position"].iloc[0], dtype=np.float64)]
-            if "flown" in rows.columns and rows["flown"].notna().all():
-                for f in rows["flown"]:
-                    pts.extend(np.asarray(list(f), dtype=np.float64).reshape(-1, 3))
-            else:
-                pts = [np.asarray(p, dtype=np.float64) for p in rows["position"]]
-            return np.vstack(pts)
+        st = r.episode_steps(episode_index, ("step", "position", "flown"))
+        if st.num_rows:
+            order = np.argsort(st.column("step").to_numpy(), kind="stable")
+            pos = _points(st.column("position").combine_chunks())[order]
+            if "flown" in st.column_names and st.column("flown").null_count == 0:
+                flown = st.column("flown").combine_chunks().take(order)
+                return np.vstack([pos[:1], _points(flown.flatten())])
+            return pos
     return np.zeros((0, 3))
+
+
+def _points(arr: Any) -> np.ndarray:
+    """(N, 3) float64 of an Arrow array of 3-vectors."""
+    return arr.flatten().to_numpy(zero_copy_only=False).astype(np.float64).reshape(-1, 3)
 
 
 def trajectory_figure(

@@ -253,6 +253,31 @@ class Run:
 
         Optional columns the run lacks are left out of the frame.
         """
+        p, want = self._steps_columns(columns)
+        if want not in self._steps:
+            try:
+                self._steps[want] = pq.read_table(p, columns=list(want)).to_pandas()
+            except (OSError, pa.ArrowException) as e:
+                raise ReportError(f"{p}: unreadable ({e})") from None
+        return self._steps[want]
+
+    def episode_steps(self, episode_index: int, columns: Sequence[str]) -> pa.Table:
+        """One episode's rows of steps.parquet as an Arrow table, read each time (not kept).
+
+        For the few episodes a figure draws: list columns (``flown``) as pandas are an
+        object per point, so a cached frame of every run's traces would hold hundreds of MiB.
+        Optional columns the run lacks are left out.
+        """
+        p, want = self._steps_columns(columns)
+        try:
+            return pq.read_table(
+                p, columns=list(want), filters=[("episode_index", "==", int(episode_index))]
+            )
+        except (OSError, pa.ArrowException) as e:
+            raise ReportError(f"{p}: unreadable ({e})") from None
+
+    def _steps_columns(self, columns: Sequence[str] | None) -> tuple[Path, tuple[str, ...]]:
+        """steps.parquet's path, checked against the spec, and which of ``columns`` it has."""
         p = self.path / "steps.parquet"
         if not p.is_file():
             raise ReportError(f"{self.path}: steps.parquet is missing")
@@ -264,13 +289,7 @@ class Run:
         missing = [c.name for c in spec.columns if c.required and c.name not in names]
         if missing:
             raise SpecError(f"{p}: missing required columns {missing}")
-        want = tuple(names if columns is None else [c for c in columns if c in names])
-        if want not in self._steps:
-            try:
-                self._steps[want] = pq.read_table(p, columns=list(want)).to_pandas()
-            except (OSError, pa.ArrowException) as e:
-                raise ReportError(f"{p}: unreadable ({e})") from None
-        return self._steps[want]
+        return p, tuple(names if columns is None else [c for c in columns if c in names])
 
     def has_steps(self) -> bool:
         return (self.path / "steps.parquet").is_file()

@@ -65,3 +65,27 @@ def test_figures_degrade_without_the_dataset(golden, tmp_path):
         row.split(",")[0] for row in trajs[0].with_suffix(".csv").read_text().splitlines()[1:]
     }
     assert series == {"A", "B"}
+
+
+def test_executed_path_is_the_flown_trace_and_is_not_kept(golden_report):
+    """The trajectory path is the first decision position, then every sim-rate point in step
+    order (decision positions without ``flown``); figures keep no trace frames in memory."""
+    from nkbench.report.figures import executed_path
+
+    main = golden_report.tables[0]
+    entry = next(e for r in main.rows if not r.paper for e in r.entries)
+    run = entry.first
+    st = run.steps(("episode_index", "step", "position", "flown"))
+    i = int(st["episode_index"].iloc[-1])
+    rows = st[st["episode_index"] == i].sort_values("step")
+    assert len(rows) > 1
+    want = [np.asarray(rows["position"].iloc[0])]
+    if rows["flown"].notna().all():
+        want += [np.asarray(p) for f in rows["flown"] for p in f]
+    else:
+        want = [np.asarray(p) for p in rows["position"]]
+    np.testing.assert_array_equal(executed_path(entry, i), np.vstack(want))
+    assert len(executed_path(entry, 10**9)) == 0  # an episode the run does not have
+    run._steps.clear()
+    executed_path(entry, i)
+    assert not run._steps  # read per call, not cached as pandas objects
