@@ -30,6 +30,8 @@ class PackedSteps:
         order: (B,) batch rows by decreasing length (step t holds ``order[:n_t]``).
         sizes: n_t per step, non-increasing, zero-length steps dropped.
         shape: (B, T) of the batch.
+        previous: (N,) each packed step's previous step (the same episode one step earlier)
+            as an index into [the n_0 initial states, the N packed steps].
     """
 
     index: torch.Tensor
@@ -37,6 +39,7 @@ class PackedSteps:
     order: torch.Tensor
     sizes: tuple[int, ...]
     shape: tuple[int, int]
+    previous: torch.Tensor
 
     def pick(self, x: torch.Tensor | None) -> torch.Tensor | None:
         """The packed steps (N, ...) of a (B, T, ...) tensor."""
@@ -76,16 +79,23 @@ def pack_steps(mask: torch.Tensor) -> PackedSteps:
         sizes = (b,) * t
     index = torch.cat([order[:n] * t + i for i, n in enumerate(sizes)])
     episode = torch.div(index, t, rounding_mode="floor")
-    return PackedSteps(index, episode, order, sizes, (b, t))
+    n_t = torch.tensor(sizes, dtype=torch.long, device=dev)
+    starts = torch.cumsum(n_t, 0) - n_t
+    step = torch.repeat_interleave(torch.arange(len(sizes), device=dev), n_t)
+    pos = torch.arange(len(index), device=dev) - starts[step]
+    after = sizes[0] + starts[(step - 1).clamp(min=0)] + pos if sizes else pos
+    previous = torch.where(step > 0, after, pos)
+    return PackedSteps(index, episode, order, sizes, (b, t), previous)
 
 
 class _PackedGRU(torch.autograd.Function):
     """h = GRU(gi, h_prev) over packed steps, given gi = W_ih x + b_ih of every step."""
 
     @staticmethod
-    def forward(ctx, gi, h0, w_hh, b_hh, sizes):  # type: ignore[override]
-        # gi (N, 3H) packed; h0 (sizes[0], H). Gates in torch's order r, z, n.
+    def forward(ctx, gi, h0, w_hh, b_hh, steps):  # type: ignore[override]
+        # gi (N, 3H) packed; h0 (n_0, H). Gates in torch's order r, z, n.
         hid = w_hh.shape[1]
+        sizes = steps.sizes
         # One product per step gives [gi_rz + gh_rz, gh_n]: the input side of r and z and
         # both biases join the product's addend, prepared for all steps at once.
         acc = torch.cat(
@@ -93,36 +103,33 @@ class _PackedGRU(torch.autograd.Function):
         )
         n = gi[:, 2 * hid :].clone()
         hs = torch.empty_like(n)
+        # Per-step views, made once (a split is one call for all steps).
+        acc_s, rz_s, n_s, hs_s = (
+            acc.split(sizes),
+            acc[:, : 2 * hid].split(sizes),
+            n.split(sizes),
+            hs.split(sizes),
+        )
+        r_s, z_s, ghn_s = (acc[:, i * hid : (i + 1) * hid].split(sizes) for i in range(3))
         w_t = w_hh.t()
-        h, off = h0, 0
-        for size in sizes:
-            g, n_t, end = acc[off : off + size], n[off : off + size], off + size
-            h = h[:size]
-            torch.addmm(g, h, w_t, out=g)
-            g[:, : 2 * hid].sigmoid_()  # r, z
-            n_t.addcmul_(g[:, :hid], g[:, 2 * hid :]).tanh_()
-            h = torch.lerp(n_t, h, g[:, hid : 2 * hid], out=hs[off:end])  # n + z (h - n)
-            off = end
-        ctx.sizes = sizes
+        h = h0
+        for i, size in enumerate(sizes):
+            if size != h.shape[0]:
+                h = h[:size]
+            torch.addmm(acc_s[i], h, w_t, out=acc_s[i])
+            rz_s[i].sigmoid_()
+            n_s[i].addcmul_(r_s[i], ghn_s[i]).tanh_()
+            h = torch.lerp(n_s[i], h, z_s[i], out=hs_s[i])  # n + z (h - n)
+        ctx.steps = steps
         ctx.save_for_backward(h0, w_hh, hs, acc, n)
         return hs
 
     @staticmethod
     def backward(ctx, d_hs):  # type: ignore[override]
         h0, w_hh, hs, acc, n = ctx.saved_tensors
-        sizes = ctx.sizes
+        sizes = ctx.steps.sizes
         n_all, hid = hs.shape
-        offs = [0]
-        for size in sizes[:-1]:
-            offs.append(offs[-1] + size)
-        # Each packed step's previous hidden state: the same sorted row one step earlier.
-        prev_idx = torch.cat(
-            [
-                torch.arange(size, device=hs.device) + (offs[i - 1] + h0.shape[0] if i else 0)
-                for i, size in enumerate(sizes)
-            ]
-        )
-        h_prev = torch.cat([h0, hs]).index_select(0, prev_idx)
+        h_prev = torch.cat([h0, hs]).index_select(0, ctx.steps.previous)
         r, z, gh_n = acc[:, :hid], acc[:, hid : 2 * hid], acc[:, 2 * hid :]
         # d pre-activation = d h * a coefficient known before the loop (the chain rule of
         # h = n + z (h_prev - n), n = tanh(gi_n + r gh_n), r, z = sigmoid(gi + gh)):
@@ -137,14 +144,21 @@ class _PackedGRU(torch.autograd.Function):
         dh_all = d_hs.clone()  # + the gradient through the next step, added below
         d_gh = torch.empty_like(c_gh)
         d_h0 = torch.zeros_like(h0)
+        dh_s, dh3_s = dh_all.split(sizes), dh_all[:, None, :].split(sizes)
+        c_s, dg_s, dgf_s = (
+            c_gh.split(sizes),
+            d_gh.split(sizes),
+            d_gh.view(n_all, 3 * hid).split(sizes),
+        )
+        z_s = z.split(sizes)
         for i in range(len(sizes) - 1, -1, -1):
-            off, size = offs[i], sizes[i]
-            dh = dh_all[off : off + size]
-            torch.mul(dh[:, None, :], c_gh[off : off + size], out=d_gh[off : off + size])
-            # d h_prev += dh z + d_gh W_hh (rows past ``size`` ended at the previous step)
-            prev = dh_all[offs[i - 1] : offs[i - 1] + size] if i else d_h0
-            prev.addcmul_(dh, z[off : off + size])
-            prev.addmm_(d_gh[off : off + size].view(size, 3 * hid), w_hh)
+            torch.mul(dh3_s[i], c_s[i], out=dg_s[i])
+            # d h_prev += dh z + d_gh W_hh (rows past n_i ended at the previous step)
+            prev = dh_s[i - 1] if i else d_h0
+            if prev.shape[0] != sizes[i]:
+                prev = prev[: sizes[i]]
+            prev.addcmul_(dh_s[i], z_s[i])
+            prev.addmm_(dgf_s[i], w_hh)
         d_gi = d_gh.clone()
         torch.mul(dh_all, c_n, out=d_gi[:, 2])  # the input side's n gate has no r
         d_gh2 = d_gh.view(n_all, 3 * hid)
@@ -161,4 +175,4 @@ def packed_gru(gru: nn.GRU, x: torch.Tensor, steps: PackedSteps, h0: torch.Tenso
     if not steps.sizes:
         return x.new_zeros(0, gru.hidden_size)
     gi = torch.nn.functional.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)
-    return _PackedGRU.apply(gi, h, gru.weight_hh_l0, gru.bias_hh_l0, steps.sizes)
+    return _PackedGRU.apply(gi, h, gru.weight_hh_l0, gru.bias_hh_l0, steps)
