@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from nkbench.errors import CheckpointError
@@ -49,6 +50,7 @@ from nkbench.models.encoders import (
     mlp,
     pose_features,
 )
+from nkbench.models.recurrence import PackedSteps, pack_steps, previous_steps
 
 GAIN_MODES = ("learnable", "fixed")
 
@@ -81,6 +83,140 @@ class NeuroKalmanConfig(InputConfig):
     gain_value: float = 0.5
     memory_size: int = 10
     memory_threshold: float = 0.5
+
+
+class _PriorRecursion(torch.autograd.Function):
+    """Steps 1.. of the prior recursion over packed steps, with a hand-written backward.
+
+    Per step (rows of the still-running episodes): h = GRUCell([z, x_w], h), z~ =
+    prior_mlp(h), K = sigmoid(g + (r - z~) W_i^T) (or the fixed gain), z = z~ + K (r - z~).
+    The forward keeps no graph; the backward walks the steps in reverse with about fifteen
+    small ops each and forms every weight gradient as one product over all steps after the
+    loop (autograd through the same loop records and replays some sixty nodes per step).
+    """
+
+    @staticmethod
+    def forward(ctx, r, gx, g, z0, h0, w_z, w_hh, b_hh, w1, b1, w2, b2, w_i, sizes, gain):  # type: ignore[override]
+        # r (M, d) measurements, gx (M, 3H) = x_w W_ih[:, d:]^T + b_ih, g (M, d) the gain's
+        # sigma part (None: fixed gain ``gain``), all of steps 1.. packed; z0, h0 (n_0, .).
+        ctx.set_materialize_grads(False)
+        hid = w_hh.shape[1]
+        m = r.shape[0]
+        gh = torch.empty(m, 3 * hid, dtype=r.dtype, device=r.device)
+        gin = gx.clone()  # becomes [gi_r, gi_z, n]: the n gate overwrites its input part
+        hs, a, zp, innov = (torch.empty_like(x) for x in (gh[:, :hid], r, r, r))
+        k = torch.full_like(r, gain) if g is None else torch.empty_like(r)
+        z = torch.empty_like(r)
+        split = [x.split(sizes) for x in (r, gh, gin, hs, a, zp, innov, k, z)]
+        r_s, gh_s, gin_s, hs_s, a_s, zp_s, innov_s, k_s, z_s = split
+        rz_s = gh[:, : 2 * hid].split(sizes)
+        r_gate, z_gate, ghn = (gh[:, i * hid : (i + 1) * hid].split(sizes) for i in range(3))
+        gi_rz, n_s = gin[:, : 2 * hid].split(sizes), gin[:, 2 * hid :].split(sizes)
+        g_s = None if g is None else g.split(sizes)
+        wz_t, whh_t, w1_t, w2_t = w_z.t(), w_hh.t(), w1.t(), w2.t()
+        wi_t = None if w_i is None else w_i.t()
+        z_st, h_st = z0, h0
+        for i, size in enumerate(sizes):
+            if size != z_st.shape[0]:
+                z_st, h_st = z_st[:size], h_st[:size]
+            gin_s[i].addmm_(z_st, wz_t)
+            torch.addmm(b_hh, h_st, whh_t, out=gh_s[i])
+            rz_s[i].add_(gi_rz[i]).sigmoid_()
+            n_s[i].addcmul_(r_gate[i], ghn[i]).tanh_()
+            h_st = torch.lerp(n_s[i], h_st, z_gate[i], out=hs_s[i])
+            torch.addmm(b1, h_st, w1_t, out=a_s[i]).relu_()
+            torch.addmm(b2, a_s[i], w2_t, out=zp_s[i])
+            torch.sub(r_s[i], zp_s[i], out=innov_s[i])
+            if g_s is not None:
+                torch.addmm(g_s[i], innov_s[i], wi_t, out=k_s[i]).sigmoid_()
+            z_st = torch.addcmul(zp_s[i], k_s[i], innov_s[i], out=z_s[i])
+        ctx.sizes, ctx.gain, ctx.learnable = sizes, gain, g is not None
+        ctx.save_for_backward(z0, h0, w_z, w_hh, w1, w2, w_i, gh, gin, hs, a, innov, k, z)
+        return z, zp, k
+
+    @staticmethod
+    def backward(ctx, d_z, d_zp, d_k):  # type: ignore[override]
+        z0, h0, w_z, w_hh, w1, w2, w_i, gh, gin, hs, a, innov, k, z = ctx.saved_tensors
+        sizes, learnable = ctx.sizes, ctx.learnable
+        m, hid = hs.shape
+        prev = previous_steps(sizes, z0.shape[0], hs.device)
+        h_prev = torch.cat([h0, hs]).index_select(0, prev)
+        z_prev = torch.cat([z0, z]).index_select(0, prev)
+        r_g, z_g, ghn, nn_ = gh[:, :hid], gh[:, hid : 2 * hid], gh[:, 2 * hid :], gin[:, 2 * hid :]
+        # GRU: d pre-activation = d h * a coefficient known before the loop (see
+        # recurrence._PackedGRU); the input side's n gate lacks the hidden side's factor r.
+        one_z = 1 - z_g
+        c_n = one_z * (1 - nn_ * nn_)
+        c_gh = hs.new_empty(m, 3, hid)
+        torch.mul(c_n * ghn, r_g * (1 - r_g), out=c_gh[:, 0])
+        torch.mul((h_prev - nn_) * z_g, one_z, out=c_gh[:, 1])
+        torch.mul(c_n, r_g, out=c_gh[:, 2])
+        c_gi = c_gh.clone()
+        c_gi[:, 2] = c_n
+        relu_on = (a > 0).to(a.dtype)
+        dz_all = torch.zeros_like(z) if d_z is None else d_z.clone()
+        dh_all = torch.zeros_like(hs)
+        d_z0, d_h0 = torch.zeros_like(z0), torch.zeros_like(h0)
+        d_r, d_zp_all, d_pre1 = (torch.empty_like(z) for _ in range(3))
+        d_u = torch.empty_like(z) if learnable else None
+        d_gh, d_gi = torch.empty_like(c_gh), torch.empty_like(c_gh)
+        sp = lambda x: x.split(sizes)  # noqa: E731
+        dz_s, dh_s, dh3_s = sp(dz_all), sp(dh_all), sp(dh_all[:, None, :])
+        r_s, zp_s, pre_s, on_s = sp(d_r), sp(d_zp_all), sp(d_pre1), sp(relu_on)
+        innov_s, k_s, zg_s = sp(innov), sp(k), sp(z_g)
+        cgh_s, cgi_s, dgh_s, dgi_s = sp(c_gh), sp(c_gi), sp(d_gh), sp(d_gi)
+        dgh2_s, dgi2_s = sp(d_gh.view(m, 3 * hid)), sp(d_gi.view(m, 3 * hid))
+        dk_s = None if d_k is None else sp(d_k)
+        dzp_in = None if d_zp is None else sp(d_zp)
+        if learnable:
+            assert d_u is not None
+            u_s, kk_s = sp(d_u), sp(k * (1 - k))
+        for i in range(len(sizes) - 1, -1, -1):
+            dz = dz_s[i]
+            # z = z~ + K (r - z~), K = sigmoid(g + innovation W_i^T)
+            if learnable:
+                if dk_s is None:
+                    torch.mul(dz, innov_s[i], out=u_s[i])
+                else:
+                    torch.addcmul(dk_s[i], dz, innov_s[i], out=u_s[i])
+                u_s[i].mul_(kk_s[i])
+                torch.mm(u_s[i], w_i, out=r_s[i]).addcmul_(dz, k_s[i])
+            else:
+                torch.mul(dz, k_s[i], out=r_s[i])
+            if dzp_in is None:
+                torch.sub(dz, r_s[i], out=zp_s[i])
+            else:
+                torch.add(dzp_in[i], dz, out=zp_s[i]).sub_(r_s[i])
+            # z~ = relu(h W1^T + b1) W2^T + b2
+            torch.mm(zp_s[i], w2, out=pre_s[i]).mul_(on_s[i])
+            dh = dh_s[i].addmm_(pre_s[i], w1)
+            torch.mul(dh3_s[i], cgh_s[i], out=dgh_s[i])
+            torch.mul(dh3_s[i], cgi_s[i], out=dgi_s[i])
+            # into the previous step's state (rows past n_i ended there)
+            size = sizes[i]
+            pz, ph = (dz_s[i - 1], dh_s[i - 1]) if i else (d_z0, d_h0)
+            if pz.shape[0] != size:
+                pz, ph = pz[:size], ph[:size]
+            pz.addmm_(dgi2_s[i], w_z)
+            ph.addcmul_(dh, zg_s[i]).addmm_(dgh2_s[i], w_hh)
+        d_gi2, d_gh2 = d_gi.view(m, 3 * hid), d_gh.view(m, 3 * hid)
+        return (
+            d_r,
+            d_gi2,
+            d_u,
+            d_z0,
+            d_h0,
+            d_gi2.t() @ z_prev,
+            d_gh2.t() @ h_prev,
+            d_gh2.sum(0),
+            d_pre1.t() @ hs,
+            d_pre1.sum(0),
+            d_zp_all.t() @ a,
+            d_zp_all.sum(0),
+            None if d_u is None else d_u.t() @ innov,
+            None,
+            None,
+        )
 
 
 @MODELS.register(
@@ -404,14 +540,10 @@ class NeuroKalman(NavModule):
         # Batches are built with prefix masks (each episode active from t = 0 until it ends).
         # Then rows sorted by length let step t work on its n_t still-active rows only; a
         # finished episode's later outputs are masked out wherever they are used.
-        prefix = bool(mask[:, 0].all()) and bool((mask[:, 1:] <= mask[:, :-1]).all())
-        order = active_rows = None
-        if prefix:
-            lengths = mask.sum(1)
-            order = torch.argsort(lengths, descending=True, stable=True)
-            lsorted = lengths[order]
-            active_rows = lsorted[None, :] > torch.arange(t, device=mask.device)[:, None]
-            active_rows = active_rows.sum(1).tolist()
+        steps = pack_steps(mask)
+        if not steps.dense:
+            order = steps.order
+            active_rows = list(steps.sizes) + [0] * (t - len(steps.sizes))
             src_p, _before, after_p = self._memory_pass(
                 pre_all.index_select(0, order),
                 f_all.index_select(0, order),
@@ -427,7 +559,6 @@ class NeuroKalman(NavModule):
         hm = self.measure[2:](torch.relu(pre_all + z_evi @ w_e.T))
         r_all = self.r_head(hm)
         sigma_all = torch.sigmoid(self.sigma_head(hm)).squeeze(-1)
-        h_init = torch.tanh(self.h0(r_all))  # h_0 of an episode starting at each step
         if c.gain == "learnable":
             # gain_net([innovation, phi(sigma)]) = W_i innovation + (W_p phi(sigma) + b).
             gain_pre = self.phi(sigma_all[..., None]) @ self.gain_net.weight[:, c.d :].T
@@ -435,12 +566,10 @@ class NeuroKalman(NavModule):
         else:
             gain_pre = None
         x_w = batch.prev_waypoint.float() / c.wp_scale
-        if prefix:
-            assert order is not None and active_rows is not None
-            z_all, prior_all, k_all = self._prior_sorted(
-                r_all, h_init, gain_pre, x_w, order, active_rows
-            )
+        if not steps.dense:
+            z_all, prior_all, k_all = self._prior_sorted(r_all, gain_pre, x_w, steps)
         else:
+            h_init = torch.tanh(self.h0(r_all))  # h_0 of an episode starting at each step
             z_all, prior_all, k_all = self._prior_masked(r_all, h_init, gain_pre, x_w, mask)
         # One decoder call for the posterior, prior and measurement beliefs.
         wp_z, wp_prior, wp_r = self._decode(torch.stack([z_all, prior_all, r_all])).unbind(0)
@@ -475,48 +604,43 @@ class NeuroKalman(NavModule):
         # One unbind (one backward node) instead of a slice per step and input.
         return x.unbind(1)
 
-    def _prior_sorted(self, r_all, h_init, gain_pre, x_w, order, active_rows):
-        """The recursion over rows sorted by length, step t on its first n_t rows only.
+    def _prior_sorted(self, r_all, gain_pre, x_w, steps: PackedSteps):
+        """The recursion over packed steps (rows sorted by length, step t on its first n_t
+        rows) through ``_PriorRecursion``; outputs in (B, T), zeros on padding.
 
-        Inputs are gathered once into per-step packed chunks and outputs scattered back to
-        (B, T) in the original row order (zeros on padding): two gathers and one scatter per
-        tensor instead of a slice per step.
+        Step 0: every row starts, z_0 = r_0 and h_0 = tanh(MLP(r_0)), gain 1.
         """
-        b, t, d = r_all.shape
-        sizes = [n for n in active_rows if n > 0]
-        steps = len(sizes)
-        idx = torch.cat([order[:n] * t + i for i, n in enumerate(sizes)])
-
-        def packed(x):
-            return x.reshape(b * t, x.shape[-1]).index_select(0, idx).split(sizes)
-
-        r_p, x_p = packed(r_all), packed(x_w)
-        g_p = None if gain_pre is None else packed(gain_pre)
-        w_i_t = self.gain_net.weight[:, :d].T
-        zs, priors, gains = [], [], []
-        # Step 0: every row starts, z_0 = r_0 and h_0 = tanh(MLP(r_0)).
-        z_state = r_p[0]
-        h_state = h_init[:, 0].index_select(0, order)
-        zs.append(z_state)
-        priors.append(z_state)
-        gains.append(torch.ones_like(z_state))
-        for i in range(1, steps):
-            n = sizes[i]
-            if n != z_state.shape[0]:  # episodes ended: keep the still-active rows
-                z_state, h_state = z_state[:n], h_state[:n]
-            g = None if g_p is None else g_p[i]
-            h_state, z_prior, k, z_state = self._prior_step(
-                z_state, h_state, x_p[i], r_p[i], g, w_i_t
+        c = self.config
+        d, n0 = c.d, steps.sizes[0]
+        r_p = steps.pick(r_all)
+        z0 = r_p[:n0]
+        zs, priors, gains = [z0], [z0], [torch.ones_like(z0)]
+        if len(steps.sizes) > 1:
+            gru, l1, l2 = self.prior_gru, self.prior_mlp[0], self.prior_mlp[2]
+            assert isinstance(l1, nn.Linear) and isinstance(l2, nn.Linear)
+            gx = F.linear(steps.pick(x_w)[n0:], gru.weight_ih[:, d:], gru.bias_ih)
+            learnable = gain_pre is not None
+            z, z_prior, k = _PriorRecursion.apply(
+                r_p[n0:],
+                gx,
+                steps.pick(gain_pre)[n0:] if learnable else None,
+                z0,
+                torch.tanh(self.h0(z0)),
+                gru.weight_ih[:, :d],
+                gru.weight_hh,
+                gru.bias_hh,
+                l1.weight,
+                l1.bias,
+                l2.weight,
+                l2.bias,
+                self.gain_net.weight[:, :d] if learnable else None,
+                steps.sizes[1:],
+                float(c.gain_value),
             )
-            zs.append(z_state)
+            zs.append(z)
             priors.append(z_prior)
             gains.append(k)
-
-        def scatter(parts):
-            out = r_all.new_zeros(b * t, d)
-            return out.index_copy(0, idx, torch.cat(parts)).view(b, t, d)
-
-        return scatter(zs), scatter(priors), scatter(gains)
+        return tuple(steps.unpack(torch.cat(x)) for x in (zs, priors, gains))
 
     def _prior_masked(self, r_all, h_init, gain_pre, x_w, mask):
         """The recursion for any masks: all rows every step, inactive rows frozen."""

@@ -32,6 +32,7 @@ class PackedSteps:
         shape: (B, T) of the batch.
         previous: (N,) each packed step's previous step (the same episode one step earlier)
             as an index into [the n_0 initial states, the N packed steps].
+        dense: The mask had gaps, so every (B, T) step is packed (rows in batch order).
     """
 
     index: torch.Tensor
@@ -40,6 +41,7 @@ class PackedSteps:
     sizes: tuple[int, ...]
     shape: tuple[int, int]
     previous: torch.Tensor
+    dense: bool = False
 
     def pick(self, x: torch.Tensor | None) -> torch.Tensor | None:
         """The packed steps (N, ...) of a (B, T, ...) tensor."""
@@ -79,13 +81,20 @@ def pack_steps(mask: torch.Tensor) -> PackedSteps:
         sizes = (b,) * t
     index = torch.cat([order[:n] * t + i for i, n in enumerate(sizes)])
     episode = torch.div(index, t, rounding_mode="floor")
-    n_t = torch.tensor(sizes, dtype=torch.long, device=dev)
+    previous = previous_steps(sizes, sizes[0] if sizes else 0, dev)
+    return PackedSteps(index, episode, order, sizes, (b, t), previous, dense=not prefix)
+
+
+def previous_steps(sizes: tuple[int, ...], n_init: int, device: torch.device) -> torch.Tensor:
+    """For packed steps of ``sizes``, each one's previous step as an index into [``n_init``
+    initial states, the packed steps]: row j of step 0 follows initial state j, row j of step
+    i > 0 follows row j of step i - 1."""
+    n_t = torch.tensor(sizes, dtype=torch.long, device=device)
     starts = torch.cumsum(n_t, 0) - n_t
-    step = torch.repeat_interleave(torch.arange(len(sizes), device=dev), n_t)
-    pos = torch.arange(len(index), device=dev) - starts[step]
-    after = sizes[0] + starts[(step - 1).clamp(min=0)] + pos if sizes else pos
-    previous = torch.where(step > 0, after, pos)
-    return PackedSteps(index, episode, order, sizes, (b, t), previous)
+    step = torch.repeat_interleave(torch.arange(len(sizes), device=device), n_t)
+    pos = torch.arange(int(n_t.sum()), device=device) - starts[step]
+    after = n_init + starts[(step - 1).clamp(min=0)] + pos
+    return torch.where(step > 0, after, pos)
 
 
 class _PackedGRU(torch.autograd.Function):
