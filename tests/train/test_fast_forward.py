@@ -1,5 +1,6 @@
-"""The training forms (fused over steps, real steps only, padded LSTM runs, fused Adam) give
-the reference forms' outputs, gradients and loss curve within float rounding."""
+"""The training forms (fused over steps, packed real steps, hand-written recurrences, padded
+LSTM runs, fused Adam) give the reference forms' outputs, gradients and loss curve within
+float rounding."""
 
 from __future__ import annotations
 
@@ -94,5 +95,6 @@ def test_same_loss_curve_as_the_reference_step(name, dataset_path, tmp_path, mon
     ref = train(TrainConfig(out=tmp_path / "ref", **cfg, dagger_rounds=0))
     a, b = _losses(fast), _losses(ref)
     assert len(a) == len(b) == 12
-    # Float rounding (fused Adam, reordered sums) only: the curves agree to ~1e-4.
-    assert max(abs(x - y) / abs(y) for x, y in zip(a, b, strict=True)) < 1e-3, (a, b)
+    # Float rounding only (fused Adam, reordered sums, hand-written backward passes): the
+    # logged curves (6 decimals) agree to well under 1e-5.
+    assert max(abs(x - y) / abs(y) for x, y in zip(a, b, strict=True)) < 1e-5, (a, b)
