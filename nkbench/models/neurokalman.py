@@ -100,6 +100,9 @@ class _PriorRecursion(torch.autograd.Function):
         # r (M, d) measurements, gx (M, 3H) = x_w W_ih[:, d:]^T + b_ih, g (M, d) the gain's
         # sigma part (None: fixed gain ``gain``), all of steps 1.. packed; z0, h0 (n_0, .).
         ctx.set_materialize_grads(False)
+        # Views of tensors that require grad carry autograd metadata even here; these do not.
+        r, gx, z0, h0 = r.detach(), gx.detach(), z0.detach(), h0.detach()
+        g = None if g is None else g.detach()
         hid = w_hh.shape[1]
         m = r.shape[0]
         gh = torch.empty(m, 3 * hid, dtype=r.dtype, device=r.device)
@@ -498,25 +501,29 @@ class NeuroKalman(NavModule):
         return src, before, after
 
     def _retrieve_all(self, f_all: torch.Tensor, src: torch.Tensor) -> torch.Tensor:
-        """``retrieve`` for every step at once from the slots' source steps (B, T, d_f)."""
+        """``retrieve`` for every step at once from the slots' source steps (B, T, d_f).
+
+        The bank's entries are (detached) features of earlier steps of the same episode, so
+        every query-entry product is an entry of the episode's Gram matrix f f^T: one
+        batched product per batch instead of gathering a (B, T, M, d_f) bank; the softmax
+        weights go back onto their source steps for a second product.
+        """
         b, t, dv = f_all.shape
         m = src.shape[-1]
         if m == 0:
             return torch.zeros_like(f_all)
-        flat = f_all.detach().reshape(b * t, dv)
-        rows = (src.clamp(min=0) + torch.arange(b, device=src.device)[:, None, None] * t).reshape(
-            -1
-        )
-        mem = flat.index_select(0, rows).reshape(b, t, m, dv)
+        f_bank = f_all.detach()
         valid = src >= 0  # the slots filled before the step (count.clamp(max=M) of them)
-        # retrieve() over (B, T) at once, with products and sums instead of tiny batched
-        # matrix products: softmax over the valid entries, zero where the bank is empty.
-        scores = (mem * f_all[:, :, None, :]).sum(-1) / math.sqrt(dv)
+        slot_src = src.clamp(min=0)
+        scores = torch.bmm(f_all, f_bank.transpose(1, 2)).gather(2, slot_src) / math.sqrt(dv)
+        # retrieve(): softmax over the valid entries, zero where the bank is empty.
         scores = scores.masked_fill(~valid, float("-inf"))
         has = valid.any(-1, keepdim=True)
         scores = torch.where(has, scores, torch.zeros_like(scores))
         alpha = torch.softmax(scores, dim=-1) * has
-        return (alpha[..., None] * mem).sum(-2)
+        # A step's bank holds distinct earlier steps, so each weight lands on its own source.
+        weights = f_all.new_zeros(b, t, t).scatter_add(2, slot_src, alpha)
+        return torch.bmm(weights, f_bank)
 
     def forward_sequence(self, batch: SequenceBatch) -> SequenceOutput:
         """All steps of a batch with the per-step work of the recursion only.
@@ -555,33 +562,40 @@ class NeuroKalman(NavModule):
         else:
             src, _before, count_after = self._memory_pass(pre_all, f_all, mask)
         z_evi = self._retrieve_all(f_all, src)
+        x_w = batch.prev_waypoint.float() / c.wp_scale
+        # From here on nothing looks across steps but the recursion: with prefix masks it
+        # all runs on the packed real steps (N rows) and comes back to (B, T) at the end.
+        if steps.dense:
+            rows, unpack = (pre_all, z_evi, x_w), lambda x: x
+        else:
+            rows, unpack = tuple(steps.pick(x) for x in (pre_all, z_evi, x_w)), steps.unpack
+        pre, z_evi, x_w = rows
         w_e = self.measure[0].weight[:, c.visual_dim : 2 * c.visual_dim]
-        hm = self.measure[2:](torch.relu(pre_all + z_evi @ w_e.T))
-        r_all = self.r_head(hm)
-        sigma_all = torch.sigmoid(self.sigma_head(hm)).squeeze(-1)
+        hm = self.measure[2:](torch.relu(pre + z_evi @ w_e.T))
+        r = self.r_head(hm)
+        sigma = torch.sigmoid(self.sigma_head(hm)).squeeze(-1)
         if c.gain == "learnable":
             # gain_net([innovation, phi(sigma)]) = W_i innovation + (W_p phi(sigma) + b).
-            gain_pre = self.phi(sigma_all[..., None]) @ self.gain_net.weight[:, c.d :].T
+            gain_pre = self.phi(sigma[..., None]) @ self.gain_net.weight[:, c.d :].T
             gain_pre = gain_pre + self.gain_net.bias
         else:
             gain_pre = None
-        x_w = batch.prev_waypoint.float() / c.wp_scale
-        if not steps.dense:
-            z_all, prior_all, k_all = self._prior_sorted(r_all, gain_pre, x_w, steps)
+        if steps.dense:
+            h_init = torch.tanh(self.h0(r))  # h_0 of an episode starting at each step
+            z, prior, k = self._prior_masked(r, h_init, gain_pre, x_w, mask)
         else:
-            h_init = torch.tanh(self.h0(r_all))  # h_0 of an episode starting at each step
-            z_all, prior_all, k_all = self._prior_masked(r_all, h_init, gain_pre, x_w, mask)
+            z, prior, k = self._prior_sorted(r, gain_pre, x_w, steps)
         # One decoder call for the posterior, prior and measurement beliefs.
-        wp_z, wp_prior, wp_r = self._decode(torch.stack([z_all, prior_all, r_all])).unbind(0)
+        wp_z, wp_prior, wp_r = self._decode(torch.stack([z, prior, r])).unbind(0)
         return SequenceOutput(
-            waypoints=wp_z,
-            stop_logit=self.stop_head(z_all).squeeze(-1),
-            aux={"prior_waypoints": wp_prior, "measurement_waypoints": wp_r},
+            waypoints=unpack(wp_z),
+            stop_logit=unpack(self.stop_head(z).squeeze(-1)),
+            aux={"prior_waypoints": unpack(wp_prior), "measurement_waypoints": unpack(wp_r)},
             diag={
-                "gain_mean": k_all.mean(-1),
-                "sigma": sigma_all,
+                "gain_mean": unpack(k.mean(-1)),
+                "sigma": unpack(sigma),
                 "memory_size": count_after.clamp(max=c.memory_size).float(),
-                "innovation_norm": (r_all - prior_all).norm(dim=-1),
+                "innovation_norm": unpack((r - prior).norm(dim=-1)),
             },
         )
 
@@ -604,26 +618,25 @@ class NeuroKalman(NavModule):
         # One unbind (one backward node) instead of a slice per step and input.
         return x.unbind(1)
 
-    def _prior_sorted(self, r_all, gain_pre, x_w, steps: PackedSteps):
+    def _prior_sorted(self, r_p, gain_pre, x_w, steps: PackedSteps):
         """The recursion over packed steps (rows sorted by length, step t on its first n_t
-        rows) through ``_PriorRecursion``; outputs in (B, T), zeros on padding.
+        rows) through ``_PriorRecursion``: packed (N, d) inputs and outputs.
 
         Step 0: every row starts, z_0 = r_0 and h_0 = tanh(MLP(r_0)), gain 1.
         """
         c = self.config
         d, n0 = c.d, steps.sizes[0]
-        r_p = steps.pick(r_all)
         z0 = r_p[:n0]
         zs, priors, gains = [z0], [z0], [torch.ones_like(z0)]
         if len(steps.sizes) > 1:
             gru, l1, l2 = self.prior_gru, self.prior_mlp[0], self.prior_mlp[2]
             assert isinstance(l1, nn.Linear) and isinstance(l2, nn.Linear)
-            gx = F.linear(steps.pick(x_w)[n0:], gru.weight_ih[:, d:], gru.bias_ih)
+            gx = F.linear(x_w[n0:], gru.weight_ih[:, d:], gru.bias_ih)
             learnable = gain_pre is not None
             z, z_prior, k = _PriorRecursion.apply(
                 r_p[n0:],
                 gx,
-                steps.pick(gain_pre)[n0:] if learnable else None,
+                gain_pre[n0:] if learnable else None,
                 z0,
                 torch.tanh(self.h0(z0)),
                 gru.weight_ih[:, :d],
@@ -640,7 +653,7 @@ class NeuroKalman(NavModule):
             zs.append(z)
             priors.append(z_prior)
             gains.append(k)
-        return tuple(steps.unpack(torch.cat(x)) for x in (zs, priors, gains))
+        return torch.cat(zs), torch.cat(priors), torch.cat(gains)
 
     def _prior_masked(self, r_all, h_init, gain_pre, x_w, mask):
         """The recursion for any masks: all rows every step, inactive rows frozen."""

@@ -105,6 +105,7 @@ class _PackedGRU(torch.autograd.Function):
         # gi (N, 3H) packed; h0 (n_0, H). Gates in torch's order r, z, n.
         hid = w_hh.shape[1]
         sizes = steps.sizes
+        gi, h0 = gi.detach(), h0.detach()  # views of these would carry autograd metadata
         # One product per step gives [gi_rz + gh_rz, gh_n]: the input side of r and z and
         # both biases join the product's addend, prepared for all steps at once.
         acc = torch.cat(
