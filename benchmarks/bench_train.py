@@ -6,7 +6,8 @@ settings, against the step-by-step reference and a same-run GRU forward+backward
 The dataset is the demo's (`small` preset, seed 0, generated into a temporary folder unless
 --data names one). One optimisation step is ``nkbench.train.loop.optimisation_step`` (forward
 over whole episodes, the loss, backward, gradient clipping, Adam) on a batch of 32 training
-episodes drawn as the loop draws them. Each model's ``forward_sequence`` (fused over the
+episodes drawn as the loop draws them (whole episodes; a second row per model crops them to
+the demo plan's training window, as the demo trains). Each model's ``forward_sequence`` (fused over the
 episode's steps where the model allows it) is timed against its ``forward_sequence_reference``
 (the per-step form, kept as the tests' oracle) with the optimiser and instruction parsing as
 they were (per-tensor Adam, no parse cache): the optimisation step before the training-speed
@@ -46,18 +47,32 @@ def _setup(name: str, ds, subset: list[int], full, seed: int = 0):
     return model, opts, params, cfg
 
 
-def _time_steps(model, opts, params, cfg, full, batch: int, n: int, rng, reference: bool) -> float:
-    """Seconds per optimisation step over ``n`` steps (after one warm-up step)."""
+def _time_steps(
+    model, opts, params, cfg, full, batch: int, n: int, rng, reference: bool, window: int = 0
+) -> float:
+    """Seconds per optimisation step over ``n`` steps (after one warm-up step); ``window``:
+    each episode cropped to that many decisions as the training loop crops them."""
     from nkbench.train.batching import take_rows
-    from nkbench.train.loop import optimisation_step
+    from nkbench.train.loop import _window, optimisation_step
+
+    def draw(rows):
+        return _window(take_rows(full, rows), window, rng)
 
     opt = opts[reference]
     rows_all = [rng.choice(len(full.mask), batch, replace=False).tolist() for _ in range(n + 1)]
-    optimisation_step(model, opt, params, take_rows(full, rows_all[0]), cfg, reference)
+    optimisation_step(model, opt, params, draw(rows_all[0]), cfg, reference)
     t0 = time.perf_counter()
     for rows in rows_all[1:]:
-        optimisation_step(model, opt, params, take_rows(full, rows), cfg, reference)
+        optimisation_step(model, opt, params, draw(rows), cfg, reference)
     return (time.perf_counter() - t0) / n
+
+
+def _window_mask(full, rows: list[int], window: int, rng) -> torch.Tensor:
+    """The mask of a batch drawn and cropped as ``_time_steps`` draws it."""
+    from nkbench.train.batching import take_rows
+    from nkbench.train.loop import _window
+
+    return _window(take_rows(full, rows), window, rng).mask
 
 
 def gru_ceiling(b: int, t: int, input_size: int, hidden: int, n: int = 10) -> float:
@@ -94,9 +109,11 @@ def run(
     threads: int = 1,
 ) -> dict:
     """Measure and return the benchmarks/run.py result dict."""
+    from nkbench.demo import PLANS
     from nkbench.replay.inputs import sequence_batch
     from nkbench.train.loop import with_stop_radius
 
+    window = PLANS["small"].train_window
     torch.set_num_threads(threads)
     steps = steps or {"neurokalman": 6, "traveluav": 20, "cma": 10}
     med = statistics.median
@@ -135,6 +152,37 @@ def run(
                 rows.append((f"{name}: reference (per-step) steps/s", 1.0 / med(ref), "steps/s"))
                 rows.append((f"{name}: speed-up over the reference", med(ref) / med(fused), "x"))
             results[f"train_speedup_{name}"] = med(ref) / med(fused) if has_ref else 1.0
+            # The demo trains on windows of its plan's length, where padding is rarer.
+            win_f, win_r = [], []
+            for _ in range(repeats):
+                args = (model, opts, params, cfg, full, batch, 2 * steps[name], rng)
+                win_f.append(_time_steps(*args, False, window=window))
+                win_r.append(_time_steps(*args, True, window=window))
+            rows.append(
+                (
+                    f"{name}: speed-up over the reference, {window}-decision windows (demo)",
+                    med(win_r) / med(win_f),
+                    "x",
+                )
+            )
+        # TravelUAV has no recurrence: its reference was already one batched pass over all
+        # (B, T) steps, and the training form differs by skipping padding only, so the share
+        # of real steps bounds its speed-up at the same arithmetic.
+        fill = {}
+        for w in (0, window):
+            picks = [
+                _window_mask(full, rng.choice(b_all, batch, replace=False).tolist(), w, rng)
+                for _ in range(50)
+            ]
+            fill[w] = statistics.mean(float(m.float().mean()) for m in picks)
+        notes.append(
+            "traveluav is memoryless: its reference already ran as one batched pass over every "
+            "(B, T) step, the training form skips the padding only; real steps are "
+            f"{100 * fill[0]:.0f}% of a whole-episode batch and {100 * fill[window]:.0f}% of a "
+            f"{window}-decision one, so at equal arithmetic its speed-up is at most "
+            f"{1 / fill[0]:.2f}x / {1 / fill[window]:.2f}x (its step is the MLP's matrix "
+            "products forward and backward, the loss and Adam; nothing runs per step)"
+        )
         nk_cell = (67, 64)
         ceiling = gru_ceiling(batch, t_max, *nk_cell)
         results["train_speedup_vs_ceiling"] = rates["neurokalman"] / ceiling
@@ -186,6 +234,8 @@ def run(
     )
     notes += [
         f"{threads} torch thread(s), {repeats} interleaved repeats of {steps} steps, medians",
+        f"whole episodes (the target's rows), and the demo's {window}-decision training "
+        "windows (`nkbench.train.loop._window` after the draw, inside the timing)",
         "target: each model >= 2x its per-step reference per optimisation step",
         "scaling curve: " + ", ".join(f"[{p.name}]({p.name})" for p in paths),
     ]
