@@ -27,6 +27,7 @@ class PackedSteps:
     Attributes:
         index: (N,) flat index ``row * T + t`` of each packed step in the (B, T) batch.
         episode: (N,) batch row of each packed step.
+        step: (N,) its decision index t.
         order: (B,) batch rows by decreasing length (step t holds ``order[:n_t]``).
         sizes: n_t per step, non-increasing, zero-length steps dropped.
         shape: (B, T) of the batch.
@@ -37,6 +38,7 @@ class PackedSteps:
 
     index: torch.Tensor
     episode: torch.Tensor
+    step: torch.Tensor
     order: torch.Tensor
     sizes: tuple[int, ...]
     shape: tuple[int, int]
@@ -44,11 +46,11 @@ class PackedSteps:
     dense: bool = False
 
     def pick(self, x: torch.Tensor | None) -> torch.Tensor | None:
-        """The packed steps (N, ...) of a (B, T, ...) tensor."""
+        """The packed steps (N, ...) of a (B, T, ...) tensor (one gather, no copy of a
+        trimmed, non-contiguous batch first)."""
         if x is None:
             return None
-        b, t = self.shape
-        return x.reshape(b * t, *x.shape[2:]).index_select(0, self.index)
+        return x[self.episode, self.step]
 
     def per_episode(self, x: torch.Tensor) -> torch.Tensor:
         """Each packed step's row of a per-episode (B, ...) tensor."""
@@ -80,9 +82,9 @@ def pack_steps(mask: torch.Tensor) -> PackedSteps:
         order = torch.arange(b, device=dev)
         sizes = (b,) * t
     index = torch.cat([order[:n] * t + i for i, n in enumerate(sizes)])
-    episode = torch.div(index, t, rounding_mode="floor")
+    episode, step = torch.div(index, t, rounding_mode="floor"), torch.remainder(index, t)
     previous = previous_steps(sizes, sizes[0] if sizes else 0, dev)
-    return PackedSteps(index, episode, order, sizes, (b, t), previous, dense=not prefix)
+    return PackedSteps(index, episode, step, order, sizes, (b, t), previous, dense=not prefix)
 
 
 def previous_steps(sizes: tuple[int, ...], n_init: int, device: torch.device) -> torch.Tensor:
