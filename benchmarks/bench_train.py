@@ -21,6 +21,7 @@ Scaling: steps/s against the batch size, to ``scaling_train.csv`` / ``.png``.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import tempfile
 import time
@@ -237,6 +238,8 @@ def run(
         f"whole episodes (the target's rows), and the demo's {window}-decision training "
         "windows (`nkbench.train.loop._window` after the draw, inside the timing)",
         "target: each model >= 2x its per-step reference per optimisation step",
+        f"1-minute load average at the end: {os.getloadavg()[0]:.1f} (other work on the machine "
+        "slows every row alike; compare rows of one run, not runs)",
         "scaling curve: " + ", ".join(f"[{p.name}]({p.name})" for p in paths),
     ]
     return {
