@@ -624,6 +624,9 @@ def main() -> int:
                     "counts": tally.counts,
                     "per_format": tally.per_format,
                     "examples": tally.examples,
+                    "wall_s": wall,  # --merge reports the longest range's
+                    "start": args.start,
+                    "seed": args.seed,
                 },
                 indent=2,
             )

@@ -17,20 +17,20 @@ from nkbench.reproduce.jobs import Job, JobGraph
 # (benchmarks/REPRODUCE.md), rounded. Closed-loop episodes of models that never stop run to
 # the decision cap, so evaluation costs vary with how well a model has learned to stop.
 JOB_OVERHEAD_S = 0.3
-SYNTH_PER_EPISODE_S = 0.021
+SYNTH_PER_EPISODE_S = 0.018
 # Per optimiser step and training episode in the batch (whole-episode BPTT).
-TRAIN_PER_SAMPLE_S = {"neurokalman": 0.0045, "cma": 0.0034, "traveluav": 0.0049}
-TRAIN_PER_SAMPLE_DEFAULT_S = 0.0045
+TRAIN_PER_SAMPLE_S = {"neurokalman": 0.0029, "cma": 0.0022, "traveluav": 0.00047}
+TRAIN_PER_SAMPLE_DEFAULT_S = 0.0029
 # Fixed cost of a training job per episode of the dataset's training split (reading and
 # batching it, building the model): separated from the per-step cost by training the same
 # model for two step counts (bench_reproduce.py); it dominates short runs on large datasets.
-TRAIN_LOAD_PER_EPISODE_S = 0.0043
-DAGGER_PER_EPISODE_S = 0.043
+TRAIN_LOAD_PER_EPISODE_S = 0.0032
+DAGGER_PER_EPISODE_S = 0.033
 EVAL_PER_EPISODE_S = {
-    "closed-loop": {"neurokalman": 0.029, "cma": 0.034, "traveluav": 0.034},
-    "teacher-forced": {"neurokalman": 0.0014, "cma": 0.001, "traveluav": 0.0021},
+    "closed-loop": {"neurokalman": 0.006, "cma": 0.011, "traveluav": 0.011},
+    "teacher-forced": {"neurokalman": 0.0025, "cma": 0.0018, "traveluav": 0.0022},
 }
-EVAL_PER_EPISODE_DEFAULT_S = {"closed-loop": 0.02, "teacher-forced": 0.001}
+EVAL_PER_EPISODE_DEFAULT_S = {"closed-loop": 0.01, "teacher-forced": 0.002}
 REPORT_PER_RUN_S = 0.2  # leaderboards with bootstrap CIs and figures
 FINDINGS_PER_RUN_S = 0.02
 
