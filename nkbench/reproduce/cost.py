@@ -21,6 +21,10 @@ SYNTH_PER_EPISODE_S = 0.018
 # Per optimiser step and training episode in the batch (whole-episode BPTT).
 TRAIN_PER_SAMPLE_S = {"neurokalman": 0.0029, "cma": 0.0022, "traveluav": 0.00047}
 TRAIN_PER_SAMPLE_DEFAULT_S = 0.0029
+# The per-sample costs are of whole training episodes, about 80 decisions on the 1-km presets
+# (train split: Easy median 51, Hard 110; data_specs/synth.md); a training window of W
+# decisions costs about W / 80 of that.
+TRAIN_MEAN_DECISIONS = 80.0
 # Fixed cost of a training job per episode of the dataset's training split (reading and
 # batching it, building the model): separated from the per-step cost by training the same
 # model for two step counts (bench_reproduce.py); it dominates short runs on large datasets.
@@ -47,6 +51,9 @@ def job_seconds(job: Job) -> float:
         samples = float(u.get("steps", 0)) * min(
             float(u.get("batch_size", 32)), max(float(u.get("episodes", 1)), 1.0)
         )
+        window = float(u.get("window", 0))
+        if window > 0:
+            samples *= min(window / TRAIN_MEAN_DECISIONS, 1.0)
         return (
             JOB_OVERHEAD_S
             + TRAIN_LOAD_PER_EPISODE_S * float(u.get("data_episodes", u.get("episodes", 0)))

@@ -233,6 +233,7 @@ def expand_plan(plan: Plan) -> JobGraph:
                         "batch_size": float(t.batch_size),
                         "episodes": float(n_sub),
                         "data_episodes": float(n_train),
+                        "window": float(sets.get("window") or 0),
                         "dagger_episodes": float(
                             dagger * min(int(sets.get("dagger_episodes", 192)), n_sub)
                         ),
