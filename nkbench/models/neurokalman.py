@@ -50,7 +50,12 @@ from nkbench.models.encoders import (
     mlp,
     pose_features,
 )
-from nkbench.models.recurrence import PackedSteps, pack_steps, previous_steps
+from nkbench.models.recurrence import (
+    PackedSteps,
+    gru_grad_coefficients,
+    pack_steps,
+    previous_steps,
+)
 
 GAIN_MODES = ("learnable", "fixed")
 
@@ -146,14 +151,9 @@ class _PriorRecursion(torch.autograd.Function):
         h_prev = torch.cat([h0, hs]).index_select(0, prev)
         z_prev = torch.cat([z0, z]).index_select(0, prev)
         r_g, z_g, ghn, nn_ = gh[:, :hid], gh[:, hid : 2 * hid], gh[:, 2 * hid :], gin[:, 2 * hid :]
-        # GRU: d pre-activation = d h * a coefficient known before the loop (see
-        # recurrence._PackedGRU); the input side's n gate lacks the hidden side's factor r.
-        one_z = 1 - z_g
-        c_n = one_z * (1 - nn_ * nn_)
-        c_gh = hs.new_empty(m, 3, hid)
-        torch.mul(c_n * ghn, r_g * (1 - r_g), out=c_gh[:, 0])
-        torch.mul((h_prev - nn_) * z_g, one_z, out=c_gh[:, 1])
-        torch.mul(c_n, r_g, out=c_gh[:, 2])
+        # GRU: d pre-activation = d h * a coefficient known before the loop; the input
+        # side's n gate lacks the hidden side's factor r.
+        c_gh, c_n = gru_grad_coefficients(r_g, z_g, nn_, ghn, h_prev)
         c_gi = c_gh.clone()
         c_gi[:, 2] = c_n
         relu_on = (a > 0).to(a.dtype)

@@ -99,6 +99,25 @@ def previous_steps(sizes: tuple[int, ...], n_init: int, device: torch.device) ->
     return torch.where(step > 0, after, pos)
 
 
+def gru_grad_coefficients(
+    r: torch.Tensor, z: torch.Tensor, n: torch.Tensor, gh_n: torch.Tensor, h_prev: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-row factors turning d h into d pre-activation of a GRU cell's gates.
+
+    The chain rule of h = n + z (h_prev - n), n = tanh(gi_n + r gh_n), r, z = sigmoid(gi + gh):
+    n: (1 - z)(1 - n^2); z: (h_prev - n) z (1 - z); r: n's * gh_n r (1 - r); the hidden
+    side's n gate is n's times r. Returns ``c_gh`` (rows, 3, hid) in gate order (r, z, n) and
+    ``c_n``, the input side's n-gate factor (it lacks the hidden side's r).
+    """
+    one_z = 1 - z
+    c_n = one_z * (1 - n * n)
+    c_gh = n.new_empty(n.shape[0], 3, n.shape[1])
+    torch.mul(c_n * gh_n, r * (1 - r), out=c_gh[:, 0])
+    torch.mul((h_prev - n) * z, one_z, out=c_gh[:, 1])
+    torch.mul(c_n, r, out=c_gh[:, 2])
+    return c_gh, c_n
+
+
 class _PackedGRU(torch.autograd.Function):
     """h = GRU(gi, h_prev) over packed steps, given gi = W_ih x + b_ih of every step."""
 
@@ -143,16 +162,7 @@ class _PackedGRU(torch.autograd.Function):
         n_all, hid = hs.shape
         h_prev = torch.cat([h0, hs]).index_select(0, ctx.steps.previous)
         r, z, gh_n = acc[:, :hid], acc[:, hid : 2 * hid], acc[:, 2 * hid :]
-        # d pre-activation = d h * a coefficient known before the loop (the chain rule of
-        # h = n + z (h_prev - n), n = tanh(gi_n + r gh_n), r, z = sigmoid(gi + gh)):
-        # n: (1 - z)(1 - n^2); z: (h_prev - n) z (1 - z); r: n's * gh_n r (1 - r);
-        # the hidden side's n gate is n's times r.
-        one_z = 1 - z
-        c_n = one_z * (1 - n * n)
-        c_gh = hs.new_empty(n_all, 3, hid)
-        torch.mul(c_n * gh_n, r * (1 - r), out=c_gh[:, 0])
-        torch.mul((h_prev - n) * z, one_z, out=c_gh[:, 1])
-        torch.mul(c_n, r, out=c_gh[:, 2])
+        c_gh, c_n = gru_grad_coefficients(r, z, n, gh_n, h_prev)
         dh_all = d_hs.clone()  # + the gradient through the next step, added below
         d_gh = torch.empty_like(c_gh)
         d_h0 = torch.zeros_like(h0)
