@@ -24,7 +24,7 @@ from nkbench.models.base import (
     SequenceOutput,
     State,
 )
-from nkbench.models.core import NavModule
+from nkbench.models.core import NavModule, select_rows
 from nkbench.models.encoders import (
     POSE_FEATURES,
     HintEmbedding,
@@ -99,6 +99,15 @@ class CMA(NavModule):
         ep["h1"] = torch.zeros(1, b, c.hidden, device=dev)
         ep["h2"] = torch.zeros(1, b, c.hidden, device=dev)
         return ep
+
+    def select_state(self, state: State, rows: torch.Tensor) -> State:
+        """:meth:`NavModule.select_state` with the GRU states' batch on dimension 1."""
+        b = state["h1"].shape[1]
+        rest = {k: v for k, v in state.items() if k not in ("h1", "h2")}
+        out = select_rows(rest, rows, b)
+        for k in ("h1", "h2"):
+            out[k] = state[k].index_select(1, rows.to(state[k].device))
+        return out
 
     def _bilstm_padded(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         """The BiLSTM of packed sequences, computed as two runs over padded ones.

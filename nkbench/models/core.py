@@ -13,10 +13,49 @@ from torch import nn
 
 from nkbench.errors import CheckpointError
 from nkbench.model_card import ModelCard, ResolvedCard, resolve
-from nkbench.models.base import EpisodeContext, SequenceBatch, SequenceOutput
+from nkbench.models.base import EpisodeContext, SequenceBatch, SequenceOutput, State
 from nkbench.models.encoders import encode_instructions
 
 MAX_CONFIG_INT = 2**20  # widths, counts and sizes of a model config
+
+
+class StateLayoutError(ValueError):
+    """A model state whose batch dimension :meth:`NavModule.select_state` cannot find."""
+
+
+def _leaves(obj: Any) -> list[torch.Tensor]:
+    if torch.is_tensor(obj):
+        return [obj]
+    if isinstance(obj, dict):
+        return [t for v in obj.values() for t in _leaves(v)]
+    if isinstance(obj, (list, tuple)):
+        return [t for v in obj for t in _leaves(v)]
+    return []
+
+
+def _batch_size(state: Any) -> int:
+    """The batch size of a state: the longest first dimension among its tensors."""
+    sizes = [t.shape[0] for t in _leaves(state) if t.dim() > 0]
+    if not sizes:
+        raise StateLayoutError("the state holds no batched tensor")
+    return max(sizes)
+
+
+def select_rows(obj: Any, rows: torch.Tensor, batch: int) -> Any:
+    """``obj`` (a state or part of one) with every batch-first tensor indexed by ``rows``."""
+    if torch.is_tensor(obj):
+        if obj.dim() == 0:
+            return obj
+        if obj.shape[0] != batch:
+            raise StateLayoutError(
+                f"a state tensor of shape {tuple(obj.shape)} has no leading batch of {batch}"
+            )
+        return obj.index_select(0, rows.to(obj.device))
+    if isinstance(obj, dict):
+        return {k: select_rows(v, rows, batch) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(select_rows(v, rows, batch) for v in obj)
+    return obj
 
 
 def _check_value(key: str, want: Any, value: Any, where: str) -> Any:
@@ -176,6 +215,17 @@ class NavModule(nn.Module):
     @property
     def device(self) -> torch.device:
         return self._device_probe.device
+
+    def select_state(self, state: State, rows: torch.Tensor) -> State:
+        """The state of the batch rows ``rows`` (1-D indices) only, for a smaller batch.
+
+        Closed-loop replay calls it to drop finished episodes from the batch it steps. The
+        default indexes every tensor whose first dimension is the batch (dicts, lists and
+        tuples are walked) and keeps 0-d tensors and other values; a tensor of any other
+        layout raises :class:`StateLayoutError` (replay then keeps the whole batch). Models
+        whose state holds the batch elsewhere (e.g. an RNN's ``(layers, B, H)``) override it.
+        """
+        return select_rows(state, rows, _batch_size(state))
 
     def episode_inputs(self, context: EpisodeContext) -> dict[str, torch.Tensor]:
         """Per-episode tensors every model needs: instruction tokens, bearing, start pose."""

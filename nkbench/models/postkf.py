@@ -37,7 +37,7 @@ from nkbench.models.base import (
     SequenceOutput,
     State,
 )
-from nkbench.models.core import NavModule, heading_to_world, world_to_heading
+from nkbench.models.core import NavModule, heading_to_world, select_rows, world_to_heading
 from nkbench.spec import LOOKAHEAD_K
 
 
@@ -255,6 +255,13 @@ class PostKF(NavModule):
 
     def init_state(self, context: EpisodeContext) -> State:
         return {"inner": self.inner.init_state(context), **self._filter_state(len(context))}
+
+    def select_state(self, state: State, rows: torch.Tensor) -> State:
+        """The wrapped model's state selects itself; the filter's is batch-first."""
+        rest = {k: v for k, v in state.items() if k != "inner"}
+        out = select_rows(rest, rows, state["kf_x"].shape[0])
+        out["inner"] = self.inner.select_state(state["inner"], rows)
+        return out
 
     def filter_step(
         self,

@@ -18,6 +18,7 @@ import torch
 
 from nkbench.geometry import yaw_rotate_to_body
 from nkbench.models.base import EpisodeContext, Observation
+from nkbench.models.core import StateLayoutError
 from nkbench.sim.kinematic import STOP_REASONS, KinematicSim, episode_rngs
 from nkbench.sim.localization import LocalizationConfig, Localizer
 from nkbench.sim.observations import DETECTOR_RANGE_M, ObservationProvider, detector_stop
@@ -25,6 +26,14 @@ from nkbench.sim.observations import DETECTOR_RANGE_M, ObservationProvider, dete
 STOP_POLICIES = ("model", "detector")
 # Independent random streams per episode (same seed, different purposes).
 SIM_STREAM, LOC_STREAM = 1, 2
+# Finished episodes leave the stepped batch once it would shrink to this fraction or less.
+COMPACT_AT = 0.75
+# The stepped batch keeps a multiple of COMPACT_ALIGN rows (at least one) plus the batch's
+# last (B mod COMPACT_ALIGN) rows. torch's CPU loops run transcendental functions (sigmoid,
+# tanh, exp) in vector code over whole vectors and in scalar code over the tail of a
+# buffer, whose last bits differ; with the same tail length and the same last rows in it,
+# every row takes the path it took in the whole batch, so its results do not change.
+COMPACT_ALIGN = 64
 
 
 @dataclass
@@ -91,6 +100,32 @@ def _hints_none(step, positions, yaws, views, active):
     return np.full(len(positions), -1, dtype=np.int64)
 
 
+def _compactable(model: Any, sim: KinematicSim, provider: Any, assistant: Any) -> bool:
+    """Whether every part can drop rows (users' own providers or models may not)."""
+    parts = [provider] + ([] if assistant is None else [assistant])
+    if sim.collider is not None:
+        parts.append(sim.collider)
+    return hasattr(model, "select_state") and all(hasattr(p, "keep_rows") for p in parts)
+
+
+def compact_rows(active: np.ndarray, b: int, align: int = COMPACT_ALIGN) -> np.ndarray | None:
+    """Rows (indices into the stepped batch) to keep stepping, or None to keep them all.
+
+    ``active`` (N,) marks the stepped rows still running; the last ``b mod align`` of them
+    are the original batch's last rows and stay last (see ``COMPACT_ALIGN``). The others
+    kept are the running ones, topped up with finished ones to a multiple of ``align``.
+    """
+    n = len(active)
+    tail = b % align
+    body = active[: n - tail]
+    run = np.nonzero(body)[0]
+    keep_n = max(align, -(-len(run) // align) * align)
+    if keep_n + tail > COMPACT_AT * n or keep_n >= len(body):
+        return None
+    pad = np.nonzero(~body)[0][: keep_n - len(run)]
+    return np.concatenate([np.sort(np.concatenate([run, pad])), np.arange(n - tail, n)])
+
+
 def closed_loop(
     model: Any,
     context: EpisodeContext,
@@ -104,6 +139,7 @@ def closed_loop(
     detector_range_m: float = DETECTOR_RANGE_M,
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
+    compact: bool = True,
 ) -> ClosedLoopResult:
     """Run B episodes closed-loop until every one has ended.
 
@@ -120,6 +156,13 @@ def closed_loop(
         detector_range_m: Detector stop range.
         seed: Run seed; each episode's noise comes from (seed, episode_index).
         progress: Called as ``progress(decisions_done_this_call, active_rows)`` per decision.
+        compact: Drop finished episodes from the stepped batch (results are the same; see
+            ``COMPACT_ALIGN``). Needs ``keep_rows`` on the provider, the assistant and the
+            sim's collider and ``select_state`` on the model; without them every row is
+            stepped to the end.
+
+    Model outputs (waypoints, stop probabilities, diagnostics) are recorded for decisions a
+    row took (t < steps); later entries hold zeros / NaN.
     """
     if stop_policy not in STOP_POLICIES:
         raise ValueError(f"unknown stop policy {stop_policy!r}")
@@ -131,6 +174,7 @@ def closed_loop(
     start = context.start_position.cpu().numpy().astype(np.float64)
     start_yaw = context.start_yaw.cpu().numpy().astype(np.float64)
     targets = np.asarray(targets, dtype=np.float64).reshape(b, 3)
+    targets_w = targets  # the stepped rows' targets
     sim.reset(start, start_yaw, targets, episode_rngs(seed, ep_idx, SIM_STREAM))
     loc = Localizer(
         localization or LocalizationConfig(),
@@ -157,8 +201,34 @@ def closed_loop(
     commanded_chunks: list[np.ndarray] = []
     prev_wp = np.zeros((b, 3))
     st = sim.state
+    # ``work``: the original rows being stepped (ascending); rows that left the batch keep
+    # their final sim values here.
+    work = np.arange(b)
+    can_compact = compact and _compactable(model, sim, provider, assistant)
+    fin_steps, fin_reason = st.steps.copy(), st.reason.copy()
+    fin_first_stop, fin_pos = st.first_stop.copy(), st.position.copy()
+    fin_est, fin_yaw = loc.est_position.copy(), st.yaw.copy()
+    left_at = np.full(b, t_max, dtype=np.int64)  # decision at which a row left the batch
     t = 0
     while st.active.any() and t < t_max:
+        keep = compact_rows(st.active, b) if can_compact else None
+        if keep is not None:
+            try:
+                state = model.select_state(state, torch.as_tensor(keep))
+            except StateLayoutError:
+                can_compact = False
+            else:
+                gone = np.setdiff1d(np.arange(len(work)), keep)
+                rows = work[gone]
+                fin_steps[rows], fin_reason[rows] = st.steps[gone], st.reason[gone]
+                fin_first_stop[rows], fin_pos[rows] = st.first_stop[gone], st.position[gone]
+                fin_est[rows], fin_yaw[rows] = loc.est_position[gone], st.yaw[gone]
+                left_at[rows] = t
+                for part in (sim, loc, provider, assistant):
+                    if part is not None:
+                        part.keep_rows(keep)
+                st = sim.state
+                prev_wp, targets_w, work = prev_wp[keep], targets_w[keep], work[keep]
         active = st.active.copy()
         steps_vec = st.steps.copy()
         t0 = time.perf_counter()
@@ -188,21 +258,27 @@ def closed_loop(
         if stop_policy == "model":
             stop = stop_prob > 0.5
         else:
-            stop = detector_stop(views, provider.view_names, st.position, targets, detector_range_m)
+            stop = detector_stop(
+                views, provider.view_names, st.position, targets_w, detector_range_m
+            )
         # Record the decision (rows inactive now keep their last values untouched).
-        rec_pos[t] = st.position
-        rec_est[t] = loc.est_position
-        rec_yaw[t] = st.yaw
-        rec_wp[t] = wp[:, :k]
-        rec_stop[t] = stop_prob
-        rec_hint[t] = hint
+        whole = len(work) == b
+        rec_pos[t, work] = st.position
+        rec_est[t, work] = loc.est_position
+        rec_yaw[t, work] = st.yaw
+        rec_wp[t, work] = wp[:, :k]
+        rec_stop[t, work] = stop_prob
+        rec_hint[t, work] = hint
         for name, val in diag.items():
             v = val.detach().float().cpu().numpy() if torch.is_tensor(val) else np.asarray(val)
-            if v.shape != (b,):
+            if v.shape != (len(work),):
                 continue
             if name not in rec_diag:
                 rec_diag[name] = np.full((t_max, b), np.nan)
-            rec_diag[name][t] = v
+            if whole:
+                rec_diag[name][t] = v
+            else:
+                rec_diag[name][t, work] = v
         t4 = time.perf_counter()
         est_prev, yaw_prev = loc.est_position.copy(), loc.est_yaw.copy()
         res = sim.step(wp, stop)
@@ -215,8 +291,16 @@ def closed_loop(
             n_fl = res.n_flown.copy()
             chunk = np.empty((int(n_fl.sum()), 4))
             compact_flown(res.flown, res.flown_yaw, n_fl, chunk)
+            if len(work) != b:  # back to original rows (work is ascending: same order)
+                n_all = np.zeros(b, dtype=n_fl.dtype)
+                n_all[work] = n_fl
+                n_fl = n_all
             flown_chunks.append((t, n_fl, chunk))
-        commanded_chunks.append(res.commanded)
+        com = res.commanded
+        if len(work) != b:
+            com = np.full((b, *com.shape[1:]), np.nan)
+            com[work] = res.commanded
+        commanded_chunks.append(com)
         t6 = time.perf_counter()
         timing["render"] += t1 - t0
         timing["assistant"] += t2 - t1
@@ -228,7 +312,21 @@ def closed_loop(
             progress(int(active.sum()), int(st.active.sum()))
 
     t_used = max(t, 1)
-    steps = st.steps.copy()
+    fin_steps[work], fin_reason[work] = st.steps, st.reason
+    fin_first_stop[work], fin_pos[work] = st.first_stop, st.position
+    fin_est[work], fin_yaw[work] = loc.est_position, st.yaw
+    steps = fin_steps
+    # Rows that left the batch stood still from then on, as the sim would have kept them.
+    for row in np.nonzero(left_at < t_used)[0]:
+        rec_pos[left_at[row] : t_used, row] = fin_pos[row]
+        rec_est[left_at[row] : t_used, row] = fin_est[row]
+        rec_yaw[left_at[row] : t_used, row] = fin_yaw[row]
+    # Model outputs after a row's last decision are not results (and not recorded).
+    after = np.arange(t_max)[:, None] >= steps[None, :]
+    rec_wp[after] = 0.0
+    rec_stop[after] = np.nan
+    for v in rec_diag.values():
+        v[after] = np.nan
     # Flown points ordered by (row, step, sub-step). Each step's chunk holds its rows in
     # order, so each (row, step) block is copied whole to its start (counts in row-major
     # order): one pass over the points, no sort.
@@ -252,8 +350,8 @@ def closed_loop(
     return ClosedLoopResult(
         episode_index=ep_idx,
         steps=steps,
-        reason=st.reason.copy(),
-        first_stop=st.first_stop.copy(),
+        reason=fin_reason,
+        first_stop=fin_first_stop,
         position=rec_pos[:t_used],
         est_position=rec_est[:t_used],
         yaw=rec_yaw[:t_used],
@@ -264,7 +362,7 @@ def closed_loop(
         flown_points=pts,
         flown_yaw_points=yy,
         flown_counts=counts,
-        final_position=st.position.copy(),
+        final_position=fin_pos,
         diag={n: v[:t_used] for n, v in rec_diag.items()},
         timing=timing,
     )

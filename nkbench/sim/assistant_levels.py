@@ -107,6 +107,22 @@ class RunTimeAssistant:
         self._history = np.zeros((b, FORCED_HISTORY), dtype=bool)
         self._n_history = np.zeros(b, dtype=np.int64)
 
+    def keep_rows(self, rows: np.ndarray) -> None:
+        """Answer for rows ``rows`` (indices, ascending) only from now on; each row's rules
+        and history are its own, so kept rows get the hints they would have got."""
+        rows = np.asarray(rows, dtype=np.int64)
+        new_of = np.full(len(self._targets), -1, dtype=np.int64)
+        new_of[rows] = np.arange(len(rows))
+        groups = []
+        for g_rows, pts, lengths, index in self._groups:
+            sel = np.nonzero(new_of[g_rows] >= 0)[0]
+            if len(sel):
+                groups.append((new_of[g_rows[sel]], pts[sel], lengths[sel], index.take(sel)))
+        self._groups = groups
+        self._targets = self._targets[rows]
+        self._history = self._history[rows]
+        self._n_history = self._n_history[rows]
+
     def _view_arrays(self, views: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
         if views is None or views.min_depth is None or self._cols is None:
             return None, None
@@ -262,6 +278,20 @@ class MixedLevelAssistant:
                     level, [reference_paths[i] for i in rows], view_names, tg[rows], variant
                 )
                 self._parts.append((rows, a))
+
+    def keep_rows(self, rows: np.ndarray) -> None:
+        """Answer for rows ``rows`` (indices, ascending) only from now on."""
+        rows = np.asarray(rows, dtype=np.int64)
+        new_of = np.full(len(self.levels), -1, dtype=np.int64)
+        new_of[rows] = np.arange(len(rows))
+        parts = []
+        for p_rows, a in self._parts:
+            sel = np.nonzero(new_of[p_rows] >= 0)[0]
+            if len(sel):
+                a.keep_rows(sel)
+                parts.append((new_of[p_rows[sel]], a))
+        self._parts = parts
+        self.levels = self.levels[rows]
 
     def hints(
         self,

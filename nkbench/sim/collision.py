@@ -19,7 +19,11 @@ import numpy as np
 
 
 class Collider(Protocol):
-    """What the sim needs from the world: segment and point tests per episode row."""
+    """What the sim needs from the world: segment and point tests per episode row.
+
+    A collider may also offer ``keep_rows(rows)`` (keep those episode rows only); closed-loop
+    replay then drops finished episodes from the batch it steps.
+    """
 
     max_step_m: float
 
@@ -44,6 +48,12 @@ class SceneCollider:
         used = np.unique(self.scene_rows)
         self.max_step_m = float(stack.res[used].min()) / 2.0 if len(used) else 0.5
         self._top = stack.max_height[self.scene_rows]  # (B,) highest obstacle per row
+
+    def keep_rows(self, rows: np.ndarray) -> None:
+        """Keep episode rows ``rows`` only (``max_step_m`` stays: the tests' shortcut choice
+        does not change the hits, and keeping it keeps the path each call takes)."""
+        self.scene_rows = self.scene_rows[rows]
+        self._top = self._top[rows]
 
     def point_hits(self, points: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """(N,) True where points (N, 3) of episode ``rows`` (N,) are inside geometry."""

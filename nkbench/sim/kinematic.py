@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -225,6 +225,24 @@ class KinematicSim:
             },
         )
         return self.state
+
+    def keep_rows(self, rows: np.ndarray) -> None:
+        """Keep episodes ``rows`` (indices, ascending) only; the others leave the batch.
+
+        Each row's state and noise tapes are its own, so the kept rows go on exactly as
+        they would have in the whole batch.
+        """
+        s = self.state
+        if s is None:
+            raise EvalError("sim.keep_rows before reset")
+        rows = np.asarray(rows, dtype=np.int64)
+        for f in fields(s):
+            v = getattr(s, f.name)
+            if isinstance(v, np.ndarray):
+                setattr(s, f.name, v[rows])
+        s.noise = {k: v[rows] for k, v in s.noise.items()}
+        if self.collider is not None:
+            self.collider.keep_rows(rows)
 
     def _near_target(self, pos: np.ndarray) -> np.ndarray:
         s = self.state

@@ -216,6 +216,22 @@ class Localizer:
             self.yaw_error = config.odo_yaw0_sigma * tape[:, 0, 1]
             self.est_yaw = _wrap(self.est_yaw + self._compass[:, 0])
 
+    def keep_rows(self, rows: np.ndarray) -> None:
+        """Keep episodes ``rows`` (indices) only; each row's noise tape is its own."""
+        for name in (
+            "_tape",
+            "_t",
+            "true_prev",
+            "est_position",
+            "yaw_error",
+            "flown_m",
+            "est_yaw",
+            "_gps_err",
+            "_compass",
+        ):
+            if hasattr(self, name):
+                setattr(self, name, getattr(self, name)[rows])
+
     def _gps(self, true_pos: np.ndarray, true_yaw: np.ndarray, rows: np.ndarray) -> None:
         c = self.config
         n = self._tape[np.arange(len(rows)), np.minimum(self._t, self._tape.shape[1] - 1), :4]

@@ -84,6 +84,12 @@ class RenderProvider:
         self.view_names = list(view_names or _render.VIEW_NAMES)
         self.workers = workers  # renderer threads (None: the renderer's default)
 
+    def keep_rows(self, rows: np.ndarray) -> None:
+        """Serve rows ``rows`` (indices) only from now on (rendering is per row)."""
+        self.scene_rows = self.scene_rows[rows]
+        self.render_seeds = self.render_seeds[rows]
+        self.targets = self.targets[rows]
+
     def observe(self, positions: np.ndarray, yaws: np.ndarray, steps: np.ndarray) -> Views:
         keys = self._keys(self.render_seeds, steps)
         kw = {} if self.workers is None else {"workers": self.workers}
@@ -125,6 +131,15 @@ class LogReplayProvider:
         self.view_names = list(view_names)
         self.heading_weight_m = float(heading_weight_m)
         self.last_index: np.ndarray | None = None
+
+    def keep_rows(self, rows: np.ndarray) -> None:
+        """Serve rows ``rows`` (indices) only from now on (each row matches its own log)."""
+        self.positions = self.positions[rows]
+        self.yaws = self.yaws[rows]
+        self.mask = self.mask[rows]
+        self.features = None if self.features is None else self.features[rows]
+        self.targets = self.targets[rows]
+        self.last_index = None
 
     def observe(self, positions: np.ndarray, yaws: np.ndarray, steps: np.ndarray) -> Views:
         d = np.linalg.norm(self.positions - positions[:, None, :], axis=2)

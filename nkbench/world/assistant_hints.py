@@ -179,6 +179,25 @@ class ReferenceIndex:
         self._y = np.ascontiguousarray(self._flat[:, 1])
         self._row0 = (np.arange(b) * n)[:, None]
 
+    def take(self, rows: NDArray[np.int64]) -> ReferenceIndex:
+        """The index of paths ``rows`` only (the same padded width and bounds per row, so
+        every query of a kept row gives what it gave here)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        out = object.__new__(ReferenceIndex)
+        out.ref = self.ref[rows]
+        out.lengths = self.lengths[rows]
+        out.chunk, out.n_chunks, out.candidates = self.chunk, self.n_chunks, self.candidates
+        out.chunk_valid = self.chunk_valid[rows]
+        out._bounds = {
+            dims: (tuple(np.ascontiguousarray(c[rows]) for c in centre), rad[rows])
+            for dims, (centre, rad) in self._bounds.items()
+        }
+        out._flat = np.ascontiguousarray(out.ref.reshape(-1, 3))
+        out._x = np.ascontiguousarray(out._flat[:, 0])
+        out._y = np.ascontiguousarray(out._flat[:, 1])
+        out._row0 = (np.arange(len(rows)) * out.ref.shape[1])[:, None]
+        return out
+
     def _dist_at(self, j: NDArray[np.int64], p: NDArray[np.float64], dims: int) -> NDArray:
         """:func:`_dist` to the points at indices j (B, M) (clipped to the padded width)."""
         flat = self._row0 + np.minimum(j, self.ref.shape[1] - 1)
