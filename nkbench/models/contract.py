@@ -3,7 +3,8 @@
 Checks: output shapes and finiteness; determinism (two runs agree bit for bit); closed-loop
 ``step`` over a teacher-forced sequence equals ``forward_sequence`` on the real steps; a fresh
 ``init_state`` resets everything (an episode's outputs do not depend on the episodes batched
-with it, nor on an episode run before it); inactive rows keep their state.
+with it, nor on an episode run before it); inactive rows keep their state; rows kept by
+``select_state`` go on as they would have in the whole batch.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import numpy as np
 import torch
 
 from nkbench.models.base import EpisodeContext, SequenceBatch, SequenceOutput
-from nkbench.models.core import step_through
+from nkbench.models.core import StateLayoutError, step_through
 from nkbench.spec import HINT_WORDS, LOOKAHEAD_K
 
 
@@ -164,4 +165,34 @@ def check_model(model, batch: SequenceBatch | None = None, atol: float = 1e-4) -
             e = _close(again.waypoints[0], seq.waypoints[0], m[0], atol)
             if e > atol:
                 problems.append(f"init_state does not reset the episode ({e:.3g})")
+        problems += _check_select_state(model, batch, stepped, atol)
     return problems
+
+
+def _check_select_state(model, batch: SequenceBatch, stepped: SequenceOutput, atol: float):
+    """Rows kept by ``select_state`` half-way go on as they did in the whole batch (closed-loop
+    replay drops finished episodes that way). A state it refuses (``StateLayoutError``)
+    passes: replay then steps the whole batch."""
+    select = getattr(model, "select_state", None)
+    b, t = batch.position.shape[:2]
+    if select is None or b < 2 or t < 2:
+        return []
+    keep = list(range(0, b, 2))
+    half = t // 2
+    state = model.init_state(batch.context)
+    sub = select_rows(batch, keep)
+    wps = []
+    for s in range(t):
+        if s == half:
+            try:
+                state = select(state, torch.as_tensor(keep))
+            except StateLayoutError:
+                return []
+        action, state, _ = model.step((batch if s < half else sub).observation(s), state)
+        if s >= half:
+            wps.append(action.waypoints)
+    m = batch.mask[keep][:, half:]
+    e = _close(torch.stack(wps, 1), stepped.waypoints[keep][:, half:], m, atol)
+    if e > atol:
+        return [f"rows kept by select_state do not go on as in the whole batch ({e:.3g})"]
+    return []

@@ -82,3 +82,18 @@ def test_check_model_catches_a_broken_model():
     bad = Shifted(model.config)
     bad.load_state_dict(model.state_dict())
     assert any("step differs" in p for p in check_model(bad))
+
+
+@pytest.mark.parametrize("name", ["neurokalman", "cma", "traveluav"])
+def test_check_model_catches_a_wrong_select_state(name):
+    """A select_state that keeps the wrong rows' state must be reported."""
+    model = build_model(name)
+
+    class Misplaced(type(model)):
+        def select_state(self, state, rows):
+            return super().select_state(state, rows.flip(0))
+
+    bad = Misplaced(model.config)
+    bad.load_state_dict(model.state_dict())
+    assert any("select_state" in p for p in check_model(bad))
+    assert not any("select_state" in p for p in check_model(model))
