@@ -1,13 +1,19 @@
 """Closed-loop throughput: env-steps/s of the batched engine at B = 1,410 against B = 1.
 
     python benchmarks/bench_sim.py [--batch 1410] [--steps 60] [--checkpoint CKPT]
+                                   [--data SMALL_PRESET] [--drift-checkpoint CKPT]
 
 One env-step is one decision of one active episode (views rendered, assistant hint, model
-step, sim flight of 5 waypoints with collision checks, localisation). The scene set, the
-episodes and the model are built in memory (no dataset needed): 4 procedural 1 km maps with
-blocks, starts and targets 50-400 m apart, the default NeuroKalman (untrained weights unless
---checkpoint is given; the timings do not depend on the weights' values). The same
-``closed_loop`` engine runs the big batch and the B = 1 comparison.
+step, sim flight of 5 waypoints with collision checks, localisation). Two workloads:
+
+- the drift benchmark (the target rows): the ``small`` synth preset's test_seen episodes
+  repeated to B rows, the eval's default sim (up to 200 decisions), a trained NeuroKalman, so
+  episodes end at different decisions; run with and without dropping finished episodes from
+  the stepped batch (same results), side by side;
+- every row active (the per-decision cost): 4 procedural 1 km maps built in memory, starts and
+  targets 50-400 m apart, the default NeuroKalman untrained (unless --checkpoint; timings do not
+  depend on the weights), 60 decisions that no episode leaves early. The same ``closed_loop``
+  engine runs the big batch, the B = 1 comparison and the scaling curve.
 """
 
 from __future__ import annotations
@@ -178,14 +184,135 @@ def gru_ceiling(model, b: int, iters: int = 100, repeats: int = 5) -> dict:
 CURVE_BATCHES = (1, 10, 100, 1410, 5000)
 
 
+def drift_benchmark(
+    tmp: str,
+    batch: int = PAPER_TEST_SEEN,
+    data: str | None = None,
+    checkpoint: str | None = None,
+    train_steps: int = 600,
+) -> dict:
+    """Closed-loop eval on the drift benchmark, with and without dropping finished episodes.
+
+    The ``small`` preset's test_seen episodes (synth maps, the eval's default sim: up to 200
+    decisions, detector stop, L1), repeated to ``batch`` rows, each copy with its own episode
+    index (its own sim and localisation noise) and render seed. NeuroKalman trained as the
+    drift study trains it (``train_steps`` optimisation steps on the preset's training split,
+    seed 0, 40-decision windows, 2 DAgger rounds of 96 episodes) unless ``checkpoint`` is
+    given: episode lengths are what the comparison is about, and a model trained without
+    DAgger ends most episodes within 40 decisions.
+    """
+    from nkbench.dataset import Dataset
+    from nkbench.replay import context_of, goal_positions
+    from nkbench.train.loop import TrainConfig, train
+    from nkbench.world import render_config_of
+
+    t0 = time.perf_counter()
+    if data is None:
+        from nkbench.synth import generate_benchmark
+
+        data = f"{tmp}/small"
+        generate_benchmark(data, preset="small", seed=0)
+    t_data = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if checkpoint is None:
+        checkpoint = train(
+            TrainConfig(
+                model="neurokalman",
+                data=data,
+                out=f"{tmp}/nk",
+                steps=train_steps,
+                window=40,
+                dagger_rounds=2,
+                dagger_episodes=96,
+                seed=0,
+            )
+        )
+    t_train = time.perf_counter() - t0
+    ds = Dataset(data)
+    model = load_checkpoint(str(checkpoint))
+    model.eval()
+    test = ds.episodes("test_seen")["episode_index"].tolist()
+    idxs = (test * (batch // len(test) + 1))[:batch]
+    eb = ds.load_batch(idxs)
+    copy = np.arange(batch) // len(test)
+    ctx = context_of(eb)
+    ctx.episode_index = torch.arange(batch)
+    targets = goal_positions(eb)
+    scenes = SceneSet.from_dataset(ds)
+    scene_ids = eb.meta["scene_id"].astype(str).to_numpy()
+    seeds = eb.meta["render_seed"].to_numpy(np.int64) + 100_003 * copy
+    stack = scenes.stack
+
+    def once(compact: bool) -> dict:
+        sim = KinematicSim(SimConfig(), SceneCollider(stack, stack.index_of(scene_ids)))
+        prov = RenderProvider(scenes, scene_ids, seeds, targets, render_config_of(ds.info))
+        asst = RunTimeAssistant("L1", eb.reference_paths, ds.view_names, targets)
+        steps = [0]
+
+        def progress(active_before: int, active_after: int) -> None:
+            steps[0] += active_before
+
+        t0 = time.perf_counter()
+        res = closed_loop(
+            model,
+            ctx,
+            sim,
+            prov,
+            targets,
+            assistant=asst,
+            stop_policy="detector",
+            progress=progress,
+            compact=compact,
+        )
+        wall = time.perf_counter() - t0
+        return {"rate": steps[0] / wall, "wall_s": wall, "env_steps": steps[0], "res": res}
+
+    once(True)  # warm-up: kernels and allocations at these shapes
+    runs = {True: [], False: []}
+    for _ in range(2):  # interleaved, so other load hits both alike
+        for compact in (True, False):
+            runs[compact].append(once(compact))
+    best = {k: min(v, key=lambda r: r["wall_s"]) for k, v in runs.items()}
+    same = all(
+        np.array_equal(getattr(best[True]["res"], f), getattr(best[False]["res"], f))
+        for f in ("steps", "reason", "position", "flown_points")
+    )
+    res = best[True]["res"]
+    t = res.timing
+    total = sum(t.values())
+    return {
+        "rate": best[True]["rate"],
+        "rate_whole": best[False]["rate"],
+        "wall_s": best[True]["wall_s"],
+        "wall_whole_s": best[False]["wall_s"],
+        "env_steps": best[True]["env_steps"],
+        "mean_steps": float(res.steps.mean()),
+        "max_steps": int(res.steps.max()),
+        "active_share": best[True]["env_steps"] / (batch * int(res.steps.max())),
+        "shares": {k: v / total for k, v in t.items()},
+        "identical": same,
+        "t_data": t_data,
+        "t_train": t_train,
+        "generated": data.startswith(tmp),
+        "trained": checkpoint is not None and str(checkpoint).startswith(tmp),
+    }
+
+
 def run(
     batch: int = PAPER_TEST_SEEN,
     steps: int = 60,
     checkpoint: str | None = None,
     threads: int = 1,
     curve: tuple[int, ...] = CURVE_BATCHES,
+    data: str | None = None,
+    drift_checkpoint: str | None = None,
 ) -> dict:
     """All measurements; returns the benchmarks/run.py result dict."""
+    import tempfile
+
+    torch.set_num_threads(threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        drift = drift_benchmark(tmp, batch, data, drift_checkpoint)
     torch.set_num_threads(threads)
     scenes = _scenes()
     if checkpoint:
@@ -220,8 +347,34 @@ def run(
     t = big["timing"]
     total = sum(t.values())
     shares = {k: v / total for k, v in t.items()}
+    ds_share = drift["shares"]
     rows = [
-        (f"env-steps/s, B = {batch}", round(big["rate"]), "steps/s"),
+        (
+            f"drift benchmark: env-steps/s, B = {batch} (finished episodes leave the batch)",
+            round(drift["rate"]),
+            "steps/s",
+        ),
+        (
+            f"drift benchmark: env-steps/s, B = {batch}, every row stepped to the end",
+            round(drift["rate_whole"]),
+            "steps/s",
+        ),
+        (
+            "drift benchmark: speed-up from dropping finished episodes",
+            round(drift["rate"] / drift["rate_whole"], 2),
+            "x",
+        ),
+        (
+            "drift benchmark: decisions per episode, mean / max (running share of B x max)",
+            f"{drift['mean_steps']:.0f} / {drift['max_steps']} ({drift['active_share']:.2f})",
+            "",
+        ),
+        ("drift benchmark: share in renderer", round(100 * ds_share["render"], 1), "%"),
+        ("drift benchmark: share in model", round(100 * ds_share["model"], 1), "%"),
+        ("drift benchmark: share in sim", round(100 * ds_share["sim"], 1), "%"),
+        ("drift benchmark: share in assistant", round(100 * ds_share["assistant"], 1), "%"),
+        ("drift benchmark: share in recording", round(100 * ds_share["record"], 1), "%"),
+        (f"every row active: env-steps/s, B = {batch}", round(big["rate"]), "steps/s"),
         ("env-steps/s, B = 1 (same engine)", round(one_rate), "steps/s"),
         (
             f"env-steps/s, B = {batch} as 2 processes x {batch // 2} (--shard i/2)",
@@ -235,11 +388,15 @@ def run(
             "rows/s",
         ),
         ("eval / ceiling", round(big["rate"] / ceiling["rows_per_s"], 3), "ratio"),
-        ("share in renderer", round(100 * shares["render"], 1), "%"),
-        ("share in model", round(100 * shares["model"], 1), "%"),
-        ("share in sim (flight, collisions, localisation)", round(100 * shares["sim"], 1), "%"),
-        ("share in assistant", round(100 * shares["assistant"], 1), "%"),
-        ("share in recording", round(100 * shares["record"], 1), "%"),
+        ("every row active: share in renderer", round(100 * shares["render"], 1), "%"),
+        ("every row active: share in model", round(100 * shares["model"], 1), "%"),
+        (
+            "every row active: share in sim (flight, collisions, localisation)",
+            round(100 * shares["sim"], 1),
+            "%",
+        ),
+        ("every row active: share in assistant", round(100 * shares["assistant"], 1), "%"),
+        ("every row active: share in recording", round(100 * shares["record"], 1), "%"),
         (f"wall time B = {batch} ({big['env_steps']} env-steps)", round(big["wall_s"], 2), "s"),
     ]
     for p in points:
@@ -265,7 +422,21 @@ def run(
         "title": "Closed-loop eval throughput (nkbench.replay.closed_loop)",
         "rows": rows,
         "notes": [
-            f"model: {label}; {threads} torch threads; max {steps} decisions per episode",
+            "drift benchmark (the target rows): the `small` preset's 150 test_seen episodes "
+            f"repeated to {batch} rows, each copy with its own episode index (sim and "
+            "localisation noise) and render seed; the eval's default sim (up to 200 decisions), "
+            "detector stop, L1, GPS; NeuroKalman "
+            + (
+                "from --drift-checkpoint"
+                if drift_checkpoint
+                else "trained as the drift study trains it (600 optimisation steps on the "
+                "preset's training split, seed 0, 40-decision windows, 2 DAgger rounds of 96 "
+                "episodes)"
+            )
+            + "; compacted and whole-batch runs interleaved twice, best of each; their "
+            f"results identical: {drift['identical']}; time shares from the compacted run",
+            f"every row active (the per-decision cost): model: {label}; {threads} torch "
+            f"threads; max {steps} decisions per episode, no episode ends before",
             "scenes: 4 procedural 1 km maps (2 m grid, 120 blocks, 200 objects each)",
             "B = 1 is the same engine on 3 single episodes, run one after another",
             "time shares are of the single-process B run; one process uses 1 torch thread and "
@@ -278,11 +449,17 @@ def run(
             "scaling curve: " + ", ".join(f"[{p.name}]({p.name})" for p in paths),
         ],
         "results": {
-            "eval_env_steps_per_s": big["rate"],
+            "eval_env_steps_per_s": drift["rate"],
             "eval_ceiling_rows_per_s": ceiling["rows_per_s"],
-            "eval_share_outside_model": 1.0 - shares["model"],
+            "eval_share_outside_model": 1.0 - ds_share["model"],
         },
-        "raw": {"big": big, "one": one_eps, "two_processes": two, "curve": points},
+        "raw": {
+            "big": big,
+            "one": one_eps,
+            "two_processes": two,
+            "curve": points,
+            "drift": {k: v for k, v in drift.items() if k != "shares"},
+        },
     }
 
 
@@ -292,8 +469,14 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=60, help="max decisions per episode")
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--data", default=None, help="the small preset (default: generate it)")
+    ap.add_argument(
+        "--drift-checkpoint", default=None, help="NeuroKalman for the drift rows (default: train)"
+    )
     a = ap.parse_args()
-    out = run(a.batch, a.steps, a.checkpoint, a.threads)
+    out = run(
+        a.batch, a.steps, a.checkpoint, a.threads, data=a.data, drift_checkpoint=a.drift_checkpoint
+    )
     print(out["title"])
     for name, value, unit in out["rows"]:
         print(f"  {name:<52} {value:>10} {unit}")

@@ -41,7 +41,7 @@ BENCHES = {
 TARGETS: dict[str, tuple[str, str, str | None, float | None, str]] = {
     "eval_env_steps_per_s": (
         "sim",
-        "closed-loop eval, NeuroKalman, B = 1,410, one process",
+        "closed-loop eval, NeuroKalman, B = 1,410, one process, drift benchmark",
         ">=",
         60_000.0,
         "env-steps/s",
