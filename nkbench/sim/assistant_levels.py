@@ -161,11 +161,11 @@ class RunTimeAssistant:
             raise EvalError(f"level {self.level} needs rendered depth and target visibility")
         if self.level == "L1":
             down = None if depth is None else depth[:, r.DOWN]
-            h = self._per_group(r.reference_hint, positions, yaws, step, down)
+            h = self._reference_hint(positions, yaws, step, down)
             helped = np.ones(b, dtype=bool)
         elif self.level == "L2":
             down = depth[:, r.DOWN]
-            h = self._per_group(r.reference_hint, positions, yaws, step, down)
+            h = self._reference_hint(positions, yaws, step, down)
             dev = self._per_group(r.reference_deviation, positions)
             helped = self._help(r.help_triggered(depth, visible, deviation_m=dev), active)
         else:
@@ -195,15 +195,19 @@ class RunTimeAssistant:
         self._n_history[rows] += 1
         return helped
 
-    def _per_group(self, fn, positions, yaws=None, step=None, down=None) -> np.ndarray:
-        """``fn`` of the reference rules evaluated group by group, back in row order."""
+    def _reference_hint(self, positions, yaws, step, down) -> np.ndarray:
+        """``reference_hint`` of every row: goal points group by group, the rules at once."""
+        p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        goal, end = np.empty_like(p), np.empty_like(p)
+        for rows, pts, lengths, index in self._groups:
+            goal[rows], end[rows] = self.rules.reference_goal(p[rows], pts, lengths, index)
+        return self.rules.hint_from_goal(p, yaws, step, goal, end, down)
+
+    def _per_group(self, fn, positions) -> np.ndarray:
+        """``fn(positions, paths, lengths, index=)`` group by group, back in row order."""
         out = None
         for rows, pts, lengths, index in self._groups:
-            if yaws is None:
-                v = fn(positions[rows], pts, lengths, index=index)
-            else:
-                dg = None if down is None else down[rows]
-                v = fn(positions[rows], yaws[rows], step[rows], pts, lengths, dg, index=index)
+            v = fn(positions[rows], pts, lengths, index=index)
             if out is None:
                 out = np.empty(len(positions), dtype=np.asarray(v).dtype)
             out[rows] = v

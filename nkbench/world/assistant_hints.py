@@ -70,15 +70,38 @@ def reference_hint(
         (B,) int64 indices into HINT_WORDS.
     """
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    goal, end = reference_goal(p, reference_paths, ref_lengths, index)
+    return hint_from_goal(p, yaws, n_states, goal, end, down_depth)
+
+
+def reference_goal(
+    positions: ArrayLike,
+    reference_paths: ArrayLike,
+    ref_lengths: ArrayLike,
+    index: ReferenceIndex | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The look-ahead goal point (B, 3) and the path's end (B, 3) of :func:`reference_hint`."""
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     b = len(p)
     ref = np.asarray(reference_paths, dtype=np.float64).reshape(b, -1, 3)
     n = ref.shape[1]
     lengths = np.clip(np.asarray(ref_lengths, dtype=np.int64).reshape(b), 1, n)
-    last = lengths - 1
     tgt = _look_ahead_brute(p, ref, lengths) if index is None else index.look_ahead(p)
     rows = np.arange(b)
-    goal = ref[rows, tgt]
-    end = ref[rows, last]
+    return ref[rows, tgt], ref[rows, lengths - 1]
+
+
+def hint_from_goal(
+    positions: ArrayLike,
+    yaws: ArrayLike,
+    n_states: ArrayLike,
+    goal: NDArray[np.float64],
+    end: NDArray[np.float64],
+    down_depth: ArrayLike | None = None,
+) -> NDArray[np.int64]:
+    """:func:`reference_hint` from its goal and end points (row by row, any batch)."""
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    b = len(p)
     dz = goal[:, 2] - p[:, 2]
     end_xy = np.hypot(end[:, 0] - p[:, 0], end[:, 1] - p[:, 1])
     bearing = np.arctan2(goal[:, 1] - p[:, 1], goal[:, 0] - p[:, 0])
