@@ -387,7 +387,16 @@ def run(
             round(ceiling["rows_per_s"]),
             "rows/s",
         ),
-        ("eval / ceiling", round(big["rate"] / ceiling["rows_per_s"], 3), "ratio"),
+        (
+            "drift benchmark eval / ceiling",
+            round(drift["rate"] / ceiling["rows_per_s"], 3),
+            "ratio",
+        ),
+        (
+            "every row active: eval / ceiling",
+            round(big["rate"] / ceiling["rows_per_s"], 3),
+            "ratio",
+        ),
         ("every row active: share in renderer", round(100 * shares["render"], 1), "%"),
         ("every row active: share in model", round(100 * shares["model"], 1), "%"),
         (
