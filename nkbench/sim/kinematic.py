@@ -125,7 +125,8 @@ class DecisionResult:
     """What one decision step did, batched (B rows; rows inactive at its start are unchanged).
 
     Attributes:
-        flown: (S, B, 3) positions after each sub-step (valid for s < n_flown[b]).
+        flown: (S, B, 3) positions after each sub-step (valid for s < n_flown[b]); it and
+            ``flown_yaw`` are views of the sim's buffers, valid until its next ``step``.
         flown_yaw: (S, B) yaw after each sub-step.
         n_flown: (B,) sub-steps flown by each row.
         commanded: (B, fly, 3) world-frame waypoints sent this decision (NaN where not flown).
@@ -180,6 +181,10 @@ class KinematicSim:
         self.collider = collider
         self.workers = workers
         self.state: SimState | None = None
+        # Sub-step buffers reused by every decision (fresh ones would be page-faulted in at
+        # each step: a row touches only its first sub-steps of each slot).
+        self._flown_buf = np.empty((0, self.config.max_substeps, 3))
+        self._yaw_buf = np.empty((0, self.config.max_substeps))
 
     # -- episodes
     def reset(
@@ -364,8 +369,11 @@ class KinematicSim:
         cap = cfg.max_substeps
         # (S, B) views of row-major buffers: each row's sub-steps lie together in memory
         # (a row flies its sub-steps one after another; (S, B) order would stride by B).
-        flown = np.empty((b, cap, 3)).transpose(1, 0, 2)
-        flown_yaw = np.empty((b, cap)).T
+        if len(self._flown_buf) < b:
+            self._flown_buf = np.empty((b, cap, 3))
+            self._yaw_buf = np.empty((b, cap))
+        flown = self._flown_buf[:b].transpose(1, 0, 2)
+        flown_yaw = self._yaw_buf[:b].T
         n_flown = np.zeros(b, dtype=np.int64)
         wi = np.zeros(b, dtype=np.int64)
         idx = np.nonzero(fly_mask)[0]
