@@ -1,9 +1,11 @@
 """Compiled inner loops of the renderer and the assistant's reference queries (numba).
 
-Only exact arithmetic runs here (float32 products and sums in the numpy formulation's order,
-integer index arithmetic, comparisons, table lookups): the trigonometry stays in numpy, whose
-vectorised functions differ from libm's in the last bit, so a compiled loop returns the same
-bits as the whole-array numpy code it replaced.
+Only arithmetic that gives numpy's bits runs here: float32/float64 products, sums and
+quotients in the numpy formulation's order and dtypes, sqrt, integer index arithmetic,
+comparisons, table lookups, and the float64 sin, cos, hypot and floor numpy also takes from
+libm. numpy's vectorised arctan2, tanh and float32 log, log2, sin and cos differ from libm's
+in the last bit, so those stay in numpy (the renderer calls them on flat arrays between the
+compiled passes). tests/world/test_render.py checks each compiled path against numpy.
 """
 
 from __future__ import annotations
@@ -18,251 +20,11 @@ PROBE_LEVEL = 3
 
 
 @njit(cache=True, nogil=True)
-def march_first_hits(
-    pz: np.ndarray,
-    scale: np.ndarray,
-    sin_el: np.float32,
-    s: np.ndarray,
-    lvl: np.ndarray,
-    inv_stack: np.float32,
-    bnd: np.ndarray,
-    reach: np.ndarray,
-    cx: np.ndarray,
-    cy: np.ndarray,
-    fi0: np.ndarray,
-    fj0: np.ndarray,
-    out: np.ndarray,
-    nx_max: np.ndarray,
-    ny_max: np.ndarray,
-    mip_nx: np.ndarray,
-    mip_off: np.ndarray,
-    mip_flat: np.ndarray,
-    n_levels: int,
-    first: np.ndarray,
-    h_first: np.ndarray,
-) -> None:
-    """First sample at or below the height grid along each ray of one elevation.
-
-    Row ``r``'s sample ``k`` lies ``scale[r] * s[k]`` along the ray, at height ``pz[r] +
-    sin_el * dist`` and grid index ``cx[r, j] * s[k] + fi0[r]`` (likewise ``cy``, ``fj0``),
-    and reads pyramid level ``lvl[r, k]`` (indices clipped into the grid for rows ``out``).
-    A sample is looked up only when its height is at most its bound: the largest height
-    within its reach (``bnd[r, t]`` for the first tier ``t`` whose ``reach`` exceeds the
-    sample's extent in cells), made non-decreasing along the ray. Writes the first hit's
-    sample index to ``first[r, j]`` (``len(s)`` if none) and the height read there to
-    ``h_first[r, j]``.
-    """
-    b, ns = lvl.shape
-    nr = cx.shape[1]
-    n_tiers = len(reach)
-    probe = min(PROBE_LEVEL, n_levels - 1)
-    for r in range(b):
-        for j in range(nr):
-            first[r, j] = ns
-            h_first[r, j] = 0.0
-        left = nr
-        bound = -np.inf
-        for k in range(ns):
-            lv = lvl[r, k]
-            dist = scale[r] * s[k]
-            z = pz[r] + sin_el * dist
-            extent = np.float64(dist * inv_stack) + np.float64(1 << lv) + 1.5
-            t = 0
-            while t < n_tiers and reach[t] <= extent:
-                t += 1
-            bound = max(bound, bnd[r, t])
-            if not z <= bound:
-                continue
-            key = lv + r * n_levels
-            nxl = mip_nx[key]
-            offl = mip_off[key]
-            nxp = mip_nx[probe + r * n_levels]
-            offp = mip_off[probe + r * n_levels]
-            sk = s[k]
-            for j in range(nr):
-                if first[r, j] < ns:
-                    continue
-                ii = np.int32(cx[r, j] * sk + fi0[r])
-                jj = np.int32(cy[r, j] * sk + fj0[r])
-                if out[r]:
-                    ii = min(max(ii, 0), nx_max[r])
-                    jj = min(max(jj, 0), ny_max[r])
-                if lv < probe:
-                    # The coarse level is the max over its blocks and small enough to stay
-                    # in cache: a sample above it cannot hit the finer level either.
-                    hc = mip_flat[((jj >> probe) * nxp + (ii >> probe)) + offp]
-                    if z > hc:
-                        continue
-                h = mip_flat[((jj >> lv) * nxl + (ii >> lv)) + offl]
-                if z <= h:
-                    first[r, j] = k
-                    h_first[r, j] = h
-                    left -= 1
-            if left == 0:
-                break
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _clear(p0, p1, p2, dq0, dq1, dq2, fmax, fk, ox, oy, inv, pad, nx_max, ny_max, nx, off, flat):
-    """Every float32 sample ``p + dq * fk[k] * fmax`` lies above the height grid (indices
-    clipped into the padded grid)."""
-    zero = np.float32(0.0)
-    for k in range(len(fk)):
-        f = fk[k] * fmax
-        x = dq0 * f + p0
-        y = dq1 * f + p1
-        z = dq2 * f + p2
-        fi = (x - ox) * inv + pad
-        fj = (y - oy) * inv + pad
-        i = np.int32(min(max(fi, zero), nx_max))
-        j = np.int32(min(max(fj, zero), ny_max))
-        if z <= flat[(i + j * nx) + off]:
-            return False
-    return True
-
-
-@njit(cache=True, nogil=True)
-def line_of_sight_clear(
-    p: np.ndarray,
-    dq: np.ndarray,
-    fmax: np.ndarray,
-    fk: np.ndarray,
-    rows: np.ndarray,
-    ox: np.ndarray,
-    oy: np.ndarray,
-    inv: np.ndarray,
-    pad: np.float32,
-    nx_max: np.ndarray,
-    ny_max: np.ndarray,
-    nx: np.ndarray,
-    off: np.ndarray,
-    flat: np.ndarray,
-    clear: np.ndarray,
-) -> None:
-    """Whether every sample ``p + dq * fk[k] * fmax`` (float32) of each segment lies above
-    the height grid of its row (``rows``); grid indices are clipped into the padded grid."""
-    for q in range(len(rows)):
-        r = rows[q]
-        clear[q] = _clear(
-            p[q, 0],
-            p[q, 1],
-            p[q, 2],
-            dq[q, 0],
-            dq[q, 1],
-            dq[q, 2],
-            fmax[q],
-            fk,
-            ox[r],
-            oy[r],
-            inv[r],
-            pad,
-            nx_max[r],
-            ny_max[r],
-            nx[r],
-            off[r],
-            flat,
-        )
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _salience(radius: np.float32, d3: float) -> float:
-    """``clip(2 radius / max(d3, 1), 0, 1)`` (float32 radius, float64 range)."""
-    return min(max(np.float64(np.float32(2.0) * radius) / max(d3, 1.0), 0.0), 1.0)
-
-
-@njit(cache=True, nogil=True)
-def visible_object_channels(
-    cb: np.ndarray,
-    oi: np.ndarray,
-    osi: np.ndarray,
-    top: np.ndarray,
-    d3: np.ndarray,
-    view: np.ndarray,
-    pos: np.ndarray,
-    obj_radius: np.ndarray,
-    res: np.ndarray,
-    obj_emb: np.ndarray,
-    obj_rgb: np.ndarray,
-    range_m: float,
-    n_views: int,
-    fk: np.ndarray,
-    ox: np.ndarray,
-    oy: np.ndarray,
-    inv: np.ndarray,
-    pad: np.float32,
-    nx_max: np.ndarray,
-    ny_max: np.ndarray,
-    nx: np.ndarray,
-    off: np.ndarray,
-    flat: np.ndarray,
-    wsum: np.ndarray,
-    sem: np.ndarray,
-    col: np.ndarray,
-    best: np.ndarray,
-) -> None:
-    """The object channels' sums over the candidates (row ``cb``, object ``oi`` of scene
-    ``osi``, top point ``top``, range ``d3``, ``view``) that are in a view, in range and in
-    line of sight (to the top, ignoring the object's radius plus two cells).
-
-    Per (row, view) group ``g``: ``wsum[g]``, ``sem[g]`` and ``col[g]`` are the sums of the
-    salience ``w = clip(2 radius / max(d3, 1), 0, 1)`` and of ``w`` times the object's code
-    and colour (float64, in candidate order); ``best[g]`` is the first candidate of largest
-    ``w`` (-1: none). The arithmetic is the numpy formulation's, dtype for dtype.
-    """
-    one32 = np.float32(1e-6)
-    for q in range(len(cb)):
-        v = view[q]
-        if v < 0 or not d3[q] <= range_m or not d3[q] > 0.5:
-            continue
-        r = cb[q]
-        k = osi[q]
-        o = oi[q]
-        radius = obj_radius[k, o]
-        p0, p1, p2 = np.float32(pos[r, 0]), np.float32(pos[r, 1]), np.float32(pos[r, 2])
-        dq0 = np.float32(top[q, 0]) - p0
-        dq1 = np.float32(top[q, 1]) - p1
-        dq2 = np.float32(top[q, 2]) - p2
-        d = np.sqrt((dq0 * dq0 + dq1 * dq1) + dq2 * dq2)
-        keep_out = np.float64(radius) + 2.0 * res[k]
-        fmax = np.float32(min(max(1.0 - keep_out / np.float64(max(d, one32)), 0.0), 1.0))
-        if not _clear(
-            p0,
-            p1,
-            p2,
-            dq0,
-            dq1,
-            dq2,
-            fmax,
-            fk,
-            ox[r],
-            oy[r],
-            inv[r],
-            pad,
-            nx_max[r],
-            ny_max[r],
-            nx[r],
-            off[r],
-            flat,
-        ):
-            continue
-        w = _salience(radius, d3[q])
-        g = r * n_views + v
-        wsum[g] += w
-        for e in range(obj_emb.shape[2]):
-            sem[g, e] += w * np.float64(obj_emb[k, o, e])
-        for e in range(obj_rgb.shape[2]):
-            col[g, e] += w * np.float64(obj_rgb[k, o, e])
-        j = best[g]
-        if j < 0 or w > _salience(obj_radius[osi[j], oi[j]], d3[j]):
-            best[g] = q
-
-
-@njit(cache=True, nogil=True)
 def near_objects(
-    px: np.ndarray,
-    py: np.ndarray,
-    bi: np.ndarray,
-    bj: np.ndarray,
+    pos: np.ndarray,
+    si: np.ndarray,
+    origin: np.ndarray,
+    bucket_m: float,
     gx: np.ndarray,
     gy: np.ndarray,
     bucket_offset: np.ndarray,
@@ -275,31 +37,37 @@ def near_objects(
 ) -> int:
     """Objects within horizontal range sqrt(r2) in the 3 x 3 buckets around each row.
 
-    Row ``r`` sits in bucket ``(bi[r], bj[r])`` of a ``gx[r]`` x ``gy[r]`` grid; ``bx``/``by``
-    hold the buckets' object coordinates (NaN: empty slot). Pairs are written to ``cb``
-    (row) and ``oi`` (object) in row, bucket (y then x offset), slot order, at most
-    ``len(cb)`` of them; returns how many there are (call again with room when larger).
+    Row ``r`` sits in bucket ``floor((pos[r] - origin) / bucket_m)`` of its scene's
+    ``gx`` x ``gy`` grid; ``bx``/``by`` hold the buckets' object coordinates (NaN: empty
+    slot). Pairs are written to ``cb`` (row) and ``oi`` (object) in row, bucket (y then x
+    offset), slot order, at most ``len(cb)`` of them; returns how many there are (call
+    again with room when larger).
     """
     n = 0
     cap = bx.shape[1]
     room = len(cb)
-    for r in range(len(px)):
+    for r in range(len(si)):
+        k = si[r]
+        px = pos[r, 0]
+        py = pos[r, 1]
+        bi = np.int64(math.floor((px - origin[k, 0]) / bucket_m))
+        bj = np.int64(math.floor((py - origin[k, 1]) / bucket_m))
         for dj in range(-1, 2):
-            cj = bj[r] + dj
-            if cj < 0 or cj >= gy[r]:
+            cj = bj + dj
+            if cj < 0 or cj >= gy[k]:
                 continue
             for di in range(-1, 2):
-                ci = bi[r] + di
-                if ci < 0 or ci >= gx[r]:
+                ci = bi + di
+                if ci < 0 or ci >= gx[k]:
                     continue
-                bucket = bucket_offset[r] + cj * gx[r] + ci
-                for k in range(cap):
-                    dx = bx[bucket, k] - px[r]
-                    dy = by[bucket, k] - py[r]
+                bucket = bucket_offset[k] + cj * gx[k] + ci
+                for s in range(cap):
+                    dx = bx[bucket, s] - px
+                    dy = by[bucket, s] - py
                     if dx * dx + dy * dy <= r2:
                         if n < room:
                             cb[n] = r
-                            oi[n] = buckets[bucket, k]
+                            oi[n] = buckets[bucket, s]
                         n += 1
     return n
 
@@ -431,3 +199,784 @@ def stack_point_hits(
         i = min(max(i, 0), nx[k] - 1)
         j = min(max(j, 0), ny[k] - 1)
         out[q] = z <= flat[offset[k] + j * nx[k] + i]
+
+
+@njit(cache=True, nogil=True)
+def march_start(
+    pos: np.ndarray,
+    si: np.ndarray,
+    ox: np.ndarray,
+    oy: np.ndarray,
+    inv: np.ndarray,
+    pad: np.float32,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    clip_all: bool,
+    tier_level: np.ndarray,
+    tier_off: np.ndarray,
+    tier_flat: np.ndarray,
+    mip_nx: np.ndarray,
+    pz: np.ndarray,
+    fi0: np.ndarray,
+    fj0: np.ndarray,
+    out: np.ndarray,
+    bounds: np.ndarray,
+) -> None:
+    """Per row: float32 camera height and padded-grid index, whether its rays need index
+    clipping (outside its map, or every row when ``clip_all``), and the bound tiers' largest
+    heights around the camera cell (``bounds[r, t]``, +inf for rows that need clipping)."""
+    pad64 = np.float64(pad)
+    for r in range(len(si)):
+        k = si[r]
+        pz[r] = np.float32(pos[r, 2])
+        fi = (np.float32(pos[r, 0]) - ox[k]) * inv[k] + pad
+        fj = (np.float32(pos[r, 1]) - oy[k]) * inv[k] + pad
+        fi0[r] = fi
+        fj0[r] = fj
+        inside = (
+            fi >= pad
+            and fj >= pad
+            and fi < np.float64(nx[k]) - pad64
+            and fj < np.float64(ny[k]) - pad64
+        )
+        out[r] = clip_all or not inside
+        if out[r]:
+            for t in range(len(tier_level)):
+                bounds[r, t] = np.inf
+            continue
+        ii = np.int32(fi)
+        jj = np.int32(fj)
+        for t in range(len(tier_level)):
+            g = tier_level[t]
+            bounds[r, t] = tier_flat[tier_off[k, t] + (jj >> g) * mip_nx[k, g] + (ii >> g)]
+
+
+@njit(cache=True, nogil=True)
+def march_scales(
+    pz: np.ndarray,
+    sin_el: np.ndarray,
+    gap: np.ndarray,
+    max_depth: np.float32,
+    scale: np.ndarray,
+    lvl_arg: np.ndarray,
+) -> None:
+    """Per elevation ``e`` of rays pointing down and row ``r``: the sample scale
+    ``min(1, (max(pz, 0) / -sin_el + 1) / max_depth)`` (the ray ends where it meets the
+    ground) and ``max(gap * scale, 1)``, whose log2 (numpy's) picks each sample's level."""
+    one = np.float32(1.0)
+    for e in range(len(sin_el)):
+        neg = -min(sin_el[e], np.float32(-1e-6))
+        for r in range(len(pz)):
+            reach = max(pz[r], np.float32(0.0)) / neg
+            sc = min(one, (reach + one) / max_depth)
+            scale[e, r] = sc
+            for k in range(len(gap)):
+                lvl_arg[e, r, k] = max(gap[k] * sc, one)
+
+
+@njit(cache=True, nogil=True)
+def march_group(
+    si: np.ndarray,
+    pz: np.ndarray,
+    fi0: np.ndarray,
+    fj0: np.ndarray,
+    out: np.ndarray,
+    scale: np.ndarray,
+    sin_el: np.float32,
+    cos_el: np.float32,
+    s: np.ndarray,
+    log2_arg: np.ndarray,
+    top_level: int,
+    inv_stack: np.float32,
+    bnd: np.ndarray,
+    reach: np.ndarray,
+    cos_yaw: np.ndarray,
+    sin_yaw: np.ndarray,
+    cols: np.ndarray,
+    inv: np.ndarray,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    mip_nx: np.ndarray,
+    mip_off: np.ndarray,
+    mip_flat: np.ndarray,
+    max_depth: np.float32,
+    depth: np.ndarray,
+) -> None:
+    """Depth of the rays ``cols`` of one elevation (``depth[r, cols[j]]``): the first sample
+    at or below the height grid.
+
+    Row ``r``'s sample ``k`` lies ``scale[r] * s[k]`` along the ray, at height ``pz[r] +
+    sin_el * dist`` and grid index ``cx * s[k] + fi0[r]`` with ``cx = cos_yaw[r, cols[j]] *
+    (cos_el * inv * scale[r])`` (likewise ``cy``, ``fj0``), and reads pyramid level
+    ``min(ceil(log2_arg[r, k]), top_level)`` (row 0 of ``log2_arg`` for every row when it
+    has one row; indices clipped into the grid for rows ``out``). A sample is looked up only
+    when its height is at most its bound: the largest height within its reach (``bnd[r, t]``
+    for the first tier ``t`` whose ``reach`` exceeds the sample's extent in cells), made
+    non-decreasing along the ray. The depth is the midpoint between the last free sample
+    and the first hit; on rays pointing down, the exact crossing of a flat top (ground,
+    roof) when it lies between the two; ``max_depth`` without a hit.
+    """
+    b, ns, nr = len(pz), len(s), len(cols)
+    n_tiers = len(reach)
+    n_levels = mip_nx.shape[1]
+    probe = min(PROBE_LEVEL, n_levels - 1)
+    level = sin_el > np.float32(-1e-6)
+    neg_sin = -sin_el
+    two = np.float32(2.0)
+    first = np.empty(nr, np.int64)
+    h_first = np.empty(nr, np.float32)
+    cx = np.empty(nr, np.float32)
+    cy = np.empty(nr, np.float32)
+    lvl = np.empty(ns, np.int64)
+    per_row = log2_arg.shape[0] > 1
+    for r in range(b):
+        k_s = si[r]
+        sc = scale[r]
+        step = (cos_el * inv[k_s]) * sc
+        for j in range(nr):
+            cx[j] = cos_yaw[r, cols[j]] * step
+            cy[j] = sin_yaw[r, cols[j]] * step
+            first[j] = ns
+            h_first[j] = 0.0
+        lr = r if per_row else 0
+        for k in range(ns):
+            lvl[k] = min(np.int64(np.ceil(log2_arg[lr, k])), top_level)
+        nx_max = np.int32(nx[k_s] - 1)
+        ny_max = np.int32(ny[k_s] - 1)
+        nxp = mip_nx[k_s, probe]
+        offp = mip_off[k_s, probe]
+        left = nr
+        bound = -np.inf
+        for k in range(ns):
+            lv = lvl[k]
+            dist = sc * s[k]
+            z = pz[r] + sin_el * dist
+            extent = np.float64(dist * inv_stack) + np.float64(1 << lv) + 1.5
+            t = 0
+            while t < n_tiers and reach[t] <= extent:
+                t += 1
+            bound = max(bound, bnd[r, t])
+            if not z <= bound:
+                continue
+            nxl = mip_nx[k_s, lv]
+            offl = mip_off[k_s, lv]
+            sk = s[k]
+            for j in range(nr):
+                if first[j] < ns:
+                    continue
+                ii = np.int32(cx[j] * sk + fi0[r])
+                jj = np.int32(cy[j] * sk + fj0[r])
+                if out[r]:
+                    ii = min(max(ii, 0), nx_max)
+                    jj = min(max(jj, 0), ny_max)
+                if lv < probe:
+                    # The coarse level is the max over its blocks and small enough to stay
+                    # in cache: a sample above it cannot hit the finer level either.
+                    hc = mip_flat[((jj >> probe) * nxp + (ii >> probe)) + offp]
+                    if z > hc:
+                        continue
+                h = mip_flat[((jj >> lv) * nxl + (ii >> lv)) + offl]
+                if z <= h:
+                    first[j] = k
+                    h_first[j] = h
+                    left -= 1
+            if left == 0:
+                break
+        for j in range(nr):
+            k = first[j]
+            if k >= ns:
+                depth[r, cols[j]] = max_depth
+                continue
+            d = (s[0] if k == 0 else (s[k] + s[k - 1]) / two) * sc
+            if not level:
+                t_top = (pz[r] - h_first[j]) / neg_sin
+                s_prev = (s[k - 1] if k > 0 else np.float32(0.0)) * sc
+                if t_top >= s_prev and t_top <= s[k] * sc:
+                    d = t_top
+            depth[r, cols[j]] = d
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _height_at(x, y, ox, oy, inv, pad, nx_max, ny_max, nx, off, flat):
+    """Height grid value at float32 world x, y (index clipped into the padded grid)."""
+    zero = np.float32(0.0)
+    fi = (x - ox) * inv + pad
+    fj = (y - oy) * inv + pad
+    i = np.int64(np.int32(min(max(fi, zero), nx_max)))
+    j = np.int64(np.int32(min(max(fj, zero), ny_max)))
+    return flat[(i + j * nx) + off]
+
+
+@njit(cache=True, nogil=True)
+def finish_depths(
+    pos: np.ndarray,
+    si: np.ndarray,
+    ox: np.ndarray,
+    oy: np.ndarray,
+    inv: np.ndarray,
+    pad: np.float32,
+    nx_max: np.ndarray,
+    ny_max: np.ndarray,
+    nx: np.ndarray,
+    off: np.ndarray,
+    flat: np.ndarray,
+    ray_sin: np.ndarray,
+    nadir: int,
+    max_depth: np.float32,
+    n_rays: int,
+    depth: np.ndarray,
+    feats: np.ndarray,
+    min_depth: np.ndarray,
+) -> None:
+    """The depth channels (``depth / max_depth``) and each view's minimum depth from the
+    marched rays ``depth`` (B, V * n_rays): the nadir ray is the height over the cell under
+    the camera, rays pointing down end at the ground plane, all clipped to [0, max_depth]."""
+    zero = np.float32(0.0)
+    for r in range(len(si)):
+        k = si[r]
+        under = _height_at(
+            np.float32(pos[r, 0]),
+            np.float32(pos[r, 1]),
+            ox[k],
+            oy[k],
+            inv[k],
+            pad,
+            nx_max[k],
+            ny_max[k],
+            nx[k],
+            off[k],
+            flat,
+        )
+        depth[r, nadir] = np.float32(max(pos[r, 2] - np.float64(under), 0.0))
+        for c in range(depth.shape[1]):
+            d = depth[r, c]
+            if ray_sin[c] < 0:
+                d = np.float32(min(np.float64(d), pos[r, 2] / -min(ray_sin[c], -1e-9)))
+            d = min(max(d, zero), max_depth)
+            v = c // n_rays
+            feats[r, v, c - v * n_rays] = d / max_depth
+            if c == v * n_rays:
+                min_depth[r, v] = d
+            else:
+                min_depth[r, v] = min(min_depth[r, v], d)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _clear(p0, p1, p2, dq0, dq1, dq2, fmax, fk, ox, oy, inv, pad, nx_max, ny_max, nx, off, flat):
+    """Every float32 sample ``p + dq * fk[k] * fmax`` lies above the height grid (indices
+    clipped into the padded grid)."""
+    zero = np.float32(0.0)
+    for k in range(len(fk)):
+        f = fk[k] * fmax
+        x = dq0 * f + p0
+        y = dq1 * f + p1
+        z = dq2 * f + p2
+        fi = (x - ox) * inv + pad
+        fj = (y - oy) * inv + pad
+        i = np.int32(min(max(fi, zero), nx_max))
+        j = np.int32(min(max(fj, zero), ny_max))
+        if z <= flat[(i + j * nx) + off]:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _segment_clear(p, q0, q1, q2, keep_out, fk, k, ox, oy, inv, pad, nx_max, ny_max, nx, off, flat):
+    """Clear line of sight from ``p`` (3,) to ``(q0, q1, q2)`` over scene ``k``'s grid,
+    ignoring the last ``keep_out`` metres: float32 samples, the segment's float32 length
+    ``sqrt((dx^2 + dy^2) + dz^2)`` and ``fmax = clip(1 - keep_out / max(length, 1e-6), 0, 1)``
+    in float64 rounded to float32."""
+    p0, p1, p2 = np.float32(p[0]), np.float32(p[1]), np.float32(p[2])
+    dq0 = np.float32(q0) - p0
+    dq1 = np.float32(q1) - p1
+    dq2 = np.float32(q2) - p2
+    d = np.sqrt((dq0 * dq0 + dq1 * dq1) + dq2 * dq2)
+    fmax = np.float32(min(max(1.0 - keep_out / np.float64(max(d, np.float32(1e-6))), 0.0), 1.0))
+    return _clear(
+        p0,
+        p1,
+        p2,
+        dq0,
+        dq1,
+        dq2,
+        fmax,
+        fk,
+        ox[k],
+        oy[k],
+        inv[k],
+        pad,
+        nx_max[k],
+        ny_max[k],
+        nx[k],
+        off[k],
+        flat,
+    )
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _salience(radius: np.float32, d3: float) -> float:
+    """``clip(2 radius / max(d3, 1), 0, 1)`` (float32 radius, float64 range)."""
+    return min(max(np.float64(np.float32(2.0) * radius) / max(d3, 1.0), 0.0), 1.0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _quadrant(bearing: float, half_fov: float) -> int:
+    """The horizontal view (front, rear, left, right) whose cone holds ``bearing``."""
+    ab = abs(bearing)
+    if ab <= half_fov:
+        return 0
+    if ab > 3 * half_fov:
+        return 1
+    return 2 if bearing > 0 else 3
+
+
+@njit(cache=True, nogil=True)
+def view_inputs(
+    cb: np.ndarray,
+    oi: np.ndarray,
+    si: np.ndarray,
+    pos: np.ndarray,
+    ppos: np.ndarray,
+    tg: np.ndarray,
+    obj_pos: np.ndarray,
+    obj_height: np.ndarray,
+    lm_pos: np.ndarray,
+    rel: np.ndarray,
+    d3: np.ndarray,
+    ldxy: np.ndarray,
+    tdist: np.ndarray,
+    y: np.ndarray,
+    x: np.ndarray,
+) -> None:
+    """Relative vectors, ranges and the ``arctan2(y, x)`` arguments (float64) of the view
+    assignment, laid out as: candidate objects' elevation (n), their azimuth (n), landmarks'
+    azimuth (B * L, from ``ppos``), targets' elevation (B) and azimuth (B) when ``tg`` has
+    rows. Objects are seen at their top (centre + height / 2); landmarks at the horizon."""
+    n = len(cb)
+    for q in range(n):
+        r = cb[q]
+        k = si[r]
+        o = oi[q]
+        r0 = obj_pos[k, o, 0] - pos[r, 0]
+        r1 = obj_pos[k, o, 1] - pos[r, 1]
+        r2 = (obj_pos[k, o, 2] + np.float64(obj_height[k, o] / np.float32(2.0))) - pos[r, 2]
+        rel[q, 0] = r0
+        rel[q, 1] = r1
+        rel[q, 2] = r2
+        d3[q] = math.sqrt((r0 * r0 + r1 * r1) + r2 * r2)
+        y[q] = r2
+        x[q] = math.hypot(r0, r1)
+        y[n + q] = r1
+        x[n + q] = r0
+    b, nl = ldxy.shape
+    base = 2 * n
+    for r in range(b):
+        k = si[r]
+        for ll in range(nl):
+            lx = lm_pos[k, ll, 0] - ppos[r, 0]
+            ly = lm_pos[k, ll, 1] - ppos[r, 1]
+            ldxy[r, ll] = math.hypot(lx, ly)
+            y[base + r * nl + ll] = ly
+            x[base + r * nl + ll] = lx
+    base += b * nl
+    for r in range(len(tg)):
+        t0 = tg[r, 0] - pos[r, 0]
+        t1 = tg[r, 1] - pos[r, 1]
+        t2 = tg[r, 2] - pos[r, 2]
+        tdist[r] = math.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
+        y[base + r] = t2
+        x[base + r] = math.hypot(t0, t1)
+        y[base + b + r] = t1
+        x[base + b + r] = t0
+
+
+@njit(cache=True, nogil=True)
+def view_channels(
+    cb: np.ndarray,
+    oi: np.ndarray,
+    si: np.ndarray,
+    pos: np.ndarray,
+    ppos: np.ndarray,
+    yaw: np.ndarray,
+    tg: np.ndarray,
+    rel: np.ndarray,
+    d3: np.ndarray,
+    ldxy: np.ndarray,
+    tdist: np.ndarray,
+    atan: np.ndarray,
+    view_az: np.ndarray,
+    half_fov: float,
+    obj_pos: np.ndarray,
+    obj_height: np.ndarray,
+    obj_radius: np.ndarray,
+    obj_emb: np.ndarray,
+    obj_rgb: np.ndarray,
+    lm_valid: np.ndarray,
+    lm_pos: np.ndarray,
+    lm_height: np.ndarray,
+    lm_radius: np.ndarray,
+    lm_emb: np.ndarray,
+    res: np.ndarray,
+    semantic_range: float,
+    landmark_range: float,
+    landmark_occlusion: bool,
+    target_range: float,
+    fk: np.ndarray,
+    ox: np.ndarray,
+    oy: np.ndarray,
+    inv: np.ndarray,
+    pad: np.float32,
+    nx_max: np.ndarray,
+    ny_max: np.ndarray,
+    nx: np.ndarray,
+    off: np.ndarray,
+    flat: np.ndarray,
+    ch: np.ndarray,
+    feats: np.ndarray,
+    wsum: np.ndarray,
+    down_y: np.ndarray,
+    down_x: np.ndarray,
+    down_g: np.ndarray,
+    tvis: np.ndarray,
+) -> int:
+    """The object, landmark and target views of B rows from :func:`view_inputs`'s vectors
+    and ``atan`` (numpy's ``arctan2`` of its arguments), in the numpy formulation's dtypes
+    and order.
+
+    Bearings are ``wrap(azimuth - yaw)``; the horizontal cones split them into quadrants
+    (|elevation| <= 45 deg), the down cone holds everything more than 45 deg below the
+    horizon. Objects in a view, in range and in line of sight (to the top, ignoring the
+    radius plus two cells) add their salience ``w = clip(2 radius / max(d3, 1), 0, 1)``
+    (``wsum``), ``w`` times code and colour (semantic, colour channels: the salience-weighted
+    mean colour); the first object of largest ``w`` gives the bearing in view and range of
+    the object channels. Its down-view bearing needs numpy's ``arctan2(lateral,
+    max(-dz, 1e-6))``: the arguments go to ``down_y``/``down_x`` and the (row * V + view)
+    group to ``down_g``; returns how many. The tanh of ``wsum`` is left to the caller.
+
+    Landmarks (nearest in each view's cone within ``landmark_range`` horizontally, seen at
+    the horizon, or in the down view when overhead; hidden when the grid blocks the line of
+    sight to 60% of their height) fill the landmark and landmark_geom channels; targets in a
+    view within ``target_range`` with a clear line of sight (last 6 m ignored) set ``tvis``.
+    ``ch`` holds the channel offsets: semantic, colour, object, landmark, landmark_geom.
+    """
+    n = len(cb)
+    b, nv = feats.shape[0], feats.shape[1]
+    n_emb = obj_emb.shape[2]
+    c_sem, c_col, c_obj, c_lm, c_geo = ch[0], ch[1], ch[2], ch[3], ch[4]
+    # Per view of the current row: sums, first most salient candidate, its view and
+    # horizontal bearing in view.
+    wr = np.zeros(nv)
+    semr = np.zeros((nv, n_emb))
+    colr = np.zeros((nv, 3))
+    best = np.full(nv, -1, np.int64)
+    bview = np.zeros(nv, np.int64)
+    binview = np.zeros(nv)
+    n_down = 0
+    q = 0
+    for r in range(b):
+        k = si[r]
+        # Candidates come in row order (near_objects).
+        q_end = q
+        while q_end < n and cb[q_end] == r:
+            q_end += 1
+        for v in range(nv):
+            best[v] = -1
+            wr[v] = 0.0
+            semr[v, :] = 0.0
+            colr[v, :] = 0.0
+        for qq in range(q, q_end):
+            elev = atan[qq]
+            bearing = 0.0
+            if elev <= -half_fov:
+                view = 4
+            elif elev <= half_fov:
+                bearing = _wrap(atan[n + qq] - yaw[r])
+                view = _quadrant(bearing, half_fov)
+            else:
+                continue
+            if not d3[qq] <= semantic_range or not d3[qq] > 0.5:
+                continue
+            o = oi[qq]
+            radius = obj_radius[k, o]
+            keep_out = np.float64(radius) + 2.0 * res[k]
+            top = obj_pos[k, o, 2] + np.float64(obj_height[k, o] / np.float32(2.0))
+            if not _segment_clear(
+                pos[r],
+                obj_pos[k, o, 0],
+                obj_pos[k, o, 1],
+                top,
+                keep_out,
+                fk,
+                k,
+                ox,
+                oy,
+                inv,
+                pad,
+                nx_max,
+                ny_max,
+                nx,
+                off,
+                flat,
+            ):
+                continue
+            w = _salience(radius, d3[qq])
+            wr[view] += w
+            for e in range(n_emb):
+                semr[view, e] += w * np.float64(obj_emb[k, o, e])
+            for e in range(3):
+                colr[view, e] += w * np.float64(obj_rgb[k, o, e])
+            j = best[view]
+            if j < 0 or w > _salience(obj_radius[k, oi[j]], d3[j]):
+                best[view] = qq
+                bview[view] = view
+                binview[view] = 0.0 if view == 4 else _wrap(bearing - view_az[view])
+        q = q_end
+        for v in range(nv):
+            wsum[r * nv + v] = wr[v]
+            for e in range(n_emb):
+                feats[r, v, c_sem + e] = np.float32(semr[v, e])
+            den = max(wr[v], 1e-9)
+            for e in range(3):
+                feats[r, v, c_col + e] = np.float32(colr[v, e] / den)
+            j = best[v]
+            if j < 0:
+                feats[r, v, c_obj + 1] = 0.0
+                feats[r, v, c_obj + 2] = 1.0
+                continue
+            feats[r, v, c_obj + 2] = np.float32(d3[j] / semantic_range)
+            if bview[v] == 4:
+                lateral = -math.sin(yaw[r]) * rel[j, 0] + math.cos(yaw[r]) * rel[j, 1]
+                down_y[n_down] = lateral
+                down_x[n_down] = max(-rel[j, 2], 1e-6)
+                down_g[n_down] = r * nv + v
+                n_down += 1
+            else:
+                feats[r, v, c_obj + 1] = np.float32(binview[v] / half_fov)
+    # Landmarks.
+    nl = ldxy.shape[1]
+    base = 2 * n
+    lv = np.empty(nl, np.int64)
+    lin = np.empty(nl)
+    lok = np.empty(nl, np.bool_)
+    for r in range(b):
+        k = si[r]
+        for ll in range(nl):
+            bearing = _wrap(atan[base + r * nl + ll] - yaw[r])
+            hv = _quadrant(bearing, half_fov)
+            d = ldxy[r, ll]
+            if d <= lm_radius[k, ll]:
+                lv[ll] = 4
+                lin[ll] = 0.0
+            else:
+                lv[ll] = hv
+                lin[ll] = _wrap(bearing - view_az[hv])
+            lok[ll] = lm_valid[k, ll] and d <= landmark_range
+            if landmark_occlusion and lok[ll] and lv[ll] != 4:
+                top = lm_pos[k, ll, 2] + np.float64(np.float32(0.6) * lm_height[k, ll])
+                keep = np.float64(lm_radius[k, ll]) + 2.0 * res[k]
+                lok[ll] = _segment_clear(
+                    ppos[r],
+                    lm_pos[k, ll, 0],
+                    lm_pos[k, ll, 1],
+                    top,
+                    keep,
+                    fk,
+                    k,
+                    ox,
+                    oy,
+                    inv,
+                    pad,
+                    nx_max,
+                    ny_max,
+                    nx,
+                    off,
+                    flat,
+                )
+        for v in range(nv):
+            near = -1
+            nd = np.inf
+            for ll in range(nl):
+                if lok[ll] and lv[ll] == v and ldxy[r, ll] < nd:
+                    near = ll
+                    nd = ldxy[r, ll]
+            if near < 0:
+                for e in range(lm_emb.shape[2]):
+                    feats[r, v, c_lm + e] = 0.0
+                feats[r, v, c_geo] = 0.0
+                feats[r, v, c_geo + 1] = 1.0
+                continue
+            for e in range(lm_emb.shape[2]):
+                feats[r, v, c_lm + e] = lm_emb[k, near, e]
+            feats[r, v, c_geo] = np.float32(min(max(lin[near] / half_fov, -1.0), 1.0))
+            g1 = min(max(ldxy[r, near] / landmark_range, -1.0), 1.0)
+            feats[r, v, c_geo + 1] = np.float32(g1)
+    # Targets.
+    base += b * nl
+    for r in range(len(tg)):
+        elev = atan[base + r]
+        if elev <= -half_fov:
+            tv = 4
+        elif elev <= half_fov:
+            tv = _quadrant(_wrap(atan[base + b + r] - yaw[r]), half_fov)
+        else:
+            continue
+        if not tdist[r] <= target_range:
+            continue
+        tvis[r, tv] = _segment_clear(
+            pos[r],
+            tg[r, 0],
+            tg[r, 1],
+            tg[r, 2],
+            6.0,
+            fk,
+            si[r],
+            ox,
+            oy,
+            inv,
+            pad,
+            nx_max,
+            ny_max,
+            nx,
+            off,
+            flat,
+        )
+    return n_down
+
+
+@njit(cache=True, nogil=True)
+def place_channels(
+    ppos: np.ndarray,
+    yaw: np.ndarray,
+    si: np.ndarray,
+    view_az: np.ndarray,
+    lookahead: float,
+    tex_freq: np.ndarray,
+    tex_phase: np.ndarray,
+    c_place: int,
+    feats: np.ndarray,
+    wave: np.ndarray,
+) -> None:
+    """The place channels: the means of the scene's ground-texture waves ``sin(2 pi (x fx
+    + y fy) + phase)`` over the first half and over the rest of its frequencies, at the
+    point each view looks at (``lookahead`` ahead for horizontal views, under the camera
+    for the down view). With a ``wave`` of shape (B, V, F) the waves go there and the means
+    are left to the caller (numpy sums 8 or more terms pairwise)."""
+    nf = tex_freq.shape[1]
+    half = max(1, nf // 2)
+    two_pi = 2 * np.pi
+    keep = wave.shape[0] > 0
+    for r in range(len(si)):
+        k = si[r]
+        for v in range(feats.shape[1]):
+            if v < len(view_az):
+                look = yaw[r] + view_az[v]
+                dist = lookahead
+            else:
+                look = yaw[r]
+                dist = 0.0
+            gx = ppos[r, 0] + math.cos(look) * dist
+            gy = ppos[r, 1] + math.sin(look) * dist
+            s0 = 0.0
+            s1 = 0.0
+            for f in range(nf):
+                w = math.sin(
+                    two_pi * (gx * tex_freq[k, f, 0] + gy * tex_freq[k, f, 1]) + tex_phase[k, f]
+                )
+                if keep:
+                    wave[r, v, f] = w
+                elif f == 0:
+                    s0 = w
+                elif f < half:
+                    s0 += w
+                elif f == half:
+                    s1 = w
+                else:
+                    s1 += w
+            if not keep:
+                feats[r, v, c_place] = np.float32(s0 / half)
+                feats[r, v, c_place + 1] = np.float32(s1 / (nf - half) if nf > 1 else 0.0)
+
+
+_G1 = np.uint64(0x9E3779B97F4A7C15)
+_G2 = np.uint64(0x3C6EF372FE94F82A)  # 2 * golden, wrapped
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _uniform_of(key: np.uint64, c1: int, c2: int) -> float:
+    """``uniform01(counter_hash(key, c1, c2))`` of counter_rng."""
+    h = _splitmix64(_splitmix64(key) ^ (np.uint64(c1) + _G1))
+    h = _splitmix64(h ^ (np.uint64(c2) + _G2))
+    return (np.float64(h >> np.uint64(11)) + 0.5) / 9007199254740992.0
+
+
+@njit(cache=True, nogil=True)
+def outlier_poses(
+    keys: np.ndarray,
+    counter: int,
+    rate: float,
+    lo: float,
+    hi: float,
+    pos: np.ndarray,
+    ppos: np.ndarray,
+    outlier: np.ndarray,
+) -> None:
+    """Outlier frames (``u0 < rate``) and the displaced poses their place evidence comes
+    from: ``lo + (hi - lo) u1`` metres towards ``2 pi u2``, with ``u_j = uniform01(
+    counter_hash(key, counter, j))``."""
+    two_pi = 2 * np.pi
+    for r in range(len(keys)):
+        ppos[r, 0] = pos[r, 0]
+        ppos[r, 1] = pos[r, 1]
+        ppos[r, 2] = pos[r, 2]
+        outlier[r] = _uniform_of(keys[r], counter, 0) < rate
+        if outlier[r]:
+            dist = lo + (hi - lo) * _uniform_of(keys[r], counter, 1)
+            a = two_pi * _uniform_of(keys[r], counter, 2)
+            ppos[r, 0] += dist * math.cos(a)
+            ppos[r, 1] += dist * math.sin(a)
+
+
+@njit(cache=True, nogil=True)
+def apply_noise(
+    log_u1: np.ndarray,
+    cos_u2: np.ndarray,
+    sin_u2: np.ndarray,
+    noise_std: np.float32,
+    d_lo: int,
+    d_hi: int,
+    depth_rel: np.float32,
+    keys: np.ndarray,
+    glitch_rate: float,
+    feats: np.ndarray,
+    glitched: np.ndarray,
+) -> None:
+    """Noise on ``feats`` (B, V, D) in place: Box-Muller normals ``g`` (``sqrt(-2 log u1)``
+    times the cosine, then the sine, of each pair), ``f + g noise_std`` and on the depth
+    channels ``[d_lo, d_hi)`` also ``g (depth_rel f)``; glitched views
+    (``uniform01(counter_hash(key, v, D)) < glitch_rate``) become uniform [-1, 1] vectors
+    (counters ``D + 1 + channel``). float32 throughout, like the numpy formulation."""
+    b, nv, nd = feats.shape
+    m2 = np.float32(-2.0)
+    for r in range(b):
+        for v in range(nv):
+            if glitch_rate > 0 and _uniform_of(keys[r], v, nd) < glitch_rate:
+                glitched[r, v] = True
+                for c in range(nd):
+                    u = _uniform_of(keys[r], v, nd + 1 + c)
+                    feats[r, v, c] = np.float32(u * 2.0 - 1.0)
+                continue
+            glitched[r, v] = False
+            for c in range(nd):
+                p = c >> 1
+                rad = np.sqrt(m2 * log_u1[r, v, p])
+                g = rad * (cos_u2[r, v, p] if c & 1 == 0 else sin_u2[r, v, p])
+                f = feats[r, v, c]
+                x = f + g * noise_std
+                if d_lo <= c < d_hi:
+                    x += g * (depth_rel * f)
+                feats[r, v, c] = x

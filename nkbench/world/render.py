@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from nkbench.world.counter_rng import box_muller_pair, counter_hash, splitmix64, uniform01
+from nkbench.world.counter_rng import splitmix64
 from nkbench.world.embedding import EMBED_DIM
 from nkbench.world.scene_stack import SceneSet, SceneStack
 from nkbench.world.threads import pool as thread_pool
@@ -171,113 +171,59 @@ _DOWN_RAYS = np.nonzero((RAY_SIN_EL <= -1e-9) & (np.arange(len(RAY_SIN_EL)) != _
 _HALF_D = (FEATURE_DIM + 1) // 2
 _CTR = splitmix64(np.arange(len(VIEW_NAMES) * _HALF_D, dtype=np.uint64) + np.uint64(1))
 _CTR = _CTR.reshape(len(VIEW_NAMES), _HALF_D)
+# Channel offsets the compiled view loop writes: semantic, colour, object, landmark, geometry.
+_CH = np.array(
+    [_OFF[c].start for c in ("semantic", "colour", "object", "landmark", "landmark_geom")]
+)
+# Texture frequencies up to which the place means are sequential sums (numpy's order).
+_SEQ_MEAN_MAX_F = 14
 
 
-def _wrap(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
-class _Rows:
-    """Per-row scene constants gathered once per call."""
-
-    def __init__(self, st: SceneStack, si: NDArray[np.int64]) -> None:
-        self.si = si
-        self.ox = st.origin[si, 0].astype(np.float32)
-        self.oy = st.origin[si, 1].astype(np.float32)
-        self.inv = (1.0 / st.res[si]).astype(np.float32)
-        self.nx = st.nx[si]
-        self.ny = st.ny[si]
-        self.off = st.offset[si]
-        self.nx_min = float(st.nx.min())
-        self.ny_min = float(st.ny.min())
-        self.nx32 = self.nx.astype(np.int32)
-        self.off32 = self.off.astype(np.int32)
-        self.pad = np.float32(st.pad)
-        self.flat = st.flat_height
-        self.mip_flat = st.mip_flat
-        self.mip_levels = st.mip_levels
-        # (B * L,) per-row level offsets and widths, indexed by row * L + level.
-        self.mip_off = st.mip_off[si].astype(np.int32).reshape(-1)
-        self.mip_nx = st.mip_nx[si].astype(np.int32).reshape(-1)
-        self.mip_nx_at = st.mip_nx[si].astype(np.int32)  # (B, L)
-        self.stack = st
-        self.inv_stack = 1.0 / float(st.res.min())
-
-    def grid_args(self) -> tuple[Any, ...]:
-        """The per-row grid constants the compiled line-of-sight loops take."""
-        return (
-            self.ox,
-            self.oy,
-            self.inv,
-            self.pad,
-            (self.nx - 1).astype(np.float32),
-            (self.ny - 1).astype(np.float32),
-            self.nx32,
-            self.off32,
-            self.flat,
-        )
-
-    def inside(self, fi: NDArray, fj: NDArray) -> NDArray[np.bool_]:
-        """Rows whose padded-grid index (fi, fj) lies inside their map (no clipping needed)."""
-        return (
-            (fi >= self.pad)
-            & (fj >= self.pad)
-            & (fi < self.nx - self.pad)
-            & (fj < self.ny - self.pad)
-        )
-
-    def heights(self, rows: NDArray[np.int64], x: NDArray, y: NDArray) -> NDArray[np.float32]:
-        """Heights at world x, y (P, n) of rows ``rows`` (P,) (clipped into the padded grid)."""
-        inv = self.inv[rows][:, None]
-        # In place, the same float32 operations as (x - ox) * inv + pad.
-        fi = np.subtract(x, self.ox[rows][:, None])
-        fi *= inv
-        fi += self.pad
-        fj = np.subtract(y, self.oy[rows][:, None])
-        fj *= inv
-        fj += self.pad
-        # astype truncates toward zero; anything left of the grid lands in the zero border.
-        # Points inside every grid (the usual case) need no clipping.
-        if fi.size and fi.min() >= 0 and fi.max() <= self.nx_min - 1:
-            i = fi.astype(np.int32)
-        else:
-            i = np.clip(fi, 0.0, (self.nx[rows] - 1).astype(np.float32)[:, None]).astype(np.int32)
-        if fj.size and fj.min() >= 0 and fj.max() <= self.ny_min - 1:
-            j = fj.astype(np.int32)
-        else:
-            j = np.clip(fj, 0.0, (self.ny[rows] - 1).astype(np.float32)[:, None]).astype(np.int32)
-        j *= self.nx32[rows][:, None]
-        i += j
-        i += self.off32[rows][:, None]
-        return np.take(self.flat, i)
+def _grid(st: SceneStack) -> tuple[Any, ...]:
+    """Per-scene grid constants of the compiled lookups: float32 origin, inverse resolution,
+    border and largest padded index, then the widths, offsets and heights of the grids."""
+    return (
+        st.origin[:, 0].astype(np.float32),
+        st.origin[:, 1].astype(np.float32),
+        (1.0 / st.res).astype(np.float32),
+        np.float32(st.pad),
+        (st.nx - 1).astype(np.float32),
+        (st.ny - 1).astype(np.float32),
+        st.nx,
+        st.offset,
+        st.flat_height,
+    )
 
 
 def _march(
-    rows: _Rows,
-    pos: NDArray,
-    yaw: NDArray,
+    st: SceneStack,
+    si: NDArray[np.int64],
+    pos: NDArray[np.float64],
+    grid: tuple[Any, ...],
     rays: NDArray[np.int64],
     s: NDArray[np.float32],
     max_depth: float,
-) -> NDArray[np.float32]:
-    """Depth (B, len(rays)) of the first sample at or below the height grid along rays.
+    trig: tuple[NDArray[np.float32], NDArray[np.float32]],
+    depth: NDArray[np.float32],
+) -> None:
+    """Depth (``depth[:, rays]``) of the first sample at or below the height grid along rays.
 
     Samples are ``s`` (a geometric sequence ending at ``max_depth``) scaled per ray so a ray
-    pointing down ends where it meets the ground plane. Works in float32 grid-index units;
-    grids carry a zero border wider than ``max_depth``, so only rows outside their map need
-    index clipping. Rays of equal elevation share their sample distances, heights above
-    ground and pyramid levels, so those are computed per (row, sample) and broadcast over
-    the rays; samples above every height they can read (bounds from the stack's
-    :meth:`~nkbench.world.scene_stack.SceneStack.window_max` tables) cannot hit and are skipped.
+    pointing down ends where it meets the ground plane; ``trig`` holds the float32 cosine
+    and sine of every ray's world azimuth (B, len(RAY_AZ)). Works in float32 grid-index
+    units; grids carry a zero border wider than ``max_depth``, so only rows outside their
+    map need index clipping. Rays of equal elevation share their sample distances, heights
+    above ground and pyramid levels; samples above every height they can read (bounds from
+    the stack's :meth:`~nkbench.world.scene_stack.SceneStack.window_max` tables) cannot hit
+    and are skipped.
     """
+    from nkbench.world.kernels import march_group, march_scales, march_start  # noqa: PLC0415
+
     b = len(pos)
-    pz = pos[:, 2].astype(np.float32)
-    fi0 = (pos[:, 0].astype(np.float32) - rows.ox) * rows.inv + rows.pad
-    fj0 = (pos[:, 1].astype(np.float32) - rows.oy) * rows.inv + rows.pad
-    out = ~rows.inside(fi0, fj0)
-    inv_max = float(rows.inv.max(initial=0.0))
-    if float(s[-1]) * inv_max + 1.0 >= float(rows.pad):
-        out[:] = True  # rays longer than the zero border: clip every row
+    ox, oy, inv, pad = grid[:4]
+    inv_max = float(inv[si].max(initial=0.0))
+    # Rays longer than the zero border: clip every row.
+    clip_all = float(s[-1]) * inv_max + 1.0 >= float(pad)
     # The level of detail uses at least one cell per metre of sample gap (a floor that keeps
     # coarse-grid maps on conservative, coarser levels).
     gap = np.diff(s, append=s[-1] * 2 - s[-2]) * max(inv_max, 1.0)
@@ -285,142 +231,41 @@ def _march(
     # growing reach (+inf where rows need clipping): a sample above its bound cannot hit, so
     # it is not looked up. Tier t covers samples whose cells (and pyramid block) lie within
     # reach[t] grid cells of the camera cell.
-    top = rows.mip_levels - 1
-    inv_cells = float(rows.inv_stack)
+    top = st.mip_levels - 1
+    inv_cells = 1.0 / float(st.res.min())
     far = float(s[-1]) * inv_cells + 2.0**top + 1.0  # widest reach any sample needs
-    tiers = [(g, 3) for g in range(2, top + 1)]
-    tiers.append((top, int(far // 2**top) + 2))
-    ii0 = np.where(out, 0, fi0).astype(np.int32)
-    jj0 = np.where(out, 0, fj0).astype(np.int32)
+    tiers = tuple((g, 3) for g in range(2, top + 1)) + ((top, int(far // 2**top) + 2),)
+    tier_flat, tier_off = st.window_max_tiers(tiers)
+    pz, fi0, fj0 = (np.empty(b, np.float32) for _ in range(3))
+    out = np.empty(b, bool)
     bounds = np.empty((b, len(tiers)), np.float32)
-    for t, (g, r) in enumerate(tiers):
-        flat, off = rows.stack.window_max(g, r)
-        cell = off[rows.si] + (jj0 >> g) * rows.mip_nx_at[:, g] + (ii0 >> g)
-        bounds[:, t] = flat[cell]
-    bounds[out] = np.inf
+    tier_level = np.array([g for g, _ in tiers], np.int64)
+    march_start(
+        pos, si, ox, oy, inv, pad, st.nx, st.ny, clip_all, tier_level, tier_off, tier_flat,
+        st.mip_nx, pz, fi0, fj0, out, bounds,
+    )  # fmt: skip
     reach = np.array([r * 2.0**g for g, r in tiers])
     reach[-1] = np.inf
-    result = np.empty((b, len(rays)), np.float32)
     sin_all = RAY_SIN_EL[rays].astype(np.float32)
-    for el in np.unique(sin_all):
-        cols = np.nonzero(sin_all == el)[0]
-        result[:, cols] = _march_group(
-            rows, fi0, fj0, pz, yaw, rays[cols], s, gap, (bounds, reach), out, max_depth
-        )
-    return result
-
-
-def _march_group(
-    rows: _Rows,
-    fi0: NDArray[np.float32],
-    fj0: NDArray[np.float32],
-    pz: NDArray[np.float32],
-    yaw: NDArray,
-    rays: NDArray[np.int64],
-    s: NDArray[np.float32],
-    gap: NDArray[np.float32],
-    bounds: tuple[NDArray[np.float32], NDArray[np.float64]],
-    out: NDArray[np.bool_],
-    max_depth: float,
-) -> NDArray[np.float32]:
-    """:func:`_march` for rays of one elevation: (B, R) depths."""
-    b, nr, ns = len(pz), len(rays), len(s)
-    sin_el = np.float32(RAY_SIN_EL[rays[0]])
-    cos_el = np.float32(RAY_COS_EL[rays[0]])
-    level = bool(sin_el > -1e-6)
-    if level:
-        scale = np.ones(b, np.float32)
-    else:
-        reach_r = np.maximum(pz, 0.0) / -np.minimum(sin_el, np.float32(-1e-6))
-        scale = np.minimum(np.float32(1.0), (reach_r + 1.0) / np.float32(max_depth))
-        scale = scale.astype(np.float32)
-    lvl_all = np.ceil(np.log2(np.maximum(gap[None, :] * scale[:, None], 1.0))).astype(np.int32)
-    lvl_all = np.minimum(lvl_all, rows.mip_levels - 1)
-    # Each sample's bound: the tier reaching past its cell and pyramid block (+0.5 for
-    # float32 rounding of the index), made non-decreasing along the ray (see
-    # march_first_hits).
-    bnd, reach = bounds
-    ray_yaw = (yaw[:, None] + RAY_AZ[rays][None, :]).astype(np.float32)
-    step = cos_el * rows.inv * scale  # (B,)
-    cx = np.cos(ray_yaw) * step[:, None]
-    cy = np.sin(ray_yaw) * step[:, None]
-    first = np.empty((b, nr), np.int64)
-    h_first = np.empty((b, nr), np.float32)
-    from nkbench.world.kernels import march_first_hits  # noqa: PLC0415 (numba: lazy)
-
-    march_first_hits(
-        pz,
-        scale,
-        sin_el,
-        s,
-        lvl_all,
-        np.float32(rows.inv_stack),
-        bnd,
-        reach,
-        cx,
-        cy,
-        fi0,
-        fj0,
-        out,
-        (rows.nx - 1).astype(np.int32),
-        (rows.ny - 1).astype(np.int32),
-        rows.mip_nx,
-        rows.mip_off,
-        rows.mip_flat,
-        rows.mip_levels,
-        first,
-        h_first,
-    )
-    any_hit = first < ns
-    first = np.where(any_hit, first, 0)
-    # The surface lies between the last free sample and the first hit: report the midpoint.
-    s_mid = np.concatenate([s[:1], (s[1:] + s[:-1]) / 2]).astype(np.float32)
-    d = s_mid[first] * scale[:, None]
-    if not level:
-        # Descending onto a flat top (ground, roof): the crossing of that plane is exact.
-        t_top = (pz[:, None] - h_first) / -sin_el
-        sc = scale[:, None]
-        s_prev = np.where(first > 0, s[np.maximum(first - 1, 0)], 0.0) * sc
-        on_top = (t_top >= s_prev) & (t_top <= s[first] * sc)
-        d = np.where(on_top, t_top, d)
-    return np.where(any_hit, d, np.float32(max_depth))
-
-
-def _line_of_sight(
-    rows: _Rows, b: NDArray[np.int64], p: NDArray, q: NDArray, keep_out: NDArray, n: int
-) -> NDArray[np.bool_]:
-    """Clear line of sight from p to q (P, 3), ignoring the last ``keep_out`` metres."""
-    if len(b) == 0:
-        return np.zeros(0, bool)
-    p = p.astype(np.float32)
-    dq = q.astype(np.float32) - p
-    d = np.sqrt((dq * dq).sum(axis=1))
-    fmax = np.clip(1.0 - keep_out / np.maximum(d, 1e-6), 0.0, 1.0).astype(np.float32)
-    fk = (np.arange(n, dtype=np.float32) + 0.5) / n
-    clear = np.empty(len(b), bool)
-    from nkbench.world.kernels import line_of_sight_clear  # noqa: PLC0415 (numba: lazy)
-
-    line_of_sight_clear(p, dq, fmax, fk, b, *rows.grid_args(), clear)
-    return clear
-
-
-def _assign_view(rel: NDArray, yaw: NDArray) -> tuple[NDArray[np.int64], NDArray]:
-    """View index (-1 none) and in-view bearing (rad) of relative vectors (..., 3).
-
-    The four horizontal cones split the azimuth into quadrants (|elevation| <= 45 deg); the
-    down cone holds everything more than 45 deg below the horizon; above 45 deg is unseen.
-    In the down view the bearing is the lateral angle from nadir (positive to the left).
-    """
-    dxy = np.hypot(rel[..., 0], rel[..., 1])
-    elev = np.arctan2(rel[..., 2], dxy)
-    bearing = _wrap(np.arctan2(rel[..., 1], rel[..., 0]) - yaw)
-    ab = np.abs(bearing)
-    hv = np.where(ab <= HALF_FOV, 0, np.where(ab > 3 * HALF_FOV, 1, np.where(bearing > 0, 2, 3)))
-    inview = _wrap(bearing - VIEW_AZIMUTH[hv])
-    lateral = -np.sin(yaw) * rel[..., 0] + np.cos(yaw) * rel[..., 1]
-    down_b = np.arctan2(lateral, np.maximum(-rel[..., 2], 1e-6))
-    view = np.where(elev <= -HALF_FOV, 4, np.where(elev <= HALF_FOV, hv, -1))
-    return view.astype(np.int64), np.where(view == 4, down_b, inview)
+    els = np.unique(sin_all)
+    down = els[~(els > np.float32(-1e-6))]
+    # Rays pointing down: per-row sample scales, and the log2 arguments of their levels.
+    scale = np.empty((len(down), b), np.float32)
+    lvl_arg = np.empty((len(down), b, len(s)), np.float32)
+    march_scales(pz, down, gap, np.float32(max_depth), scale, lvl_arg)
+    log2_down = np.log2(lvl_arg)
+    for el in els:
+        cols = rays[sin_all == el]
+        if el > np.float32(-1e-6):
+            sc, log2_arg = np.ones(b, np.float32), np.log2(np.maximum(gap, 1.0))[None, :]
+        else:
+            e = int(np.searchsorted(down, el))
+            sc, log2_arg = scale[e], log2_down[e]
+        march_group(
+            si, pz, fi0, fj0, out, sc, el, np.float32(RAY_COS_EL[cols[0]]), s, log2_arg, top,
+            np.float32(inv_cells), bounds, reach, trig[0], trig[1], cols, inv, st.nx, st.ny,
+            st.mip_nx, st.mip_off, st.mip_flat, np.float32(max_depth), depth,
+        )  # fmt: skip
 
 
 def render_views(
@@ -510,227 +355,123 @@ def _render(
     config: RenderConfig | None,
 ) -> RenderOutput:
     # The compiled loops import numba (half a second): on first use, not with the package.
+    # Between them numpy computes the functions whose bits libm does not reproduce (see
+    # nkbench.world.kernels), each in one call over a flat array.
     from nkbench.world.kernels import (  # noqa: PLC0415
+        apply_noise,
+        finish_depths,
         frame_uniforms,
         near_objects,
-        visible_object_channels,
+        outlier_poses,
+        place_channels,
+        view_channels,
+        view_inputs,
     )
 
     cfg = config or RenderConfig()
     st = scenes.stack
-    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    pos = np.ascontiguousarray(np.asarray(positions, dtype=np.float64).reshape(-1, 3))
     b = len(pos)
-    yaw = np.asarray(yaws, dtype=np.float64).reshape(b)
-    si = st.index_of(np.asarray(scene_ids).reshape(b))
-    keys = np.asarray(noise_keys, dtype=np.int64).reshape(b)
+    yaw = np.ascontiguousarray(np.asarray(yaws, dtype=np.float64).reshape(b))
+    si = np.ascontiguousarray(st.index_of(np.asarray(scene_ids).reshape(b)))
+    keys = np.ascontiguousarray(np.asarray(noise_keys, dtype=np.int64).reshape(b)).view(np.uint64)
     nv, dd = len(VIEW_NAMES), FEATURE_DIM
-    rows = _Rows(st, si)
+    grid = _grid(st)
     feats = np.zeros((b, nv, dd), dtype=np.float32)
 
     # -- depth: geometric ray march over the height grid (level rays need more samples)
+    ray_yaw = (yaw[:, None] + RAY_AZ[None, :]).astype(np.float32)
+    trig = (np.cos(ray_yaw), np.sin(ray_yaw))
     depth = np.empty((b, len(RAY_AZ)), np.float32)
     for rays, n in ((_LEVEL_RAYS, cfg.depth_samples), (_DOWN_RAYS, max(4, cfg.depth_samples // 2))):
         s = (0.5 * (cfg.max_depth_m / 0.5) ** (np.arange(n) / (n - 1))).astype(np.float32)
-        depth[:, rays] = _march(rows, pos, yaw, rays, s, cfg.max_depth_m)
+        _march(st, si, pos, grid, rays, s, cfg.max_depth_m, trig, depth)
     # Nadir: in a 2.5-D world the first hit straight down is the cell under the camera.
-    under = rows.heights(
-        np.arange(b), pos[:, 0:1].astype(np.float32), pos[:, 1:2].astype(np.float32)
-    )[:, 0]
-    depth[:, _NADIR] = np.maximum(pos[:, 2] - under, 0.0)
-    # Exact depth to the ground plane for rays that point down.
-    with np.errstate(divide="ignore"):
-        ground = np.where(RAY_SIN_EL < 0, pos[:, 2:3] / -np.minimum(RAY_SIN_EL, -1e-9), np.inf)
-    depth = np.minimum(depth, ground).astype(np.float32)
-    depth = np.clip(depth, 0.0, cfg.max_depth_m).reshape(b, nv, N_RAYS)
-    # The minimum over each view's rays as pairwise minima (a reduction along a short last
-    # axis costs numpy far more per element; the minimum is exact either way).
-    min_depth = depth[:, :, 0]
-    for k in range(1, N_RAYS):
-        min_depth = np.minimum(min_depth, depth[:, :, k])
-    feats[:, :, _OFF["depth"]] = depth / cfg.max_depth_m
+    min_depth = np.empty((b, nv), np.float32)
+    finish_depths(
+        pos, si, *grid, RAY_SIN_EL, _NADIR, np.float32(cfg.max_depth_m), N_RAYS, depth, feats,
+        min_depth,
+    )  # fmt: skip
 
-    # -- objects near each row (bucketed candidates)
-    bi = np.floor((pos[:, 0] - st.origin[si, 0]) / st.bucket_m).astype(np.int64)
-    bj = np.floor((pos[:, 1] - st.origin[si, 1]) / st.bucket_m).astype(np.int64)
-    # Range test on the buckets' coordinate tables (NaN marks empty slots), then gather the
-    # objects in range only.
+    # -- objects near each row (bucketed candidates): range test on the buckets' coordinate
+    # tables (NaN marks empty slots), then the objects in range only
     bx, by = st.bucket_xy()
-    near_args = (
-        pos[:, 0].copy(),
-        pos[:, 1].copy(),
-        bi,
-        bj,
-        st.gx[si],
-        st.gy[si],
-        st.bucket_offset[si],
-        bx,
-        by,
-        st.buckets,
-        float(cfg.semantic_range_m**2),
-    )
+    near_args = (pos, si, st.origin, st.bucket_m, st.gx, st.gy, st.bucket_offset, bx, by)
+    near_args += (st.buckets, float(cfg.semantic_range_m**2))
     cb, oi = np.empty(16 * b, np.int64), np.empty(16 * b, np.int64)
     n_near = near_objects(*near_args, cb, oi)
     if n_near > len(cb):
         cb, oi = np.empty(n_near, np.int64), np.empty(n_near, np.int64)
         near_objects(*near_args, cb, oi)
     cb, oi = cb[:n_near], oi[:n_near]
-    osi = si[cb]
-    centre = st.obj_pos[osi, oi]
-    top = centre.copy()
-    top[:, 2] += st.obj_height[osi, oi] / 2.0
-    rel = top - pos[cb]
-    d3 = np.linalg.norm(rel, axis=1)
-    view, inview = _assign_view(rel, yaw[cb])
-    ng = b * nv
-    wsum = np.zeros(ng)
-    sem = np.zeros((ng, EMBED_DIM))
-    col = np.zeros((ng, 3))
-    best = np.full(ng, -1, np.int64)
-    visible_object_channels(
-        cb,
-        oi,
-        osi,
-        top,
-        d3,
-        view,
-        pos,
-        st.obj_radius,
-        st.res,
-        st.obj_emb,
-        st.obj_rgb,
-        float(cfg.semantic_range_m),
-        nv,
-        (np.arange(cfg.los_samples, dtype=np.float32) + 0.5) / cfg.los_samples,
-        *rows.grid_args(),
-        wsum,
-        sem,
-        col,
-        best,
-    )
-    col = col / np.maximum(wsum, 1e-9)[:, None]
-    objc = np.zeros((ng, 3))
-    objc[:, 2] = 1.0
-    # The most salient object of each (row, view): its bearing and range.
-    has_obj = np.nonzero(best >= 0)[0]
-    first = best[has_obj]
-    objc[has_obj, 1] = inview[first] / HALF_FOV
-    objc[has_obj, 2] = d3[first] / cfg.semantic_range_m
-    objc[:, 0] = np.tanh(wsum)
-    feats[:, :, _OFF["semantic"]] = sem.reshape(b, nv, -1)
-    feats[:, :, _OFF["colour"]] = col.reshape(b, nv, 3)
-    feats[:, :, _OFF["object"]] = objc.reshape(b, nv, 3)
 
-    # -- place evidence: landmark fixes and ground texture (from a displaced pose in
-    # outlier frames)
+    # -- place evidence (landmark fixes, ground texture) comes from a displaced pose in
+    # outlier frames
     outlier = np.zeros(b, bool)
-    ppos, pyaw = pos, yaw
+    ppos = pos
     if cfg.outlier_rate > 0:
-        u = uniform01(counter_hash(keys[:, None], nv + 1, np.arange(3)[None, :]))  # (B, 3)
-        outlier = u[:, 0] < cfg.outlier_rate
-        if outlier.any():
-            lo, hi = cfg.outlier_offset_m
-            r = lo + (hi - lo) * u[:, 1]
-            a = 2 * np.pi * u[:, 2]
-            ppos = pos.copy()
-            ppos[outlier, 0] += r[outlier] * np.cos(a[outlier])
-            ppos[outlier, 1] += r[outlier] * np.sin(a[outlier])
-    _place_evidence(feats, rows, st, si, ppos, pyaw, cfg)
+        ppos = np.empty_like(pos)
+        lo, hi = cfg.outlier_offset_m
+        outlier_poses(
+            keys, nv + 1, float(cfg.outlier_rate), float(lo), float(hi), pos, ppos, outlier
+        )
 
-    # -- targets
-    tvis = np.zeros((b, nv), bool)
+    # -- views of objects, landmarks and targets: relative vectors, one arctan2 over all
+    tg = np.zeros((0, 3))
     tdist = np.full(b, np.nan)
     if targets is not None:
-        tg = np.asarray(targets, dtype=np.float64).reshape(b, 3)
-        trel = tg - pos
-        tdist = np.linalg.norm(trel, axis=1)
-        tv, _ = _assign_view(trel, yaw)
-        cand_t = np.nonzero((tv >= 0) & (tdist <= cfg.target_range_m))[0]
-        clear = _line_of_sight(
-            rows, cand_t, pos[cand_t], tg[cand_t], np.full(len(cand_t), 6.0), cfg.los_samples
-        )
-        tvis[cand_t[clear], tv[cand_t[clear]]] = True
+        tg = np.ascontiguousarray(np.asarray(targets, dtype=np.float64).reshape(b, 3))
+    nl = st.lm_pos.shape[1]
+    rel, d3, ldxy = np.empty((n_near, 3)), np.empty(n_near), np.empty((b, nl))
+    ya, xa = np.empty((2, 2 * n_near + b * nl + 2 * len(tg)))
+    view_inputs(cb, oi, si, pos, ppos, tg, st.obj_pos, st.obj_height, st.lm_pos, rel, d3, ldxy,
+                tdist, ya, xa)  # fmt: skip
+    atan = np.arctan2(ya, xa)
+    ng = b * nv
+    wsum, down_y, down_x = np.empty((3, ng))
+    down_g = np.empty(ng, np.int64)
+    tvis = np.zeros((b, nv), bool)
+    fk = (np.arange(cfg.los_samples, dtype=np.float32) + 0.5) / cfg.los_samples
+    n_down = view_channels(
+        cb, oi, si, pos, ppos, yaw, tg, rel, d3, ldxy, tdist, atan, VIEW_AZIMUTH, HALF_FOV,
+        st.obj_pos, st.obj_height, st.obj_radius, st.obj_emb, st.obj_rgb, st.lm_valid,
+        st.lm_pos, st.lm_height, st.lm_radius, st.lm_emb, st.res, float(cfg.semantic_range_m),
+        float(cfg.landmark_range_m), bool(cfg.landmark_occlusion), float(cfg.target_range_m),
+        fk, *grid, _CH, feats, wsum, down_y, down_x, down_g, tvis,
+    )  # fmt: skip
+    o = _OFF["object"].start
+    feats[:, :, o] = np.tanh(wsum).reshape(b, nv)
+    if n_down:
+        # The most salient object's down-view bearing: the lateral angle from nadir.
+        nadir_b = np.arctan2(down_y[:n_down], down_x[:n_down]) / HALF_FOV
+        feats.reshape(ng, dd)[down_g[:n_down], o + 1] = nadir_b
+
+    # -- place: the scene's ground-texture field where each view looks
+    nf = st.tex_freq.shape[1]
+    # numpy sums 8 or more terms pairwise: those means stay in numpy.
+    wave = np.empty((b, nv, nf) if nf > _SEQ_MEAN_MAX_F else (0, 0, 0))
+    p = _OFF["place"].start
+    place_channels(ppos, yaw, si, VIEW_AZIMUTH, float(cfg.place_lookahead_m), st.tex_freq,
+                   st.tex_phase, p, feats, wave)  # fmt: skip
+    if len(wave):
+        feats[:, :, p] = wave[..., : nf // 2].mean(-1)
+        feats[:, :, p + 1] = wave[..., nf // 2 :].mean(-1)
 
     # -- noise and glitches (counter-based: identical for the same key)
     u1 = np.empty((b,) + _CTR.shape, np.float32)
     u2 = np.empty_like(u1)
-    frame_uniforms(keys.view(np.uint64), _CTR, u1, u2)
-    g = box_muller_pair(u1, u2).reshape(b, nv, 2 * _HALF_D)[:, :, :dd]
-    scale = np.full(dd, cfg.noise_std, np.float32)
-    noisy = feats + g * scale
-    dsl = _OFF["depth"]
-    noisy[:, :, dsl] += g[:, :, dsl] * (cfg.depth_noise_rel * feats[:, :, dsl])
+    frame_uniforms(keys, _CTR, u1, u2)
     glitched = np.zeros((b, nv), bool)
-    if cfg.glitch_rate > 0:
-        ug = uniform01(counter_hash(keys[:, None], np.arange(nv)[None, :], dd))
-        glitched = ug < cfg.glitch_rate
-        gb, gv = np.nonzero(glitched)
-        if len(gb):
-            vals = uniform01(counter_hash(keys[gb][:, None], gv[:, None], dd + 1 + np.arange(dd)))
-            noisy[gb, gv] = (vals * 2.0 - 1.0).astype(np.float32)
+    dsl = _OFF["depth"]
+    apply_noise(
+        np.log(u1), np.cos(u2), np.sin(u2), np.float32(cfg.noise_std), dsl.start, dsl.stop,
+        np.float32(cfg.depth_noise_rel), keys, float(cfg.glitch_rate), feats, glitched,
+    )  # fmt: skip
     return RenderOutput(
-        features=noisy.astype(np.float32, copy=False),
-        min_depth=min_depth.astype(np.float32),
+        features=feats,
+        min_depth=min_depth,
         target_visible=tvis,
         target_distance=tdist,
         glitched=glitched,
         outlier=outlier,
     )
-
-
-def _place_evidence(
-    feats: NDArray[np.float32],
-    rows: _Rows,
-    st: SceneStack,
-    si: NDArray[np.int64],
-    pos: NDArray[np.float64],
-    yaw: NDArray[np.float64],
-    cfg: RenderConfig,
-) -> None:
-    """Fill the landmark, landmark_geom and place channels of ``feats`` for poses ``pos``.
-
-    Landmarks are tall structures seen within ``landmark_range_m`` (horizontal), hidden when
-    the height grid blocks the line of sight to 60% of their height (``landmark_occlusion``).
-    """
-    nv = len(VIEW_NAMES)
-    lrel = st.lm_pos[si] - pos[:, None, :]  # (B, L, 3) landmark base centre
-    lrel[..., 2] = 0.0  # tall structures: seen at the horizon whatever the altitude
-    ldxy = np.hypot(lrel[..., 0], lrel[..., 1])
-    lv, lin = _assign_view(lrel, yaw[:, None])
-    # Directly above a landmark it fills the down view instead.
-    lv = np.where(ldxy <= st.lm_radius[si], 4, lv)
-    lin = np.where(lv == 4, 0.0, lin)
-    lok = st.lm_valid[si] & (ldxy <= cfg.landmark_range_m) & (lv >= 0)
-    if cfg.landmark_occlusion:
-        ob, ol = np.nonzero(lok & (lv != 4))
-        if len(ob):
-            top = st.lm_pos[si[ob], ol].copy()
-            top[:, 2] += 0.6 * st.lm_height[si[ob], ol]
-            keep = st.lm_radius[si[ob], ol] + 2.0 * st.res[si[ob]]
-            clear = _line_of_sight(rows, ob, pos[ob], top, keep, cfg.los_samples)
-            lok[ob[~clear], ol[~clear]] = False
-    onehot = (lv[..., None] == np.arange(nv)) & lok[..., None]  # (B, L, V)
-    ld = np.where(onehot, ldxy[..., None], np.inf)  # (B, L, V)
-    near = np.argmin(ld, axis=1)  # (B, V)
-    has = np.isfinite(np.take_along_axis(ld, near[:, None, :], axis=1)[:, 0, :])
-    # The nearest landmark of each view: its identity code, bearing and range form a fix
-    # that pins the position down once the landmark is known (re-localisation).
-    code = np.take_along_axis(st.lm_emb[si], near[:, :, None], axis=1)  # (B, V, E)
-    feats[:, :, _OFF["landmark"]] = np.where(has[..., None], code, 0.0)
-    nb = np.take_along_axis(lin[..., None].repeat(nv, -1), near[:, None, :], 1)[:, 0, :]
-    nr = np.take_along_axis(ldxy[..., None].repeat(nv, -1), near[:, None, :], 1)[:, 0, :]
-    lg = np.stack(
-        [np.where(has, nb / HALF_FOV, 0.0), np.where(has, nr / cfg.landmark_range_m, 1.0)], axis=-1
-    )
-    feats[:, :, _OFF["landmark_geom"]] = np.clip(lg, -1.0, 1.0)
-
-    # -- place: the scene's ground-texture field where each view looks
-    look = np.concatenate([yaw[:, None] + VIEW_AZIMUTH[None, :], yaw[:, None]], axis=1)
-    dist = np.r_[[cfg.place_lookahead_m] * 4, 0.0]
-    gx_ = pos[:, 0:1] + np.cos(look) * dist
-    gy_ = pos[:, 1:2] + np.sin(look) * dist
-    fr, ph = st.tex_freq[si], st.tex_phase[si]  # (B, F, 2), (B, F)
-    arg = 2 * np.pi * (gx_[:, :, None] * fr[:, None, :, 0] + gy_[:, :, None] * fr[:, None, :, 1])
-    wave = np.sin(arg + ph[:, None, :])  # (B, V, F)
-    half = max(1, wave.shape[2] // 2)
-    second = wave[..., half:].mean(-1) if wave.shape[2] > 1 else np.zeros_like(wave[..., 0])
-    feats[:, :, _OFF["place"]] = np.stack([wave[..., :half].mean(-1), second], axis=-1)
