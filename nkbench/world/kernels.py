@@ -265,13 +265,13 @@ def march_scales(
     ground) and ``max(gap * scale, 1)``, whose log2 (numpy's) picks each sample's level."""
     one = np.float32(1.0)
     for e in range(len(sin_el)):
-        neg = -min(sin_el[e], np.float32(-1e-6))
+        neg = -_minimum(sin_el[e], np.float32(-1e-6))
         for r in range(len(pz)):
-            reach = max(pz[r], np.float32(0.0)) / neg
-            sc = min(one, (reach + one) / max_depth)
+            reach = _maximum(pz[r], np.float32(0.0)) / neg
+            sc = _minimum(one, (reach + one) / max_depth)
             scale[e, r] = sc
             for k in range(len(gap)):
-                lvl_arg[e, r, k] = max(gap[k] * sc, one)
+                lvl_arg[e, r, k] = _maximum(gap[k] * sc, one)
 
 
 @njit(cache=True, nogil=True)
@@ -397,6 +397,24 @@ def march_group(
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _maximum(a, b):
+    """``np.maximum``: NaN-propagating, the second operand on ties (+0 and -0)."""
+    return a if (a > b or a != a) else b
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _minimum(a, b):
+    """``np.minimum``: NaN-propagating, the second operand on ties (+0 and -0)."""
+    return a if (a < b or a != a) else b
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _clip(x, lo, hi):
+    """``np.clip``: ``x`` unless below ``lo`` or above ``hi`` (NaN stays NaN)."""
+    return lo if x < lo else (hi if x > hi else x)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _height_at(x, y, ox, oy, inv, pad, nx_max, ny_max, nx, off, flat):
     """Height grid value at float32 world x, y (index clipped into the padded grid)."""
     zero = np.float32(0.0)
@@ -420,7 +438,7 @@ def finish_depths(
     nx: np.ndarray,
     off: np.ndarray,
     flat: np.ndarray,
-    ray_sin: np.ndarray,
+    ground_den: np.ndarray,
     nadir: int,
     max_depth: np.float32,
     n_rays: int,
@@ -430,10 +448,13 @@ def finish_depths(
 ) -> None:
     """The depth channels (``depth / max_depth``) and each view's minimum depth from the
     marched rays ``depth`` (B, V * n_rays): the nadir ray is the height over the cell under
-    the camera, rays pointing down end at the ground plane, all clipped to [0, max_depth]."""
+    the camera, rays pointing down (``ground_den`` > 0: ``-sin(elevation)``) end at the
+    ground plane, all clipped to [0, max_depth]."""
     zero = np.float32(0.0)
+    nv = depth.shape[1] // n_rays
     for r in range(len(si)):
         k = si[r]
+        pz = pos[r, 2]
         under = _height_at(
             np.float32(pos[r, 0]),
             np.float32(pos[r, 1]),
@@ -447,27 +468,32 @@ def finish_depths(
             off[k],
             flat,
         )
-        depth[r, nadir] = np.float32(max(pos[r, 2] - np.float64(under), 0.0))
-        for c in range(depth.shape[1]):
-            d = depth[r, c]
-            if ray_sin[c] < 0:
-                d = np.float32(min(np.float64(d), pos[r, 2] / -min(ray_sin[c], -1e-9)))
-            d = min(max(d, zero), max_depth)
-            v = c // n_rays
-            feats[r, v, c - v * n_rays] = d / max_depth
-            if c == v * n_rays:
-                min_depth[r, v] = d
-            else:
-                min_depth[r, v] = min(min_depth[r, v], d)
+        depth[r, nadir] = np.float32(_maximum(pz - np.float64(under), 0.0))
+        for v in range(nv):
+            m = zero
+            for j in range(n_rays):
+                c = v * n_rays + j
+                d = depth[r, c]
+                if ground_den[c] > 0:
+                    d = np.float32(_minimum(np.float64(d), pz / ground_den[c]))
+                d = _clip(d, zero, max_depth)
+                feats[r, v, j] = d / max_depth
+                m = d if j == 0 else _minimum(m, d)
+            min_depth[r, v] = m
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _clear(p0, p1, p2, dq0, dq1, dq2, fmax, fk, ox, oy, inv, pad, nx_max, ny_max, nx, off, flat):
-    """Every float32 sample ``p + dq * fk[k] * fmax`` lies above the height grid (indices
-    clipped into the padded grid)."""
+def _clear(p0, p1, p2, dq0, dq1, dq2, fmax, fk, cell, flat, probe, p_flat):
+    """Every float32 sample ``p + dq * fk[k] * fmax`` lies above the height grid: ``cell``
+    holds the scene's float32 origin, inverse resolution, border and largest padded
+    indices; ``probe`` its pyramid probe level's offset, width and level (indices clipped
+    into the padded grid). A sample above the max over its probe block (small enough to
+    stay in cache) is above its cell too."""
+    ox, oy, inv, pad, nx_max, ny_max, nx, off = cell
+    p_off, p_nx, p_shift = probe
     zero = np.float32(0.0)
-    for k in range(len(fk)):
-        f = fk[k] * fmax
+    for s in range(len(fk)):
+        f = fk[s] * fmax
         x = dq0 * f + p0
         y = dq1 * f + p1
         z = dq2 * f + p2
@@ -475,42 +501,32 @@ def _clear(p0, p1, p2, dq0, dq1, dq2, fmax, fk, ox, oy, inv, pad, nx_max, ny_max
         fj = (y - oy) * inv + pad
         i = np.int32(min(max(fi, zero), nx_max))
         j = np.int32(min(max(fj, zero), ny_max))
+        if z > p_flat[p_off + (j >> p_shift) * p_nx + (i >> p_shift)]:
+            continue
         if z <= flat[(i + j * nx) + off]:
             return False
     return True
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _segment_clear(p, q0, q1, q2, keep_out, fk, k, ox, oy, inv, pad, nx_max, ny_max, nx, off, flat):
-    """Clear line of sight from ``p`` (3,) to ``(q0, q1, q2)`` over scene ``k``'s grid,
+def _segment_clear(px, py, pz, q0, q1, q2, keep_out, fk, cell, flat, probe, p_flat):
+    """Clear line of sight from ``(px, py, pz)`` to ``(q0, q1, q2)`` (see :func:`_clear`),
     ignoring the last ``keep_out`` metres: float32 samples, the segment's float32 length
-    ``sqrt((dx^2 + dy^2) + dz^2)`` and ``fmax = clip(1 - keep_out / max(length, 1e-6), 0, 1)``
-    in float64 rounded to float32."""
-    p0, p1, p2 = np.float32(p[0]), np.float32(p[1]), np.float32(p[2])
+    ``sqrt((dx^2 + dy^2) + dz^2)`` and ``fmax = clip(1 - keep_out / max(length, 1e-6), 0,
+    1)`` in float64 rounded to float32 (numpy's formulation)."""
+    p0, p1, p2 = np.float32(px), np.float32(py), np.float32(pz)
     dq0 = np.float32(q0) - p0
     dq1 = np.float32(q1) - p1
     dq2 = np.float32(q2) - p2
     d = np.sqrt((dq0 * dq0 + dq1 * dq1) + dq2 * dq2)
-    fmax = np.float32(min(max(1.0 - keep_out / np.float64(max(d, np.float32(1e-6))), 0.0), 1.0))
-    return _clear(
-        p0,
-        p1,
-        p2,
-        dq0,
-        dq1,
-        dq2,
-        fmax,
-        fk,
-        ox[k],
-        oy[k],
-        inv[k],
-        pad,
-        nx_max[k],
-        ny_max[k],
-        nx[k],
-        off[k],
-        flat,
-    )
+    fmax = np.float32(_clip(1.0 - keep_out / np.float64(_maximum(d, np.float32(1e-6))), 0.0, 1.0))
+    return _clear(p0, p1, p2, dq0, dq1, dq2, fmax, fk, cell, flat, probe, p_flat)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cell(k, ox, oy, inv, pad, nx_max, ny_max, nx, off):
+    """Scene ``k``'s grid constants for :func:`_clear`."""
+    return (ox[k], oy[k], inv[k], pad, nx_max[k], ny_max[k], nx[k], off[k])
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -636,6 +652,10 @@ def view_channels(
     nx: np.ndarray,
     off: np.ndarray,
     flat: np.ndarray,
+    p_off: np.ndarray,
+    p_nx: np.ndarray,
+    p_flat: np.ndarray,
+    p_shift: int,
     ch: np.ndarray,
     feats: np.ndarray,
     wsum: np.ndarray,
@@ -680,6 +700,9 @@ def view_channels(
     q = 0
     for r in range(b):
         k = si[r]
+        px, py, pz = pos[r, 0], pos[r, 1], pos[r, 2]
+        cell = _cell(k, ox, oy, inv, pad, nx_max, ny_max, nx, off)
+        probe = (p_off[k], p_nx[k], p_shift)
         # Candidates come in row order (near_objects).
         q_end = q
         while q_end < n and cb[q_end] == r:
@@ -687,8 +710,10 @@ def view_channels(
         for v in range(nv):
             best[v] = -1
             wr[v] = 0.0
-            semr[v, :] = 0.0
-            colr[v, :] = 0.0
+            for e in range(n_emb):
+                semr[v, e] = 0.0
+            for e in range(3):
+                colr[v, e] = 0.0
         for qq in range(q, q_end):
             elev = atan[qq]
             bearing = 0.0
@@ -705,24 +730,8 @@ def view_channels(
             radius = obj_radius[k, o]
             keep_out = np.float64(radius) + 2.0 * res[k]
             top = obj_pos[k, o, 2] + np.float64(obj_height[k, o] / np.float32(2.0))
-            if not _segment_clear(
-                pos[r],
-                obj_pos[k, o, 0],
-                obj_pos[k, o, 1],
-                top,
-                keep_out,
-                fk,
-                k,
-                ox,
-                oy,
-                inv,
-                pad,
-                nx_max,
-                ny_max,
-                nx,
-                off,
-                flat,
-            ):
+            q0, q1 = obj_pos[k, o, 0], obj_pos[k, o, 1]
+            if not _segment_clear(px, py, pz, q0, q1, top, keep_out, fk, cell, flat, probe, p_flat):
                 continue
             w = _salience(radius, d3[qq])
             wr[view] += w
@@ -765,6 +774,8 @@ def view_channels(
     lok = np.empty(nl, np.bool_)
     for r in range(b):
         k = si[r]
+        cell = _cell(k, ox, oy, inv, pad, nx_max, ny_max, nx, off)
+        probe = (p_off[k], p_nx[k], p_shift)
         for ll in range(nl):
             bearing = _wrap(atan[base + r * nl + ll] - yaw[r])
             hv = _quadrant(bearing, half_fov)
@@ -780,23 +791,9 @@ def view_channels(
                 top = lm_pos[k, ll, 2] + np.float64(np.float32(0.6) * lm_height[k, ll])
                 keep = np.float64(lm_radius[k, ll]) + 2.0 * res[k]
                 lok[ll] = _segment_clear(
-                    ppos[r],
-                    lm_pos[k, ll, 0],
-                    lm_pos[k, ll, 1],
-                    top,
-                    keep,
-                    fk,
-                    k,
-                    ox,
-                    oy,
-                    inv,
-                    pad,
-                    nx_max,
-                    ny_max,
-                    nx,
-                    off,
-                    flat,
-                )
+                    ppos[r, 0], ppos[r, 1], ppos[r, 2], lm_pos[k, ll, 0], lm_pos[k, ll, 1], top,
+                    keep, fk, cell, flat, probe, p_flat,
+                )  # fmt: skip
         for v in range(nv):
             near = -1
             nd = np.inf
@@ -827,24 +824,12 @@ def view_channels(
             continue
         if not tdist[r] <= target_range:
             continue
+        cell = _cell(si[r], ox, oy, inv, pad, nx_max, ny_max, nx, off)
+        probe = (p_off[si[r]], p_nx[si[r]], p_shift)
         tvis[r, tv] = _segment_clear(
-            pos[r],
-            tg[r, 0],
-            tg[r, 1],
-            tg[r, 2],
-            6.0,
-            fk,
-            si[r],
-            ox,
-            oy,
-            inv,
-            pad,
-            nx_max,
-            ny_max,
-            nx,
-            off,
-            flat,
-        )
+            pos[r, 0], pos[r, 1], pos[r, 2], tg[r, 0], tg[r, 1], tg[r, 2], 6.0, fk, cell, flat,
+            probe, p_flat,
+        )  # fmt: skip
     return n_down
 
 

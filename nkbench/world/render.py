@@ -166,6 +166,8 @@ def _ray_table() -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.f
 RAY_AZ, RAY_COS_EL, RAY_SIN_EL = _ray_table()
 _LEVEL_RAYS = np.nonzero(RAY_SIN_EL > -1e-9)[0]
 _NADIR = int(np.argmin(RAY_SIN_EL))
+# Rays pointing down end at the ground plane: -sin(elevation) (0 for the others).
+_GROUND_DEN = np.where(RAY_SIN_EL < 0, -np.minimum(RAY_SIN_EL, -1e-9), 0.0)
 _DOWN_RAYS = np.nonzero((RAY_SIN_EL <= -1e-9) & (np.arange(len(RAY_SIN_EL)) != _NADIR))[0]
 # One hash gives two normals (Box-Muller), so (V, ceil(D/2)) counters per frame.
 _HALF_D = (FEATURE_DIM + 1) // 2
@@ -181,7 +183,11 @@ _SEQ_MEAN_MAX_F = 14
 
 def _grid(st: SceneStack) -> tuple[Any, ...]:
     """Per-scene grid constants of the compiled lookups: float32 origin, inverse resolution,
-    border and largest padded index, then the widths, offsets and heights of the grids."""
+    border and largest padded index, the widths, offsets and heights of the grids, then the
+    offsets, widths, heights and level of the pyramid level line-of-sight samples probe."""
+    from nkbench.world.kernels import PROBE_LEVEL  # noqa: PLC0415
+
+    probe = min(PROBE_LEVEL, st.mip_levels - 1)
     return (
         st.origin[:, 0].astype(np.float32),
         st.origin[:, 1].astype(np.float32),
@@ -192,6 +198,10 @@ def _grid(st: SceneStack) -> tuple[Any, ...]:
         st.nx,
         st.offset,
         st.flat_height,
+        np.ascontiguousarray(st.mip_off[:, probe]),
+        np.ascontiguousarray(st.mip_nx[:, probe]),
+        st.mip_flat,
+        probe,
     )
 
 
@@ -389,7 +399,7 @@ def _render(
     # Nadir: in a 2.5-D world the first hit straight down is the cell under the camera.
     min_depth = np.empty((b, nv), np.float32)
     finish_depths(
-        pos, si, *grid, RAY_SIN_EL, _NADIR, np.float32(cfg.max_depth_m), N_RAYS, depth, feats,
+        pos, si, *grid[:9], _GROUND_DEN, _NADIR, np.float32(cfg.max_depth_m), N_RAYS, depth, feats,
         min_depth,
     )  # fmt: skip
 
