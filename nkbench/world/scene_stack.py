@@ -232,21 +232,6 @@ class SceneStack:
         cache[key] = out
         return out
 
-    def window_max_tiers(
-        self, tiers: tuple[tuple[int, int], ...]
-    ) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
-        """The :meth:`window_max` tables of ``tiers`` ((level, radius) pairs) in one flat
-        array (cached): returns ``(flat, offset (S, T))``, scene k's table of tier t
-        starting at ``offset[k, t]``."""
-        key = tuple((int(g), int(r)) for g, r in tiers)
-        cache = self.__dict__.setdefault("_window_max_tiers", {})
-        if key not in cache:
-            tables = [self.window_max(g, r) for g, r in key]
-            base = np.cumsum([0] + [len(f) for f, _ in tables[:-1]])
-            off = np.stack([o + b for (_, o), b in zip(tables, base, strict=True)], axis=1)
-            cache[key] = (np.concatenate([f for f, _ in tables]), off.astype(np.int64))
-        return cache[key]
-
     def _build_mip(
         self, scenes: list[Scene], levels: int
     ) -> list[tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.int64]]]:
