@@ -181,6 +181,15 @@ _CH = np.array(
 _SEQ_MEAN_MAX_F = 14
 
 
+def _cached(st: SceneStack, key: tuple[Any, ...], build: Any) -> Any:
+    """``build()`` cached on the stack under ``key`` (render threads may race here: the
+    value is built whole, then published in one assignment)."""
+    cache = st.__dict__.setdefault("_render_cache", {})
+    if key not in cache:
+        cache[key] = build()
+    return cache[key]
+
+
 def _grid(st: SceneStack) -> tuple[Any, ...]:
     """Per-scene grid constants of the compiled lookups: float32 origin, inverse resolution,
     border and largest padded index, the widths, offsets and heights of the grids, then the
@@ -202,6 +211,69 @@ def _grid(st: SceneStack) -> tuple[Any, ...]:
         np.ascontiguousarray(st.mip_nx[:, probe]),
         st.mip_flat,
         probe,
+    )
+
+
+@dataclass(frozen=True)
+class _MarchPlan:
+    """What a march over some rays with samples ``s`` needs beyond the rows (see _march)."""
+
+    clip_all: bool
+    gap: NDArray[np.float32]
+    tier_level: NDArray[np.int64]
+    tier_off: NDArray[np.int64]
+    tier_flat: NDArray[np.float32]
+    reach: NDArray[np.float64]
+    inv_cells: np.float32
+    # Per elevation: sin, cos, the rays' columns and the index among rays pointing down
+    # (-1: level rays, whose pyramid levels' log2 arguments are ``level_arg``).
+    groups: tuple[tuple[np.float32, np.float32, NDArray[np.int64], int], ...]
+    down_sin: NDArray[np.float32]
+    level_arg: NDArray[np.float32]
+
+
+def _march_plan(
+    st: SceneStack, rays: NDArray[np.int64], s: NDArray[np.float32], inv_max: float
+) -> _MarchPlan:
+    """The per-call constants of :func:`_march` (``inv_max``: the rows' largest inverse
+    resolution)."""
+    # The level of detail uses at least one cell per metre of sample gap (a floor that keeps
+    # coarse-grid maps on conservative, coarser levels).
+    gap = np.diff(s, append=s[-1] * 2 - s[-2]) * max(inv_max, 1.0)
+    # Upper bounds on every height a sample can read, from max-filtered pyramid levels of
+    # growing reach (+inf where rows need clipping): a sample above its bound cannot hit, so
+    # it is not looked up. Tier t covers samples whose cells (and pyramid block) lie within
+    # reach[t] grid cells of the camera cell.
+    top = st.mip_levels - 1
+    inv_cells = 1.0 / float(st.res.min())
+    far = float(s[-1]) * inv_cells + 2.0**top + 1.0  # widest reach any sample needs
+    tiers = tuple((g, 3) for g in range(2, top + 1)) + ((top, int(far // 2**top) + 2),)
+    # The tiers' tables in one flat array: scene k's table of tier t at tier_off[k, t].
+    tables = [st.window_max(g, r) for g, r in tiers]
+    base = np.cumsum([0] + [len(f) for f, _ in tables[:-1]])
+    tier_off = np.stack([o + b for (_, o), b in zip(tables, base, strict=True)], axis=1)
+    tier_flat = np.concatenate([f for f, _ in tables])
+    reach = np.array([r * 2.0**g for g, r in tiers])
+    reach[-1] = np.inf
+    sin_all = RAY_SIN_EL[rays].astype(np.float32)
+    els = np.unique(sin_all)
+    down = els[~(els > np.float32(-1e-6))]
+    groups = []
+    for el in els:
+        cols = rays[sin_all == el]
+        e = -1 if el > np.float32(-1e-6) else int(np.searchsorted(down, el))
+        groups.append((el, np.float32(RAY_COS_EL[cols[0]]), cols, e))
+    return _MarchPlan(
+        clip_all=float(s[-1]) * inv_max + 1.0 >= float(st.pad),  # rays longer than the border
+        gap=gap,
+        tier_level=np.array([g for g, _ in tiers], np.int64),
+        tier_off=tier_off.astype(np.int64),
+        tier_flat=tier_flat,
+        reach=reach,
+        inv_cells=np.float32(inv_cells),
+        groups=tuple(groups),
+        down_sin=down,
+        level_arg=np.log2(np.maximum(gap, 1.0))[None, :],
     )
 
 
@@ -232,48 +304,29 @@ def _march(
     b = len(pos)
     ox, oy, inv, pad = grid[:4]
     inv_max = float(inv[si].max(initial=0.0))
-    # Rays longer than the zero border: clip every row.
-    clip_all = float(s[-1]) * inv_max + 1.0 >= float(pad)
-    # The level of detail uses at least one cell per metre of sample gap (a floor that keeps
-    # coarse-grid maps on conservative, coarser levels).
-    gap = np.diff(s, append=s[-1] * 2 - s[-2]) * max(inv_max, 1.0)
-    # Upper bounds on every height a sample can read, from max-filtered pyramid levels of
-    # growing reach (+inf where rows need clipping): a sample above its bound cannot hit, so
-    # it is not looked up. Tier t covers samples whose cells (and pyramid block) lie within
-    # reach[t] grid cells of the camera cell.
-    top = st.mip_levels - 1
-    inv_cells = 1.0 / float(st.res.min())
-    far = float(s[-1]) * inv_cells + 2.0**top + 1.0  # widest reach any sample needs
-    tiers = tuple((g, 3) for g in range(2, top + 1)) + ((top, int(far // 2**top) + 2),)
-    tier_flat, tier_off = st.window_max_tiers(tiers)
+    plan = _cached(
+        st,
+        ("march", rays.tobytes(), s.tobytes(), inv_max),
+        lambda: _march_plan(st, rays, s, inv_max),
+    )
     pz, fi0, fj0 = (np.empty(b, np.float32) for _ in range(3))
     out = np.empty(b, bool)
-    bounds = np.empty((b, len(tiers)), np.float32)
-    tier_level = np.array([g for g, _ in tiers], np.int64)
+    bounds = np.empty((b, len(plan.tier_level)), np.float32)
     march_start(
-        pos, si, ox, oy, inv, pad, st.nx, st.ny, clip_all, tier_level, tier_off, tier_flat,
-        st.mip_nx, pz, fi0, fj0, out, bounds,
+        pos, si, ox, oy, inv, pad, st.nx, st.ny, plan.clip_all, plan.tier_level, plan.tier_off,
+        plan.tier_flat, st.mip_nx, pz, fi0, fj0, out, bounds,
     )  # fmt: skip
-    reach = np.array([r * 2.0**g for g, r in tiers])
-    reach[-1] = np.inf
-    sin_all = RAY_SIN_EL[rays].astype(np.float32)
-    els = np.unique(sin_all)
-    down = els[~(els > np.float32(-1e-6))]
     # Rays pointing down: per-row sample scales, and the log2 arguments of their levels.
-    scale = np.empty((len(down), b), np.float32)
-    lvl_arg = np.empty((len(down), b, len(s)), np.float32)
-    march_scales(pz, down, gap, np.float32(max_depth), scale, lvl_arg)
+    scale = np.empty((len(plan.down_sin), b), np.float32)
+    lvl_arg = np.empty((len(plan.down_sin), b, len(s)), np.float32)
+    march_scales(pz, plan.down_sin, plan.gap, np.float32(max_depth), scale, lvl_arg)
     log2_down = np.log2(lvl_arg)
-    for el in els:
-        cols = rays[sin_all == el]
-        if el > np.float32(-1e-6):
-            sc, log2_arg = np.ones(b, np.float32), np.log2(np.maximum(gap, 1.0))[None, :]
-        else:
-            e = int(np.searchsorted(down, el))
-            sc, log2_arg = scale[e], log2_down[e]
+    ones = np.ones(b, np.float32)
+    for el, cos_el, cols, e in plan.groups:
+        sc, log2_arg = (ones, plan.level_arg) if e < 0 else (scale[e], log2_down[e])
         march_group(
-            si, pz, fi0, fj0, out, sc, el, np.float32(RAY_COS_EL[cols[0]]), s, log2_arg, top,
-            np.float32(inv_cells), bounds, reach, trig[0], trig[1], cols, inv, st.nx, st.ny,
+            si, pz, fi0, fj0, out, sc, el, cos_el, s, log2_arg, st.mip_levels - 1,
+            plan.inv_cells, bounds, plan.reach, trig[0], trig[1], cols, inv, st.nx, st.ny,
             st.mip_nx, st.mip_off, st.mip_flat, np.float32(max_depth), depth,
         )  # fmt: skip
 
@@ -309,50 +362,39 @@ def render_views(
     """
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     b = len(pos)
-    cuts = row_parts(b, workers)
-    if len(cuts) > 1:
-        ids = np.asarray(scene_ids).reshape(b)
-        yw = np.asarray(yaws, dtype=np.float64).reshape(b)
-        ky = np.asarray(noise_keys, dtype=np.int64).reshape(b)
-        tg = None if targets is None else np.asarray(targets, dtype=np.float64).reshape(b, 3)
-        parts = [
-            thread_pool(len(cuts)).submit(
-                _render,
-                scenes,
-                ids[lo:hi],
-                pos[lo:hi],
-                yw[lo:hi],
-                ky[lo:hi],
-                None if tg is None else tg[lo:hi],
-                config,
-            )
-            for lo, hi in cuts
-        ]
-        outs = [p.result() for p in parts]
-        return RenderOutput(
-            *(
-                np.concatenate([getattr(o, f) for o in outs])
-                for f in (
-                    "features",
-                    "min_depth",
-                    "target_visible",
-                    "target_distance",
-                    "glitched",
-                    "outlier",
-                )
-            )
-        )
+    nv = len(VIEW_NAMES)
+    out = RenderOutput(
+        np.empty((b, nv, FEATURE_DIM), np.float32),
+        np.empty((b, nv), np.float32),
+        np.empty((b, nv), bool),
+        np.empty(b),
+        np.empty((b, nv), bool),
+        np.empty(b, bool),
+    )
     if b == 0:
-        nv = len(VIEW_NAMES)
-        return RenderOutput(
-            np.zeros((0, nv, FEATURE_DIM), np.float32),
-            np.zeros((0, nv), np.float32),
-            np.zeros((0, nv), bool),
-            np.zeros(0),
-            np.zeros((0, nv), bool),
-            np.zeros(0, bool),
-        )
-    return _render(scenes, scene_ids, pos, yaws, noise_keys, targets, config)
+        return out
+    ids = np.asarray(scene_ids).reshape(b)
+    yw = np.asarray(yaws, dtype=np.float64).reshape(b)
+    ky = np.asarray(noise_keys, dtype=np.int64).reshape(b)
+    tg = None if targets is None else np.asarray(targets, dtype=np.float64).reshape(b, 3)
+    # Each part writes its rows of ``out``; the calling thread renders the last part (the
+    # compiled passes release the GIL, so the parts run in parallel).
+    cuts = row_parts(b, workers)
+    jobs = [
+        (scenes, ids[lo:hi], pos[lo:hi], yw[lo:hi], ky[lo:hi], None if tg is None else tg[lo:hi])
+        + (config, _rows_of(out, lo, hi))
+        for lo, hi in cuts
+    ]
+    pending = [thread_pool(len(cuts) - 1).submit(_render, *j) for j in jobs[:-1]]
+    _render(*jobs[-1])
+    for p in pending:
+        p.result()
+    return out
+
+
+def _rows_of(out: RenderOutput, lo: int, hi: int) -> RenderOutput:
+    """Rows ``lo:hi`` of every field of ``out`` (views, contiguous)."""
+    return RenderOutput(*(getattr(out, f.name)[lo:hi] for f in dataclasses.fields(out)))
 
 
 def _render(
@@ -363,7 +405,9 @@ def _render(
     noise_keys: ArrayLike,
     targets: ArrayLike | None,
     config: RenderConfig | None,
-) -> RenderOutput:
+    out: RenderOutput,
+) -> None:
+    """Render rows into ``out`` (arrays of their shapes, contiguous)."""
     # The compiled loops import numba (half a second): on first use, not with the package.
     # Between them numpy computes the functions whose bits libm does not reproduce (see
     # nkbench.world.kernels), each in one call over a flat array.
@@ -386,8 +430,9 @@ def _render(
     si = np.ascontiguousarray(st.index_of(np.asarray(scene_ids).reshape(b)))
     keys = np.ascontiguousarray(np.asarray(noise_keys, dtype=np.int64).reshape(b)).view(np.uint64)
     nv, dd = len(VIEW_NAMES), FEATURE_DIM
-    grid = _grid(st)
-    feats = np.zeros((b, nv, dd), dtype=np.float32)
+    grid = _cached(st, ("grid",), lambda: _grid(st))
+    # Every channel is written below (depth, view and place passes), then noised in place.
+    feats = out.features
 
     # -- depth: geometric ray march over the height grid (level rays need more samples)
     ray_yaw = (yaw[:, None] + RAY_AZ[None, :]).astype(np.float32)
@@ -397,7 +442,7 @@ def _render(
         s = (0.5 * (cfg.max_depth_m / 0.5) ** (np.arange(n) / (n - 1))).astype(np.float32)
         _march(st, si, pos, grid, rays, s, cfg.max_depth_m, trig, depth)
     # Nadir: in a 2.5-D world the first hit straight down is the cell under the camera.
-    min_depth = np.empty((b, nv), np.float32)
+    min_depth = out.min_depth
     finish_depths(
         pos, si, *grid[:9], _GROUND_DEN, _NADIR, np.float32(cfg.max_depth_m), N_RAYS, depth, feats,
         min_depth,
@@ -417,7 +462,8 @@ def _render(
 
     # -- place evidence (landmark fixes, ground texture) comes from a displaced pose in
     # outlier frames
-    outlier = np.zeros(b, bool)
+    outlier = out.outlier
+    outlier[:] = False
     ppos = pos
     if cfg.outlier_rate > 0:
         ppos = np.empty_like(pos)
@@ -428,7 +474,8 @@ def _render(
 
     # -- views of objects, landmarks and targets: relative vectors, one arctan2 over all
     tg = np.zeros((0, 3))
-    tdist = np.full(b, np.nan)
+    tdist = out.target_distance
+    tdist[:] = np.nan
     if targets is not None:
         tg = np.ascontiguousarray(np.asarray(targets, dtype=np.float64).reshape(b, 3))
     nl = st.lm_pos.shape[1]
@@ -440,7 +487,8 @@ def _render(
     ng = b * nv
     wsum, down_y, down_x = np.empty((3, ng))
     down_g = np.empty(ng, np.int64)
-    tvis = np.zeros((b, nv), bool)
+    tvis = out.target_visible
+    tvis[:] = False
     fk = (np.arange(cfg.los_samples, dtype=np.float32) + 0.5) / cfg.los_samples
     n_down = view_channels(
         cb, oi, si, pos, ppos, yaw, tg, rel, d3, ldxy, tdist, atan, VIEW_AZIMUTH, HALF_FOV,
@@ -471,17 +519,9 @@ def _render(
     u1 = np.empty((b,) + _CTR.shape, np.float32)
     u2 = np.empty_like(u1)
     frame_uniforms(keys, _CTR, u1, u2)
-    glitched = np.zeros((b, nv), bool)
+    glitched = out.glitched
     dsl = _OFF["depth"]
     apply_noise(
         np.log(u1), np.cos(u2), np.sin(u2), np.float32(cfg.noise_std), dsl.start, dsl.stop,
         np.float32(cfg.depth_noise_rel), keys, float(cfg.glitch_rate), feats, glitched,
     )  # fmt: skip
-    return RenderOutput(
-        features=feats,
-        min_depth=min_depth,
-        target_visible=tvis,
-        target_distance=tdist,
-        glitched=glitched,
-        outlier=outlier,
-    )
