@@ -312,7 +312,8 @@ def march_group(
     has one row; indices clipped into the grid for rows ``out``). A sample is looked up only
     when its height is at most its bound: the largest height within its reach (``bnd[r, t]``
     for the first tier ``t`` whose ``reach`` exceeds the sample's extent in cells), made
-    non-decreasing along the ray. The depth is the midpoint between the last free sample
+    non-decreasing along the ray (the samples it lets through are shared by the rays, each
+    then marched to its first hit). The depth is the midpoint between the last free sample
     and the first hit; on rays pointing down, the exact crossing of a flat top (ground,
     roof) when it lies between the two; ``max_depth`` without a hit.
     """
@@ -323,73 +324,69 @@ def march_group(
     level = sin_el > np.float32(-1e-6)
     neg_sin = -sin_el
     two = np.float32(2.0)
-    first = np.empty(nr, np.int64)
-    h_first = np.empty(nr, np.float32)
-    cx = np.empty(nr, np.float32)
-    cy = np.empty(nr, np.float32)
     lvl = np.empty(ns, np.int64)
+    zs = np.empty(ns, np.float32)
+    live = np.empty(ns, np.int64)
     per_row = log2_arg.shape[0] > 1
     for r in range(b):
         k_s = si[r]
         sc = scale[r]
         step = (cos_el * inv[k_s]) * sc
-        for j in range(nr):
-            cx[j] = cos_yaw[r, cols[j]] * step
-            cy[j] = sin_yaw[r, cols[j]] * step
-            first[j] = ns
-            h_first[j] = 0.0
         lr = r if per_row else 0
-        for k in range(ns):
-            lvl[k] = min(np.int64(np.ceil(log2_arg[lr, k])), top_level)
-        nx_max = np.int32(nx[k_s] - 1)
-        ny_max = np.int32(ny[k_s] - 1)
-        nxp = mip_nx[k_s, probe]
-        offp = mip_off[k_s, probe]
-        left = nr
+        # The samples the bounds let through (shared by the rays), in order.
+        n_live = 0
         bound = -np.inf
         for k in range(ns):
-            lv = lvl[k]
+            lv = min(np.int64(np.ceil(log2_arg[lr, k])), top_level)
+            lvl[k] = lv
             dist = sc * s[k]
             z = pz[r] + sin_el * dist
+            zs[k] = z
             extent = np.float64(dist * inv_stack) + np.float64(1 << lv) + 1.5
             t = 0
             while t < n_tiers and reach[t] <= extent:
                 t += 1
             bound = max(bound, bnd[r, t])
-            if not z <= bound:
-                continue
-            nxl = mip_nx[k_s, lv]
-            offl = mip_off[k_s, lv]
-            sk = s[k]
-            for j in range(nr):
-                if first[j] < ns:
-                    continue
-                ii = np.int32(cx[j] * sk + fi0[r])
-                jj = np.int32(cy[j] * sk + fj0[r])
-                if out[r]:
+            if z <= bound:
+                live[n_live] = k
+                n_live += 1
+        nx_max = np.int32(nx[k_s] - 1)
+        ny_max = np.int32(ny[k_s] - 1)
+        nxp = mip_nx[k_s, probe]
+        offp = mip_off[k_s, probe]
+        clip = out[r]
+        f0 = fi0[r]
+        g0 = fj0[r]
+        for j in range(nr):
+            cxj = cos_yaw[r, cols[j]] * step
+            cyj = sin_yaw[r, cols[j]] * step
+            k = ns
+            h_hit = np.float32(0.0)
+            for q in range(n_live):
+                kk = live[q]
+                sk = s[kk]
+                ii = np.int32(cxj * sk + f0)
+                jj = np.int32(cyj * sk + g0)
+                if clip:
                     ii = min(max(ii, 0), nx_max)
                     jj = min(max(jj, 0), ny_max)
-                if lv < probe:
-                    # The coarse level is the max over its blocks and small enough to stay
-                    # in cache: a sample above it cannot hit the finer level either.
-                    hc = mip_flat[((jj >> probe) * nxp + (ii >> probe)) + offp]
-                    if z > hc:
-                        continue
-                h = mip_flat[((jj >> lv) * nxl + (ii >> lv)) + offl]
+                lv = lvl[kk]
+                z = zs[kk]
+                # The coarse level is the max over its blocks and small enough to stay in
+                # cache: a sample above it cannot hit the finer level either.
+                if lv < probe and z > mip_flat[((jj >> probe) * nxp + (ii >> probe)) + offp]:
+                    continue
+                h = mip_flat[((jj >> lv) * mip_nx[k_s, lv] + (ii >> lv)) + mip_off[k_s, lv]]
                 if z <= h:
-                    first[j] = k
-                    h_first[j] = h
-                    left -= 1
-            if left == 0:
-                break
-        for j in range(nr):
-            k = first[j]
+                    k = kk
+                    h_hit = h
+                    break
             if k >= ns:
                 depth[r, cols[j]] = max_depth
                 continue
             d = (s[0] if k == 0 else (s[k] + s[k - 1]) / two) * sc
             if not level:
-                t_top = (pz[r] - h_first[j]) / neg_sin
+                t_top = (pz[r] - h_hit) / neg_sin
                 s_prev = (s[k - 1] if k > 0 else np.float32(0.0)) * sc
                 if t_top >= s_prev and t_top <= s[k] * sc:
                     d = t_top
