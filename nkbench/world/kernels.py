@@ -534,7 +534,20 @@ def _salience(radius: np.float32, d3: float) -> float:
 
 @njit(cache=True, nogil=True, inline="always")
 def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+    """``(a + pi) % (2 pi) - pi`` as numpy computes it (float64). Within two turns of the
+    range the remainder is exact (``x``, ``x - m`` by Sterbenz) or one rounded sum
+    (``x + m``, numpy's correction of fmod's negative result); ``%`` takes the rest."""
+    m = 2 * math.pi
+    x = a + math.pi
+    if 0.0 < x < m:
+        r = x
+    elif m < x < 2 * m:
+        r = x - m
+    elif -m < x < 0.0:
+        r = x + m
+    else:
+        r = x % m
+    return r - math.pi
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -712,6 +725,8 @@ def view_channels(
             for e in range(3):
                 colr[v, e] = 0.0
         for qq in range(q, q_end):
+            if not d3[qq] <= semantic_range or not d3[qq] > 0.5:
+                continue
             elev = atan[qq]
             bearing = 0.0
             if elev <= -half_fov:
@@ -720,8 +735,6 @@ def view_channels(
                 bearing = _wrap(atan[n + qq] - yaw[r])
                 view = _quadrant(bearing, half_fov)
             else:
-                continue
-            if not d3[qq] <= semantic_range or not d3[qq] > 0.5:
                 continue
             o = oi[qq]
             radius = obj_radius[k, o]

@@ -325,3 +325,23 @@ def test_noise_glitches_and_outliers_match_counter_rng():
     assert _bits_equal(got.outlier, outlier)
     assert _bits_equal(got.glitched, glitched)
     assert _bits_equal(got.features, want)
+
+
+def test_compiled_wrap_and_min_max_match_numpy():
+    from nkbench.world.kernels import _clip, _maximum, _minimum, _wrap  # noqa: PLC0415
+
+    rng = np.random.default_rng(0)
+    edges = [np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 5 * np.pi, 0.0, -0.0, 1e300, np.inf, np.nan]
+    edges += [np.nextafter(e, d) for e in (np.pi, -np.pi, 3 * np.pi, -3 * np.pi) for d in (-9, 9)]
+    a = np.r_[edges, rng.uniform(-7, 7, 3000), rng.normal(0, 40, 3000)]
+    with np.errstate(invalid="ignore"):  # inf
+        want = (a + np.pi) % (2 * np.pi) - np.pi
+    got = np.array([_wrap(x) for x in a])
+    assert _bits_equal(got, want)
+    vals = np.array([-0.0, 0.0, np.nan, -1.0, 1.0, 1e-6])
+    x, y = np.meshgrid(vals, vals)
+    for fn, ref in ((_maximum, np.maximum), (_minimum, np.minimum)):
+        assert _bits_equal(
+            np.array([fn(p, q) for p, q in zip(x.flat, y.flat, strict=True)]), ref(x, y).ravel()
+        )
+    assert _bits_equal(np.array([_clip(p, 0.0, 1.0) for p in vals]), np.clip(vals, 0.0, 1.0))
