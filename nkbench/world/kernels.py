@@ -561,6 +561,28 @@ def _quadrant(bearing: float, half_fov: float) -> int:
     return 2 if bearing > 0 else 3
 
 
+# Elevation classes of a relative vector: within 45 deg of the horizon, below, above, or too
+# close to the cones' boundary (or degenerate) to tell without numpy's arctan2.
+ELEV_LEVEL, ELEV_DOWN, ELEV_UP, ELEV_EXACT = 0, 1, 2, 3
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _elevation_class(r0: float, r1: float, r2: float) -> int:
+    """Which side of the 45 degree cone boundary ``arctan2(r2, hypot(r0, r1))`` lies on,
+    decided from squares with a 1e-9 relative margin: that is 2e-10 rad, far beyond the
+    few-ulp errors of the squares, of hypot and of numpy's arctan2, so numpy's comparison
+    with +-pi/4 comes out the same. Tiny, huge, zero or NaN components: ``ELEV_EXACT``."""
+    s2 = r0 * r0 + r1 * r1
+    t = r2 * r2
+    if not (1e-150 < s2 < 1e150 and t < 1e150):
+        return ELEV_EXACT
+    if t < s2 * (1.0 - 1e-9):
+        return ELEV_LEVEL
+    if t > s2 * (1.0 + 1e-9):
+        return ELEV_DOWN if r2 < 0 else ELEV_UP
+    return ELEV_EXACT
+
+
 @njit(cache=True, nogil=True)
 def view_inputs(
     cb: np.ndarray,
@@ -576,13 +598,16 @@ def view_inputs(
     d3: np.ndarray,
     ldxy: np.ndarray,
     tdist: np.ndarray,
+    elev: np.ndarray,
     y: np.ndarray,
     x: np.ndarray,
 ) -> None:
-    """Relative vectors, ranges and the ``arctan2(y, x)`` arguments (float64) of the view
+    """Relative vectors, ranges, objects' elevation classes (:func:`_elevation_class`) and
+    the ``arctan2(y, x)`` arguments (float64) of the view
     assignment, laid out as: candidate objects' elevation (n), their azimuth (n), landmarks'
     azimuth (B * L, from ``ppos``), targets' elevation (B) and azimuth (B) when ``tg`` has
-    rows. Objects are seen at their top (centre + height / 2); landmarks at the horizon."""
+    rows (an object's elevation only when its class is ``ELEV_EXACT``). Objects are seen at
+    their top (centre + height / 2); landmarks at the horizon."""
     n = len(cb)
     for q in range(n):
         r = cb[q]
@@ -595,8 +620,13 @@ def view_inputs(
         rel[q, 1] = r1
         rel[q, 2] = r2
         d3[q] = math.sqrt((r0 * r0 + r1 * r1) + r2 * r2)
-        y[q] = r2
-        x[q] = math.hypot(r0, r1)
+        elev[q] = _elevation_class(r0, r1, r2)
+        if elev[q] == ELEV_EXACT:
+            y[q] = r2
+            x[q] = math.hypot(r0, r1)
+        else:
+            y[q] = 0.0
+            x[q] = 1.0
         y[n + q] = r1
         x[n + q] = r0
     b, nl = ldxy.shape
@@ -634,6 +664,7 @@ def view_channels(
     d3: np.ndarray,
     ldxy: np.ndarray,
     tdist: np.ndarray,
+    elev_class: np.ndarray,
     atan: np.ndarray,
     view_az: np.ndarray,
     half_fov: float,
@@ -674,9 +705,9 @@ def view_channels(
     down_g: np.ndarray,
     tvis: np.ndarray,
 ) -> int:
-    """The object, landmark and target views of B rows from :func:`view_inputs`'s vectors
-    and ``atan`` (numpy's ``arctan2`` of its arguments), in the numpy formulation's dtypes
-    and order.
+    """The object, landmark and target views of B rows from :func:`view_inputs`'s vectors,
+    objects' elevation classes and ``atan`` (numpy's ``arctan2`` of its arguments), in the
+    numpy formulation's dtypes and order.
 
     Bearings are ``wrap(azimuth - yaw)``; the horizontal cones split them into quadrants
     (|elevation| <= 45 deg), the down cone holds everything more than 45 deg below the
@@ -727,11 +758,14 @@ def view_channels(
         for qq in range(q, q_end):
             if not d3[qq] <= semantic_range or not d3[qq] > 0.5:
                 continue
-            elev = atan[qq]
+            ec = elev_class[qq]
+            if ec == ELEV_EXACT:
+                el = atan[qq]
+                ec = ELEV_DOWN if el <= -half_fov else (ELEV_LEVEL if el <= half_fov else ELEV_UP)
             bearing = 0.0
-            if elev <= -half_fov:
+            if ec == ELEV_DOWN:
                 view = 4
-            elif elev <= half_fov:
+            elif ec == ELEV_LEVEL:
                 bearing = _wrap(atan[n + qq] - yaw[r])
                 view = _quadrant(bearing, half_fov)
             else:

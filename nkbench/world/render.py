@@ -480,9 +480,10 @@ def _render(
         tg = np.ascontiguousarray(np.asarray(targets, dtype=np.float64).reshape(b, 3))
     nl = st.lm_pos.shape[1]
     rel, d3, ldxy = np.empty((n_near, 3)), np.empty(n_near), np.empty((b, nl))
+    elev = np.empty(n_near, np.int64)
     ya, xa = np.empty((2, 2 * n_near + b * nl + 2 * len(tg)))
     view_inputs(cb, oi, si, pos, ppos, tg, st.obj_pos, st.obj_height, st.lm_pos, rel, d3, ldxy,
-                tdist, ya, xa)  # fmt: skip
+                tdist, elev, ya, xa)  # fmt: skip
     atan = np.arctan2(ya, xa)
     ng = b * nv
     wsum, down_y, down_x = np.empty((3, ng))
@@ -491,7 +492,7 @@ def _render(
     tvis[:] = False
     fk = (np.arange(cfg.los_samples, dtype=np.float32) + 0.5) / cfg.los_samples
     n_down = view_channels(
-        cb, oi, si, pos, ppos, yaw, tg, rel, d3, ldxy, tdist, atan, VIEW_AZIMUTH, HALF_FOV,
+        cb, oi, si, pos, ppos, yaw, tg, rel, d3, ldxy, tdist, elev, atan, VIEW_AZIMUTH, HALF_FOV,
         st.obj_pos, st.obj_height, st.obj_radius, st.obj_emb, st.obj_rgb, st.lm_valid,
         st.lm_pos, st.lm_height, st.lm_radius, st.lm_emb, st.res, float(cfg.semantic_range_m),
         float(cfg.landmark_range_m), bool(cfg.landmark_occlusion), float(cfg.target_range_m),

@@ -280,6 +280,13 @@ def test_view_channels_match_numpy_on_a_flat_world(n_freq):
     tg = pos + rng.normal(0, 40, pos.shape)
     tg[:, 2] = np.abs(tg[:, 2]) + 1.0
     tg[:40] = pos[:40] * np.array([1.0, 1.0, 2.0])  # straight above
+    # Cameras exactly on (and a hair off) the 45 degree cone boundary of an object's top.
+    for q in range(60):
+        k = rows[q]
+        o = st.obj_pos[k, q % 50]
+        top = o + [0.0, 0.0, st.obj_height[k, q % 50] / 2.0]
+        sx, sy = rng.choice([-1, 1], 2)
+        pos[q] = top + np.array([3.0 * sx, 4.0 * sy, 5.0 + [0, 1e-12, -1e-12][q % 3]]) * (q % 7 + 1)
     got = render_views(ss, rows, pos, yaw, keys, tg, CLEAN, workers=2)
     feats, tvis, tdist = _views_oracle(st, rows, pos, yaw, tg, CLEAN)
     other = np.setdiff1d(np.arange(FEATURE_DIM), np.r_[_OFF["depth"]])
