@@ -62,6 +62,8 @@ def near_objects(
                     continue
                 bucket = bucket_offset[k] + cj * gx[k] + ci
                 for s in range(cap):
+                    if buckets[bucket, s] < 0:
+                        break  # a bucket's objects fill its first slots
                     dx = bx[bucket, s] - px
                     dy = by[bucket, s] - py
                     if dx * dx + dy * dy <= r2:
@@ -991,6 +993,7 @@ def apply_noise(
     (counters ``D + 1 + channel``). float32 throughout, like the numpy formulation."""
     b, nv, nd = feats.shape
     m2 = np.float32(-2.0)
+    g = np.empty(nd, np.float32)
     for r in range(b):
         for v in range(nv):
             if glitch_rate > 0 and _uniform_of(keys[r], v, nd) < glitch_rate:
@@ -1000,12 +1003,14 @@ def apply_noise(
                     feats[r, v, c] = np.float32(u * 2.0 - 1.0)
                 continue
             glitched[r, v] = False
-            for c in range(nd):
-                p = c >> 1
+            # The normals first (one square root per pair), then one pass over the channels.
+            for p in range(nd // 2):
                 rad = np.sqrt(m2 * log_u1[r, v, p])
-                g = rad * (cos_u2[r, v, p] if c & 1 == 0 else sin_u2[r, v, p])
+                g[2 * p] = rad * cos_u2[r, v, p]
+                g[2 * p + 1] = rad * sin_u2[r, v, p]
+            if nd % 2:
+                g[nd - 1] = np.sqrt(m2 * log_u1[r, v, nd // 2]) * cos_u2[r, v, nd // 2]
+            for c in range(nd):
                 f = feats[r, v, c]
-                x = f + g * noise_std
-                if d_lo <= c < d_hi:
-                    x += g * (depth_rel * f)
-                feats[r, v, c] = x
+                x = f + g[c] * noise_std
+                feats[r, v, c] = x + g[c] * (depth_rel * f) if d_lo <= c < d_hi else x
