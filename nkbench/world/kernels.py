@@ -468,16 +468,18 @@ def finish_depths(
             flat,
         )
         depth[r, nadir] = np.float32(_maximum(pz - np.float64(under), 0.0))
+        # Branch-free passes (they vectorise): ground plane and clip, channels, minima.
+        for c in range(depth.shape[1]):
+            d = depth[r, c]
+            den = ground_den[c]
+            dg = np.float32(_minimum(np.float64(d), pz / (den if den > 0 else 1.0)))
+            depth[r, c] = _clip(dg if den > 0 else d, zero, max_depth)
         for v in range(nv):
-            m = zero
             for j in range(n_rays):
-                c = v * n_rays + j
-                d = depth[r, c]
-                if ground_den[c] > 0:
-                    d = np.float32(_minimum(np.float64(d), pz / ground_den[c]))
-                d = _clip(d, zero, max_depth)
-                feats[r, v, j] = d / max_depth
-                m = d if j == 0 else _minimum(m, d)
+                feats[r, v, j] = depth[r, v * n_rays + j] / max_depth
+            m = depth[r, v * n_rays]
+            for j in range(1, n_rays):
+                m = _minimum(m, depth[r, v * n_rays + j])
             min_depth[r, v] = m
 
 
