@@ -814,7 +814,8 @@ def view_channels(
                 n_down += 1
             else:
                 feats[r, v, c_obj + 1] = np.float32(binview[v] / half_fov)
-    # Landmarks.
+    # Landmarks: per view the nearest in range (lowest index on ties) whose line of sight is
+    # clear; lines of sight are tested nearest first, only until one is clear.
     nl = ldxy.shape[1]
     base = 2 * n
     lv = np.empty(nl, np.int64)
@@ -835,20 +836,24 @@ def view_channels(
                 lv[ll] = hv
                 lin[ll] = _wrap(bearing - view_az[hv])
             lok[ll] = lm_valid[k, ll] and d <= landmark_range
-            if landmark_occlusion and lok[ll] and lv[ll] != 4:
-                top = lm_pos[k, ll, 2] + np.float64(np.float32(0.6) * lm_height[k, ll])
-                keep = np.float64(lm_radius[k, ll]) + 2.0 * res[k]
-                lok[ll] = _segment_clear(
-                    ppos[r, 0], ppos[r, 1], ppos[r, 2], lm_pos[k, ll, 0], lm_pos[k, ll, 1], top,
-                    keep, fk, cell, flat, probe, p_flat,
-                )  # fmt: skip
         for v in range(nv):
-            near = -1
-            nd = np.inf
-            for ll in range(nl):
-                if lok[ll] and lv[ll] == v and ldxy[r, ll] < nd:
-                    near = ll
-                    nd = ldxy[r, ll]
+            while True:
+                near = -1
+                nd = np.inf
+                for ll in range(nl):
+                    if lok[ll] and lv[ll] == v and ldxy[r, ll] < nd:
+                        near = ll
+                        nd = ldxy[r, ll]
+                if near < 0 or not landmark_occlusion or v == 4:
+                    break
+                top = lm_pos[k, near, 2] + np.float64(np.float32(0.6) * lm_height[k, near])
+                keep = np.float64(lm_radius[k, near]) + 2.0 * res[k]
+                if _segment_clear(
+                    ppos[r, 0], ppos[r, 1], ppos[r, 2], lm_pos[k, near, 0], lm_pos[k, near, 1],
+                    top, keep, fk, cell, flat, probe, p_flat,
+                ):  # fmt: skip
+                    break
+                lok[near] = False  # hidden: the next nearest may show
             if near < 0:
                 for e in range(lm_emb.shape[2]):
                     feats[r, v, c_lm + e] = 0.0

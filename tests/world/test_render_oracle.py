@@ -7,6 +7,8 @@ to the bit.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -152,6 +154,22 @@ def _assign_view(rel, yaw):
     return view, np.where(view == 4, down_b, inview)
 
 
+def _clear_oracle(st, k, p, q, keep, n):
+    """Line of sight from p to q (P, 3) over scene k's grid, the last ``keep`` metres ignored."""
+    p = np.asarray(p, np.float64).reshape(-1, 3).astype(f32)
+    dq = np.asarray(q, np.float64).reshape(-1, 3).astype(f32) - p
+    d = np.sqrt((dq * dq).sum(axis=1))
+    fmax = np.clip(1.0 - keep / np.maximum(d, 1e-6), 0.0, 1.0).astype(f32)
+    f = ((np.arange(n, dtype=f32) + 0.5) / n)[None, :] * fmax[:, None]
+    x, y, z = (dq[:, a : a + 1] * f + p[:, a : a + 1] for a in range(3))
+    inv, pad = f32(1.0 / st.res[k]), f32(st.pad)
+    fi = (x - f32(st.origin[k, 0])) * inv + pad
+    fj = (y - f32(st.origin[k, 1])) * inv + pad
+    i = np.clip(fi, 0.0, f32(st.nx[k] - 1)).astype(np.int32)
+    j = np.clip(fj, 0.0, f32(st.ny[k] - 1)).astype(np.int32)
+    return (z > st.flat_height[st.offset[k] + j * st.nx[k] + i]).all(axis=1)
+
+
 def _views_oracle(st, rows, pos, yaw, tg, cfg):
     b, nv = len(pos), 5
     feats = np.zeros((b, nv, FEATURE_DIM), f32)
@@ -171,12 +189,14 @@ def _views_oracle(st, rows, pos, yaw, tg, cfg):
         rel = top - pos[r]
         d3 = np.linalg.norm(rel, axis=1)
         view, inview = _assign_view(rel, yaw[r])
+        keep = st.obj_radius[k, cand] + 2.0 * st.res[k]
+        clear = _clear_oracle(st, k, np.broadcast_to(pos[r], top.shape), top, keep, cfg.los_samples)
         wsum, sem, col = np.zeros(nv), np.zeros((nv, 8)), np.zeros((nv, 3))
         best = np.full(nv, -1)
         bw = np.zeros(nv)
         for q in range(len(cand)):
             v = view[q]
-            if v < 0 or not d3[q] <= cfg.semantic_range_m or not d3[q] > 0.5:
+            if v < 0 or not d3[q] <= cfg.semantic_range_m or not d3[q] > 0.5 or not clear[q]:
                 continue
             radius = st.obj_radius[k, cand[q]]
             w = min(max(np.float64(f32(2.0) * radius) / max(d3[q], 1.0), 0.0), 1.0)
@@ -203,6 +223,12 @@ def _views_oracle(st, rows, pos, yaw, tg, cfg):
     lv = np.where(ldxy <= st.lm_radius[si], 4, lv)
     lin = np.where(lv == 4, 0.0, lin)
     lok = st.lm_valid[si] & (ldxy <= cfg.landmark_range_m) & (lv >= 0)
+    for r, ll in zip(*np.nonzero(lok & (lv != 4) & cfg.landmark_occlusion), strict=True):
+        k = si[r]
+        top = st.lm_pos[k, ll].copy()
+        top[2] += 0.6 * st.lm_height[k, ll]
+        keep = st.lm_radius[k, ll] + 2.0 * st.res[k]
+        lok[r, ll] = _clear_oracle(st, k, pos[r], top, np.array([keep]), cfg.los_samples)[0]
     ld = np.where((lv[..., None] == np.arange(nv)) & lok[..., None], ldxy[..., None], np.inf)
     near = np.argmin(ld, axis=1)
     has = np.isfinite(np.take_along_axis(ld, near[:, None, :], axis=1)[:, 0, :])
@@ -228,8 +254,9 @@ def _views_oracle(st, rows, pos, yaw, tg, cfg):
     tv, _ = _assign_view(trel, yaw)
     tdist = np.linalg.norm(trel, axis=1)
     tvis = np.zeros((b, nv), bool)
-    ok = np.nonzero((tv >= 0) & (tdist <= cfg.target_range_m))[0]
-    tvis[ok, tv[ok]] = True
+    for r in np.nonzero((tv >= 0) & (tdist <= cfg.target_range_m))[0]:
+        clear = _clear_oracle(st, si[r], pos[r], tg[r], np.array([6.0]), cfg.los_samples)[0]
+        tvis[r, tv[r]] = clear
     return feats, tvis, tdist
 
 
@@ -294,6 +321,36 @@ def test_view_channels_match_numpy_on_a_flat_world(n_freq):
     assert _bits_equal(got.target_visible, tvis)
     assert _bits_equal(got.target_distance, tdist)
     assert got.target_visible.any() and (got.features[:, :, _OFF["landmark"]] != 0).any()
+
+
+def _city_scene(sid: str, seed: int) -> Scene:
+    """Blocks up to 60 m tall among the objects and landmarks of a flat scene."""
+    flat = _flat_scene(sid, seed, 6)
+    rng = np.random.default_rng(seed + 100)
+    h = np.zeros((150, 150), np.float32)
+    for _ in range(30):
+        i, j = rng.integers(0, 140, 2)
+        w, d = rng.integers(2, 10, 2)
+        h[j : j + d, i : i + w] = rng.uniform(4, 60)
+    return Scene(**{**{f: getattr(flat, f) for f in flat.__dataclass_fields__}, "height": h})
+
+
+def test_views_match_numpy_among_buildings():
+    # Occluded objects, landmarks (the next nearest may show) and targets.
+    ss = SceneSet([_city_scene(f"c{k}", k) for k in range(3)])
+    st = ss.stack
+    rows, pos, yaw, keys = _poses(st, 500, seed=11, z_choices=(1.0, 3.0, 10.0, 30.0, 70.0))
+    rng = np.random.default_rng(11)
+    tg = pos + rng.normal(0, 30, pos.shape)
+    tg[:, 2] = np.abs(tg[:, 2]) + 0.5
+    got = render_views(ss, rows, pos, yaw, keys, tg, CLEAN, workers=2)
+    feats, tvis, tdist = _views_oracle(st, rows, pos, yaw, tg, CLEAN)
+    other = np.setdiff1d(np.arange(FEATURE_DIM), np.r_[_OFF["depth"]])
+    assert _bits_equal(got.features[:, :, other].copy(), feats[:, :, other].copy())
+    assert _bits_equal(got.target_visible, tvis)
+    assert _bits_equal(got.target_distance, tdist)
+    unblocked = render_views(ss, rows, pos, yaw, keys, tg, replace(CLEAN, landmark_occlusion=False))
+    assert (unblocked.features != got.features).any(axis=2).any()  # something was hidden
 
 
 # -- noise, glitches and outlier frames
