@@ -63,7 +63,7 @@ def gaussian_pair(h: ArrayLike) -> NDArray[np.float32]:
 
 def box_muller_pair(u1: NDArray[np.float32], u2: NDArray[np.float32]) -> NDArray[np.float32]:
     """The (..., 2) normals of :func:`gaussian_pair` from its float32 uniforms ``u1`` (0, 1)
-    and angles ``u2`` (0, 2 pi) (the renderer computes those in a compiled loop)."""
+    and angles ``u2`` (0, 2 pi)."""
     r = np.sqrt(np.float32(-2.0) * np.log(u1))
     return np.stack([r * np.cos(u2), r * np.sin(u2)], axis=-1)
 
