@@ -5,7 +5,8 @@ quotients in the numpy formulation's order and dtypes, sqrt, integer index arith
 comparisons, table lookups, and the float64 sin, cos, hypot and floor numpy also takes from
 libm. numpy's vectorised arctan2, tanh and float32 log, log2, sin and cos differ from libm's
 in the last bit, so those stay in numpy (the renderer calls them on flat arrays between the
-compiled passes). tests/world/test_render.py checks each compiled path against numpy.
+compiled passes). tests/world/test_render_oracle.py checks the renderer's passes against
+the whole-array numpy formulation, bit for bit.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import math
 import numpy as np
 from numba import njit
 
-# Pyramid level (8 x 8 cells) a ray sample is checked against before its own finer level.
+# Pyramid level (8 x 8 cells) a ray or line-of-sight sample is checked against before its
+# own finer level.
 PROBE_LEVEL = 3
 
 
