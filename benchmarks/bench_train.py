@@ -52,12 +52,16 @@ def _time_steps(
     model, opts, params, cfg, full, batch: int, n: int, rng, reference: bool, window: int = 0
 ) -> float:
     """Seconds per optimisation step over ``n`` steps (after one warm-up step); ``window``:
-    each episode cropped to that many decisions as the training loop crops them."""
+    each episode cropped to that many decisions as the training loop crops them. The draw is
+    the loop's (``draw_batch``), or for the reference the one before it (``take_rows`` of the
+    whole padded episodes, then the crop)."""
     from nkbench.train.batching import take_rows
-    from nkbench.train.loop import _window, optimisation_step
+    from nkbench.train.loop import _window, draw_batch, optimisation_step
 
     def draw(rows):
-        return _window(take_rows(full, rows), window, rng)
+        if reference:
+            return _window(take_rows(full, rows), window, rng)
+        return draw_batch(full, rows, window, rng)
 
     opt = opts[reference]
     rows_all = [rng.choice(len(full.mask), batch, replace=False).tolist() for _ in range(n + 1)]

@@ -94,6 +94,19 @@ class SequenceBatch:
 
 
 @dataclass
+class RealSteps:
+    """A training form's outputs on the real steps only, as flat rows (N = the mask's count).
+
+    The loss reads these instead of masking the padded (B, T) tensors built from them.
+    """
+
+    index: torch.Tensor  # (N,) flat index row * T + t of each real step, each one once
+    waypoints: torch.Tensor  # (N, K, 3)
+    stop_logit: torch.Tensor  # (N,)
+    aux: dict[str, torch.Tensor] = field(default_factory=dict)  # (N, K, 3), keys as aux's
+
+
+@dataclass
 class SequenceOutput:
     """Teacher-forced outputs: waypoints (B, T, K, 3), stop logits (B, T), extras."""
 
@@ -101,6 +114,7 @@ class SequenceOutput:
     stop_logit: torch.Tensor
     aux: dict[str, torch.Tensor] = field(default_factory=dict)  # e.g. prior/measurement waypoints
     diag: dict[str, torch.Tensor] = field(default_factory=dict)  # (B, T) diagnostics
+    real: RealSteps | None = None  # the same outputs on the real steps, where a form has them
 
 
 @runtime_checkable

@@ -63,23 +63,28 @@ def synthetic_sequence_batch(
     )
 
 
-def select_rows(batch: SequenceBatch, rows: list[int]) -> SequenceBatch:
-    """The sub-batch of the given episode rows (context included)."""
+def select_context(c: EpisodeContext, rows: list[int]) -> EpisodeContext:
+    """The context of the given episode rows."""
     idx = torch.as_tensor(rows, dtype=torch.long)
-    c = batch.context
-
-    def pick(x):
-        return None if x is None else x[idx]
-
-    ctx = EpisodeContext(
+    return EpisodeContext(
         instructions=[c.instructions[i] for i in rows],
         start_position=c.start_position[idx],
         start_yaw=c.start_yaw[idx],
         episode_index=c.episode_index[idx],
         reference_paths=None if c.reference_paths is None else [c.reference_paths[i] for i in rows],
-        target_positions=pick(c.target_positions),
+        target_positions=None if c.target_positions is None else c.target_positions[idx],
         seed=c.seed,
     )
+
+
+def select_rows(batch: SequenceBatch, rows: list[int]) -> SequenceBatch:
+    """The sub-batch of the given episode rows (context included)."""
+    idx = torch.as_tensor(rows, dtype=torch.long)
+
+    def pick(x):
+        return None if x is None else x[idx]
+
+    ctx = select_context(batch.context, rows)
     return SequenceBatch(
         views=pick(batch.views),
         position=batch.position[idx],

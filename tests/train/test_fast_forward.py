@@ -98,3 +98,31 @@ def test_same_loss_curve_as_the_reference_step(name, dataset_path, tmp_path, mon
     # Float rounding only (fused Adam, reordered sums, hand-written backward passes): the
     # logged curves (6 decimals) agree to well under 1e-5.
     assert max(abs(x - y) / abs(y) for x, y in zip(a, b, strict=True)) < 1e-5, (a, b)
+
+
+@pytest.mark.parametrize("window", [0, 5, 12, 100])
+def test_draw_batch_is_take_rows_then_the_window(dataset, window):
+    """One gather per tensor gives the old draw's values and makes the same rng draws."""
+    import numpy as np
+
+    from nkbench.train.batching import take_rows
+
+    ep = [int(i) for i in dataset.episodes("train")["episode_index"]]
+    full = sequence_batch(dataset.load_batch(ep))
+    rows = [5, 0, 17, 3, 11, 2]
+    hint = torch.randint(-1, 5, (len(rows), full.mask.shape[1] + 3))
+    a_rng, b_rng = np.random.default_rng(4), np.random.default_rng(4)
+    picked = take_rows(full, rows)
+    for h in (None, hint):
+        if h is not None:
+            picked.hint = h[:, : picked.hint.shape[1]]
+        old = loop._window(picked, window, a_rng)
+        new = loop.draw_batch(full, rows, window, b_rng, hint=h)
+        for key in ("views", "position", "yaw", "hint", "prev_waypoint", "mask", "lookahead"):
+            x, y = getattr(old, key), getattr(new, key)
+            assert x.dtype == y.dtype and torch.equal(x, y), key
+        assert torch.equal(old.stop, new.stop)
+        assert new.context.instructions == old.context.instructions
+        for key in ("start_position", "start_yaw", "episode_index"):
+            assert torch.equal(getattr(old.context, key), getattr(new.context, key))
+        assert a_rng.integers(1 << 30) == b_rng.integers(1 << 30)
