@@ -20,6 +20,7 @@ from nkbench.models.base import (
     Action,
     EpisodeContext,
     Observation,
+    RealSteps,
     SequenceBatch,
     SequenceOutput,
     State,
@@ -224,7 +225,9 @@ class CMA(NavModule):
         hint = self.hint_enc(steps.pick(batch.hint))
         h2 = packed_gru(self.gru2, torch.cat([h1, txt, vis, prev, hint, pose], dim=-1), steps)
         wp = self.wp_head(h2).view(n, c.k, 3) * c.wp_scale
-        return SequenceOutput(steps.unpack(wp), steps.unpack(self.stop_head(h2).squeeze(-1)))
+        stop = self.stop_head(h2).squeeze(-1)
+        real = None if steps.dense else RealSteps(steps.index, wp, stop)
+        return SequenceOutput(steps.unpack(wp), steps.unpack(stop), real=real)
 
     def _attend_text(self, q: torch.Tensor, state: State, steps: PackedSteps) -> torch.Tensor:
         """``_attend`` over the instruction of packed queries (N, E): one batched product per

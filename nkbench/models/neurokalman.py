@@ -35,6 +35,7 @@ from nkbench.models.base import (
     Action,
     EpisodeContext,
     Observation,
+    RealSteps,
     SequenceBatch,
     SequenceOutput,
     State,
@@ -588,9 +589,15 @@ class NeuroKalman(NavModule):
             z, prior, k = self._prior_sorted(r, gain_pre, x_w, steps)
         # One decoder call for the posterior, prior and measurement beliefs.
         wp_z, wp_prior, wp_r = self._decode(torch.stack([z, prior, r])).unbind(0)
+        stop = self.stop_head(z).squeeze(-1)
+        real = None
+        if not steps.dense:
+            aux_real = {"prior_waypoints": wp_prior, "measurement_waypoints": wp_r}
+            real = RealSteps(steps.index, wp_z, stop, aux_real)
         return SequenceOutput(
             waypoints=unpack(wp_z),
-            stop_logit=unpack(self.stop_head(z).squeeze(-1)),
+            stop_logit=unpack(stop),
+            real=real,
             aux={"prior_waypoints": unpack(wp_prior), "measurement_waypoints": unpack(wp_r)},
             diag={
                 "gain_mean": unpack(k.mean(-1)),

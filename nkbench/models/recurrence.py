@@ -50,6 +50,8 @@ class PackedSteps:
         trimmed, non-contiguous batch first)."""
         if x is None:
             return None
+        if x.is_contiguous():  # the same rows; index_select's backward is an index_add
+            return x.reshape(-1, *x.shape[2:]).index_select(0, self.index)
         return x[self.episode, self.step]
 
     def per_episode(self, x: torch.Tensor) -> torch.Tensor:

@@ -82,9 +82,12 @@ def _losses(path):
     return [float(r["loss"]) for r in csv.DictReader(open(path / "history.csv"))]
 
 
+@pytest.mark.parametrize("window", [0, 10])
 @pytest.mark.parametrize("name", ["neurokalman", "traveluav", "cma"])
-def test_same_loss_curve_as_the_reference_step(name, dataset_path, tmp_path, monkeypatch):
-    cfg = dict(model=name, data=dataset_path, steps=12, batch_size=8, log_every=1, seed=3)
+def test_same_loss_curve_as_the_reference_step(name, window, dataset_path, tmp_path, monkeypatch):
+    cfg = dict(
+        model=name, data=dataset_path, steps=12, batch_size=8, log_every=1, seed=3, window=window
+    )
     fast = train(TrainConfig(out=tmp_path / "fast", **cfg, dagger_rounds=0))
     monkeypatch.setattr(
         loop, "optimisation_step", functools.partial(loop.optimisation_step, reference=True)
@@ -126,3 +129,39 @@ def test_draw_batch_is_take_rows_then_the_window(dataset, window):
         for key in ("start_position", "start_yaw", "episode_index"):
             assert torch.equal(getattr(old.context, key), getattr(new.context, key))
         assert a_rng.integers(1 << 30) == b_rng.integers(1 << 30)
+
+
+@pytest.mark.parametrize("name", ["neurokalman", "traveluav", "cma"])
+def test_the_real_steps_loss_is_the_masked_loss(dataset, name):
+    """The loss on a form's flat real-step rows (hand-written backward) gives the masked
+    loss over the padded outputs and its gradients."""
+    import dataclasses
+
+    import numpy as np
+
+    torch.manual_seed(2)
+    ep = [int(i) for i in dataset.episodes("train")["episode_index"]]
+    model = build_model(name, {}, dataset, episodes=ep).train()
+    full = sequence_batch(dataset.load_batch(ep))
+    batch = loop.draw_batch(full, list(range(10)), 12, np.random.default_rng(0))
+    assert not bool(batch.mask.all())
+    cfg = TrainConfig(model=name, data="-", out="-")
+    results = []
+    for flat in (True, False):
+        model.zero_grad()
+        out = model.forward_sequence(batch)
+        assert out.real is not None
+        assert sorted(out.real.index.tolist()) == batch.mask.reshape(-1).nonzero()[:, 0].tolist()
+        if not flat:
+            out = dataclasses.replace(out, real=None)
+        parts = loop.sequence_loss(out, batch, cfg)
+        parts["loss"].backward()
+        grads = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+        results.append(({k: float(v.detach()) for k, v in parts.items()}, grads))
+    (p_flat, g_flat), (p_mask, g_mask) = results
+    assert p_flat["aux_l1"] > 0 or name != "neurokalman"
+    for key in p_mask:
+        assert p_flat[key] == pytest.approx(p_mask[key], rel=1e-6, abs=1e-7), key
+    assert g_flat.keys() == g_mask.keys()
+    for key in g_mask:
+        assert torch.allclose(g_flat[key], g_mask[key], atol=1e-7, rtol=1e-4), key
