@@ -65,6 +65,12 @@ def _time_steps(
 
     opt = opts[reference]
     rows_all = [rng.choice(len(full.mask), batch, replace=False).tolist() for _ in range(n + 1)]
+    if not reference:
+        # The parse cache as training runs with it: every instruction parsed after the first
+        # epoch (the reference steps in between clear it, and parse every batch anew).
+        from nkbench.models.encoders import encode_instructions
+
+        encode_instructions(full.context.instructions, model.config.vocab)
     optimisation_step(model, opt, params, draw(rows_all[0]), cfg, reference)
     t0 = time.perf_counter()
     for rows in rows_all[1:]:

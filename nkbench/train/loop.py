@@ -181,7 +181,8 @@ class _RealLoss(torch.autograd.Function):
         for d in aux_diffs:
             aux_l1 = aux_l1 + d.abs().mean()
         loss = wp_l1 + stop_weight * stop + aux_weight * aux_l1
-        ade = diff.norm(dim=-1).mean()
+        sq = diff.square().view(-1, 3)  # the norm over the last 3 as slices: faster on CPU
+        ade = (sq[:, 0] + sq[:, 1] + sq[:, 2]).sqrt().mean()
         ctx.save_for_backward(diff, stop_logit, label, *aux_diffs)
         ctx.weights = weights
         ctx.mark_non_differentiable(wp_l1, stop, aux_l1, ade)
@@ -191,12 +192,12 @@ class _RealLoss(torch.autograd.Function):
     def backward(ctx, g, *_unused):  # type: ignore[override]
         diff, stop_logit, label, *aux_diffs = ctx.saved_tensors
         pos_weight, stop_weight, aux_weight = ctx.weights
-        d_wp = diff.sign().mul_(g / diff.numel())
+        d_wp = torch.sgn(diff).mul_(g / diff.numel())  # sgn: sign's faster twin on CPU
         t = label * pos_weight
         d_stop = ((t + 1 - label) * torch.sigmoid(stop_logit) - t).mul_(
             g * stop_weight / stop_logit.numel()
         )
-        d_aux = [d.sign().mul_(g * aux_weight / d.numel()) for d in aux_diffs]
+        d_aux = [torch.sgn(d).mul_(g * aux_weight / d.numel()) for d in aux_diffs]
         return d_wp, d_stop, None, None, None, *d_aux
 
 
