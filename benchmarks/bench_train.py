@@ -7,11 +7,13 @@ The dataset is the demo's (`small` preset, seed 0, generated into a temporary fo
 --data names one). One optimisation step is ``nkbench.train.loop.optimisation_step`` (forward
 over whole episodes, the loss, backward, gradient clipping, Adam) on a batch of 32 training
 episodes drawn as the loop draws them (whole episodes; a second row per model crops them to
-the demo plan's training window, as the demo trains). Each model's ``forward_sequence`` (fused over the
-episode's steps where the model allows it) is timed against its ``forward_sequence_reference``
-(the per-step form, kept as the tests' oracle) with the optimiser and instruction parsing as
-they were (per-tensor Adam, no parse cache): the optimisation step before the training-speed
-work against the one now, interleaved, medians of repeats.
+the demo plan's training window, as the demo trains). Each model's ``forward_sequence`` (fused
+over the episode's steps where the model allows it, its loss on the real steps' flat rows) is
+timed with the loop's draw (``draw_batch``) and instruction-parse cache (warm, as after the
+first epoch) against its ``forward_sequence_reference`` (the per-step form, kept as the tests'
+oracle) with the draw, optimiser and instruction parsing as they were (``take_rows`` then the
+crop, per-tensor Adam, no parse cache): the optimisation step before the training-speed work
+against the one now, interleaved, medians of repeats.
 
 Ceiling: ``torch.nn.GRU`` with NeuroKalman's recurrent sizes over the same (B, T), forward and
 backward of a sum: the cost of one fused recurrent layer through time and nothing else.
@@ -86,6 +88,40 @@ def _window_mask(full, rows: list[int], window: int, rng) -> torch.Tensor:
     return _window(take_rows(full, rows), window, rng).mask
 
 
+def traveluav_multiply_adds(model) -> tuple[int, int]:
+    """Multiply-adds per step of TravelUAV's products, forward and backward: the reference
+    (the modules through autograd, over the (B, T) steps) and the training trunk."""
+    from nkbench.models.encoders import POSE_FEATURES
+
+    c = model.config
+    per_view = c.n_views * c.feature_dim * c.view_dim
+    fuse = c.n_views * c.view_dim * c.visual_dim
+    body1 = (c.visual_dim + c.text_dim + c.hint_dim + POSE_FEATURES) * c.hidden
+    rest = c.hidden * c.hidden + c.hidden * (c.k * 3 + 1)
+    fwd = per_view + fuse + body1 + rest
+    # Reference: weight gradients of every layer, input gradients of all but the first.
+    ref = fwd + fwd + (fwd - per_view)
+    # Trunk: text and hint columns once per episode; input gradient of the body's first
+    # layer for the visual columns only.
+    fwd_t = fwd - (c.text_dim + c.hint_dim) * c.hidden
+    cur = fwd_t + fwd_t + fuse + c.visual_dim * c.hidden + rest
+    return ref, cur
+
+
+def product_share(model, opts, params, cfg, full, batch: int, rng, window: int, n: int = 6):
+    """Share of the training form's step spent in matrix products (torch.profiler, self CPU
+    time) and the products' seconds per step."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        _time_steps(model, opts, params, cfg, full, batch, n, rng, False, window=window)
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    names = ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm")
+    mm = sum(e.self_cpu_time_total for e in events if e.key in names)
+    return mm / max(total, 1e-9), mm * 1e-6 / (n + 1)
+
+
 def gru_ceiling(b: int, t: int, input_size: int, hidden: int, n: int = 10) -> float:
     """Forward+backward passes/s of one nn.GRU layer over (b, t) (best of 3 blocks)."""
     gru = torch.nn.GRU(input_size, hidden, batch_first=True)
@@ -145,6 +181,7 @@ def run(
         )
         rng = np.random.default_rng(0)
         rates: dict[str, float] = {}
+        med_ref_window: dict[str, float] = {}
         for name in MODELS:
             model, opts, params, cfg = _setup(name, ds, subset, full)
             has_ref = True
@@ -169,6 +206,7 @@ def run(
                 args = (model, opts, params, cfg, full, batch, 2 * steps[name], rng)
                 win_f.append(_time_steps(*args, False, window=window))
                 win_r.append(_time_steps(*args, True, window=window))
+            med_ref_window[name] = med(win_r)
             rows.append(
                 (
                     f"{name}: speed-up over the reference, {window}-decision windows (demo)",
@@ -177,8 +215,9 @@ def run(
                 )
             )
         # TravelUAV has no recurrence: its reference was already one batched pass over all
-        # (B, T) steps, and the training form differs by skipping padding only, so the share
-        # of real steps bounds its speed-up at the same arithmetic.
+        # (B, T) steps. The training form runs the real steps only, with fewer products per
+        # step; what bounds its speed-up is measured here: the share of real steps, the
+        # multiply-adds of both forms, and the time the training form spends in products.
         fill = {}
         for w in (0, window):
             picks = [
@@ -186,13 +225,26 @@ def run(
                 for _ in range(50)
             ]
             fill[w] = statistics.mean(float(m.float().mean()) for m in picks)
+        model, opts, params, cfg = _setup("traveluav", ds, subset, full)
+        ref_macs, cur_macs = traveluav_multiply_adds(model)
+        share = {
+            w: product_share(model, opts, params, cfg, full, batch, rng, w) for w in (0, window)
+        }
+        bound = {w: ref_macs / cur_macs / fill[w] for w in (0, window)}
         notes.append(
             "traveluav is memoryless: its reference already ran as one batched pass over every "
-            "(B, T) step, the training form skips the padding only; real steps are "
-            f"{100 * fill[0]:.0f}% of a whole-episode batch and {100 * fill[window]:.0f}% of a "
-            f"{window}-decision one, so at equal arithmetic its speed-up is at most "
-            f"{1 / fill[0]:.2f}x / {1 / fill[window]:.2f}x (its step is the MLP's matrix "
-            "products forward and backward, the loss and Adam; nothing runs per step)"
+            "(B, T) step. The training form runs the real steps only "
+            f"({100 * fill[0]:.0f}% of a whole-episode batch, {100 * fill[window]:.0f}% of a "
+            f"{window}-decision one) through a hand-written trunk with "
+            f"{100 * (1 - cur_macs / ref_macs):.0f}% fewer multiply-adds per step "
+            f"({cur_macs:,} against {ref_macs:,}, forward and backward: the instruction and "
+            "hint enter the first layer once per episode, no gradients for data inputs), so "
+            f"its matrix products are {bound[0]:.2f}x / {bound[window]:.2f}x fewer (whole / "
+            f"windows); they take {100 * share[0][0]:.0f}% / {100 * share[window][0]:.0f}% of "
+            f"its step ({1e3 * share[0][1]:.2f} / {1e3 * share[window][1]:.2f} ms), the rest is "
+            "the draw, the inputs, the loss, clipping and Adam. At windows 2x would need the "
+            "whole step within half the reference's, the products alone take "
+            f"{share[window][1] / (0.5 * med_ref_window['traveluav']):.0%} of that"
         )
         nk_cell = (67, 64)
         ceiling = gru_ceiling(batch, t_max, *nk_cell)
@@ -246,7 +298,8 @@ def run(
     notes += [
         f"{threads} torch thread(s), {repeats} interleaved repeats of {steps} steps, medians",
         f"whole episodes (the target's rows), and the demo's {window}-decision training "
-        "windows (`nkbench.train.loop._window` after the draw, inside the timing)",
+        "windows (the draw inside the timing: `nkbench.train.loop.draw_batch`, one gather of "
+        "the kept steps; the reference's `take_rows` then `_window`)",
         "target: each model >= 2x its per-step reference per optimisation step",
         f"1-minute load average at the end: {os.getloadavg()[0]:.1f} (other work on the machine "
         "slows every row alike; compare rows of one run, not runs)",

@@ -208,6 +208,18 @@ class BagOfWords(nn.Module):
         pooled = e.sum(1) / mask.sum(1, keepdim=True).clamp(min=1)
         return self.proj(torch.cat([pooled, angle], dim=-1))
 
+    def forward_bags(
+        self, ids: torch.Tensor, mask: torch.Tensor, angle: torch.Tensor
+    ) -> torch.Tensor:
+        """``forward`` for training: the mean pooling as one product of a (B, vocab) bag of
+        token weights with the embedding table, so its backward is a product too instead of
+        the embedding's scatter and the masked (B, L, E) intermediates. Equal within float
+        rounding; the padding row gets no gradient, as with ``padding_idx``."""
+        weight = mask.float() / mask.sum(1, keepdim=True).clamp(min=1)
+        bags = weight.new_zeros(ids.shape[0], self.embed.num_embeddings)
+        pooled = bags.scatter_add_(1, ids, weight) @ self.embed.weight
+        return self.proj(torch.cat([pooled, angle], dim=-1))
+
 
 class HintEmbedding(nn.Module):
     """Embedding of the assistant's stage word (index -1 = no hint this step)."""

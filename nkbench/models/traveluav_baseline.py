@@ -117,7 +117,7 @@ class TravelUAV(NavModule):
         self._check_batch(batch)
         c = self.config
         ep_in = self.episode_inputs(batch.context)
-        text = self.text_enc(ep_in["tokens"], ep_in["token_mask"], ep_in["angle"])
+        text = self.text_enc.forward_bags(ep_in["tokens"], ep_in["token_mask"], ep_in["angle"])
         b, t = batch.position.shape[:2]
         rows = batch.mask.reshape(-1).nonzero().squeeze(1)
         ep = torch.div(rows, t, rounding_mode="floor")
