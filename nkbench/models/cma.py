@@ -35,7 +35,7 @@ from nkbench.models.encoders import (
     mlp,
     pose_features,
 )
-from nkbench.models.recurrence import PackedSteps, pack_steps, packed_gru
+from nkbench.models.recurrence import PackedSteps, pack_steps, packed_gru_gates
 
 
 @dataclass
@@ -192,12 +192,14 @@ class CMA(NavModule):
 
         The same network as ``_run``, restructured for training: the steps are packed
         (:func:`~nkbench.models.recurrence.pack_steps`), everything without recurrence runs
-        once over them, both GRUs run through ``packed_gru`` (hand-written backward), and the
+        once over them, both GRUs run through ``packed_gru_gates`` (hand-written backward), and the
         instruction BiLSTM through two padded runs (``_bilstm_padded``). ``vis_proj`` is
         affine, so the mean visual token and the attended one are ``vis_proj`` of the mean and
         of the attended per-view features, and the query's product with its bias is the same
-        for every view (softmax ignores it): the (.., V, H) tokens are never formed. Outputs on
-        real steps equal ``forward_sequence_reference`` within float rounding (tests).
+        for every view (softmax ignores it): the (.., V, H) tokens are never formed, and the
+        GRUs' input weights of those columns absorb ``vis_proj`` (``packed_gru_gates``). Outputs
+        on real steps equal ``forward_sequence_reference`` within float rounding (tests); the
+        loss reads them as flat rows (``real``).
         """
         self._check_batch(batch)
         c = self.config
@@ -207,11 +209,17 @@ class CMA(NavModule):
         pv = self.views_enc.per_view_features(steps.pick(batch.views), (n,))  # (N, V, view_dim)
         prev_wp = steps.pick(batch.prev_waypoint)
         prev = self.prev_enc(prev_wp.float() / c.wp_scale)
-        h1 = packed_gru(self.gru1, torch.cat([self.vis_proj(pv.mean(1)), prev], -1), steps)
+        # The GRUs' input weights of the visual columns absorb vis_proj (affine): W (Wv a + bv)
+        # = (W Wv) a + W bv, a product with view_dim columns instead of hidden ones.
+        wv, bv = self.vis_proj.weight, self.vis_proj.bias
+        w1, b1 = self.gru1.weight_ih_l0, self.gru1.bias_ih_l0
+        w1v = w1[:, : c.hidden]
+        gi1 = torch.addmm(b1 + w1v @ bv, pv.mean(1), (w1v @ wv).t())
+        h1 = packed_gru_gates(self.gru1, torch.addmm(gi1, prev, w1[:, c.hidden :].t()), steps)
         txt = self._attend_text(self.q_text(h1), state, steps)
-        q = self.q_vis(txt) @ self.vis_proj.weight  # (N, view_dim)
+        q = self.q_vis(txt) @ wv  # (N, view_dim)
         alpha = torch.softmax((pv * q[:, None, :]).sum(-1) / math.sqrt(c.hidden), dim=-1)
-        vis = self.vis_proj((alpha[..., None] * pv).sum(1))
+        attended = (alpha[..., None] * pv).sum(1)  # (N, view_dim); vis = vis_proj of it
         pose = pose_features(
             steps.pick(batch.position),
             steps.pick(batch.yaw),
@@ -223,7 +231,13 @@ class CMA(NavModule):
             c.wp_scale,
         )
         hint = self.hint_enc(steps.pick(batch.hint))
-        h2 = packed_gru(self.gru2, torch.cat([h1, txt, vis, prev, hint, pose], dim=-1), steps)
+        w2, b2 = self.gru2.weight_ih_l0, self.gru2.bias_ih_l0
+        lo, hi = c.hidden + 2 * c.text_hidden, 2 * c.hidden + 2 * c.text_hidden  # vis columns
+        w2v = w2[:, lo:hi]
+        gi2 = torch.addmm(b2 + w2v @ bv, attended, (w2v @ wv).t())
+        rest = torch.cat([h1, txt, prev, hint, pose], dim=-1)
+        gi2 = torch.addmm(gi2, rest, torch.cat([w2[:, :lo], w2[:, hi:]], 1).t())
+        h2 = packed_gru_gates(self.gru2, gi2, steps)
         wp = self.wp_head(h2).view(n, c.k, 3) * c.wp_scale
         stop = self.stop_head(h2).squeeze(-1)
         real = None if steps.dense else RealSteps(steps.index, wp, stop)

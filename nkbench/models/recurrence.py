@@ -192,11 +192,19 @@ class _PackedGRU(torch.autograd.Function):
 def packed_gru(gru: nn.GRU, x: torch.Tensor, steps: PackedSteps, h0: torch.Tensor | None = None):
     """Outputs (N, H) of the one-layer ``gru`` over packed inputs ``x`` (N, I) of ``steps``,
     from ``h0`` (1, B, H) in batch order or zeros: ``gru``'s outputs on those steps."""
+    gi = torch.nn.functional.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)
+    return packed_gru_gates(gru, gi, steps, h0)
+
+
+def packed_gru_gates(
+    gru: nn.GRU, gi: torch.Tensor, steps: PackedSteps, h0: torch.Tensor | None = None
+) -> torch.Tensor:
+    """:func:`packed_gru` given the input side of the gates, ``gi`` = W_ih x + b_ih (N, 3H)
+    (callers that compute it another way: blocks of the input folded into other products)."""
     if gru.num_layers != 1 or gru.bidirectional or not gru.bias:
         raise ValueError("packed_gru: one unidirectional layer with biases only")
     n0 = steps.sizes[0] if steps.sizes else 0
-    h = x.new_zeros(n0, gru.hidden_size) if h0 is None else h0[0].index_select(0, steps.order[:n0])
+    h = gi.new_zeros(n0, gru.hidden_size) if h0 is None else h0[0].index_select(0, steps.order[:n0])
     if not steps.sizes:
-        return x.new_zeros(0, gru.hidden_size)
-    gi = torch.nn.functional.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)
+        return gi.new_zeros(0, gru.hidden_size)
     return _PackedGRU.apply(gi, h, gru.weight_hh_l0, gru.bias_hh_l0, steps)
