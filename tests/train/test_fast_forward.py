@@ -165,3 +165,20 @@ def test_the_real_steps_loss_is_the_masked_loss(dataset, name):
     assert g_flat.keys() == g_mask.keys()
     for key in g_mask:
         assert torch.allclose(g_flat[key], g_mask[key], atol=1e-7, rtol=1e-4), key
+
+
+@pytest.mark.parametrize("name", ["traveluav", "cma"])
+def test_training_forward_without_views_equals_the_reference(dataset, name):
+    """A dataset without view features: the training forms see the standardised mean views
+    (zeros), as the reference does."""
+    import dataclasses
+
+    torch.manual_seed(5)
+    ep = [int(i) for i in dataset.episodes("train")["episode_index"]][:8]
+    model = build_model(name, {}, dataset, episodes=ep).train()
+    batch = dataclasses.replace(sequence_batch(dataset.load_batch(ep)), views=None)
+    (fast, g_fast), (ref, g_ref) = _pair(model, batch)
+    _close(fast.waypoints, ref.waypoints, batch.mask)
+    _close(fast.stop_logit, ref.stop_logit, batch.mask)
+    for key in g_ref:
+        assert torch.allclose(g_fast[key], g_ref[key], atol=1e-6, rtol=1e-3), key
