@@ -125,15 +125,19 @@ class TravelUAV(NavModule):
         def pick(x):
             return x.reshape(b * t, *x.shape[2:]).index_select(0, rows)
 
-        pose = pose_features(
-            pick(batch.position),
-            pick(batch.yaw),
-            pick(batch.prev_waypoint),
-            ep_in["start_position"].index_select(0, ep),
-            ep_in["start_yaw"].index_select(0, ep),
-            ep_in["angle"].index_select(0, ep),
-            c.pos_scale,
-            c.wp_scale,
+        # Pose features on the (B, T) layout (per-episode inputs broadcast, as the reference
+        # computes them), then one gather of the real rows instead of six.
+        pose = pick(
+            pose_features(
+                batch.position,
+                batch.yaw,
+                batch.prev_waypoint,
+                ep_in["start_position"],
+                ep_in["start_yaw"],
+                ep_in["angle"],
+                c.pos_scale,
+                c.wp_scale,
+            )
         )
         enc = self.views_enc
         if batch.views is None:  # standardised feat_mean is exactly zero
@@ -141,7 +145,8 @@ class TravelUAV(NavModule):
         else:
             # (v - mean) / std as one pass: v * (1 / std) + (-mean / std)
             inv = 1.0 / enc.feat_std
-            x = torch.addcmul(-enc.feat_mean * inv, pick(batch.views).float(), inv)
+            x = pick(batch.views).float()
+            x = torch.addcmul(-enc.feat_mean * inv, x, inv, out=x)  # in place: a fresh gather
         hint = (pick(batch.hint).long() + 1).clamp(min=0, max=len(HINT_WORDS))
         body1, body2 = self.body[0], self.body[2]
         out = _Trunk.apply(
@@ -187,8 +192,9 @@ class TravelUAV(NavModule):
 
 
 def _relu_grad(grad: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
-    """The gradient through a ReLU from its output (as autograd's ReLU backward does)."""
-    return torch.ops.aten.threshold_backward(grad, out, 0.0)
+    """The gradient through a ReLU from its output (as autograd's ReLU backward does),
+    written over ``grad`` (a fresh product here): no new buffer to fill."""
+    return torch.ops.aten.threshold_backward.grad_input(grad, out, 0.0, grad_input=grad)
 
 
 class _Trunk(torch.autograd.Function):
@@ -250,15 +256,15 @@ class _Trunk(torch.autograd.Function):
         d_w2 = d_z2.t() @ a1
         d_z1 = _relu_grad(d_z2 @ w2, a1).view(n * n_views, -1)
         d_w1 = (x.reshape(n * n_views, -1).t() @ d_z1).t()  # the faster layout of the two
-        d_b1 = d_z1.sum(0)
+        d_emb = d_z1.view(n, n_views, -1).sum(0)
         return (
             None,
             None,
             seg_t @ w3t,
             None,
             d_w1,
-            d_b1,
-            d_z1.view(n, n_views, -1).sum(0),
+            d_emb.sum(0),
+            d_emb,
             d_w2,
             d_z2.sum(0),
             d_w3,

@@ -177,10 +177,12 @@ class _RealLoss(torch.autograd.Function):
         pos_w = torch.tensor(pos_weight, device=wp.device)
         stop = F.binary_cross_entropy_with_logits(stop_logit, label, pos_weight=pos_w)
         aux_diffs = [a - target for a in aux]
+        loss = wp_l1 + stop_weight * stop
         aux_l1 = torch.zeros((), device=wp.device)
-        for d in aux_diffs:
-            aux_l1 = aux_l1 + d.abs().mean()
-        loss = wp_l1 + stop_weight * stop + aux_weight * aux_l1
+        if aux_diffs:
+            for d in aux_diffs:
+                aux_l1 = aux_l1 + d.abs().mean()
+            loss = loss + aux_weight * aux_l1
         sq = diff.square().view(-1, 3)  # the norm over the last 3 as slices: faster on CPU
         ade = (sq[:, 0] + sq[:, 1] + sq[:, 2]).sqrt().mean()
         ctx.save_for_backward(diff, stop_logit, label, *aux_diffs)
