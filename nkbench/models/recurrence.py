@@ -131,9 +131,9 @@ class _PackedGRU(torch.autograd.Function):
         gi, h0 = gi.detach(), h0.detach()  # views of these would carry autograd metadata
         # One product per step gives [gi_rz + gh_rz, gh_n]: the input side of r and z and
         # both biases join the product's addend, prepared for all steps at once.
-        acc = torch.cat(
-            [gi[:, : 2 * hid] + b_hh[: 2 * hid], b_hh[2 * hid :].expand(gi.shape[0], hid)], 1
-        )
+        acc = gi.new_empty(gi.shape[0], 3 * hid)  # filled in place: no temporaries
+        torch.add(gi[:, : 2 * hid], b_hh[: 2 * hid], out=acc[:, : 2 * hid])
+        acc[:, 2 * hid :] = b_hh[2 * hid :]
         n = gi[:, 2 * hid :].clone()
         hs = torch.empty_like(n)
         # Per-step views, made once (a split is one call for all steps).
@@ -183,10 +183,11 @@ class _PackedGRU(torch.autograd.Function):
                 prev = prev[: sizes[i]]
             prev.addcmul_(dh_s[i], z_s[i])
             prev.addmm_(dgf_s[i], w_hh)
-        d_gi = d_gh.clone()
-        torch.mul(dh_all, c_n, out=d_gi[:, 2])  # the input side's n gate has no r
         d_gh2 = d_gh.view(n_all, 3 * hid)
-        return d_gi.view(n_all, 3 * hid), d_h0, d_gh2.t() @ h_prev, d_gh2.sum(0), None
+        d_w_hh, d_b_hh = d_gh2.t() @ h_prev, d_gh2.sum(0)
+        # d_gh becomes the input side's gradient in place (its n gate has no r): no copy.
+        torch.mul(dh_all, c_n, out=d_gh[:, 2])
+        return d_gh2, d_h0, d_w_hh, d_b_hh, None
 
 
 def packed_gru(gru: nn.GRU, x: torch.Tensor, steps: PackedSteps, h0: torch.Tensor | None = None):
