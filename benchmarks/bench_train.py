@@ -109,17 +109,16 @@ def traveluav_multiply_adds(model) -> tuple[int, int]:
 
 
 def product_share(model, opts, params, cfg, full, batch: int, rng, window: int, n: int = 6):
-    """Share of the training form's step spent in matrix products (torch.profiler, self CPU
-    time) and the products' seconds per step."""
+    """Share of the training form's step (wall time, under the profiler) spent in matrix
+    products (torch.profiler, their self CPU time) and the products' seconds per step."""
     from torch.profiler import ProfilerActivity, profile
 
     with profile(activities=[ProfilerActivity.CPU]) as prof:
-        _time_steps(model, opts, params, cfg, full, batch, n, rng, False, window=window)
-    events = prof.key_averages()
-    total = sum(e.self_cpu_time_total for e in events)
+        per_step = _time_steps(model, opts, params, cfg, full, batch, n, rng, False, window)
     names = ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm")
-    mm = sum(e.self_cpu_time_total for e in events if e.key in names)
-    return mm / max(total, 1e-9), mm * 1e-6 / (n + 1)
+    mm = sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in names)
+    mm_per_step = mm * 1e-6 / (n + 1)  # the warm-up step is profiled too
+    return mm_per_step / per_step, mm_per_step
 
 
 def gru_ceiling(b: int, t: int, input_size: int, hidden: int, n: int = 10) -> float:
