@@ -180,7 +180,7 @@ def run(
         )
         rng = np.random.default_rng(0)
         rates: dict[str, float] = {}
-        med_ref_window: dict[str, float] = {}
+        step_s: dict[tuple[str, int], tuple[float, float]] = {}  # (current, reference)
         for name in MODELS:
             model, opts, params, cfg = _setup(name, ds, subset, full)
             has_ref = True
@@ -205,7 +205,8 @@ def run(
                 args = (model, opts, params, cfg, full, batch, 2 * steps[name], rng)
                 win_f.append(_time_steps(*args, False, window=window))
                 win_r.append(_time_steps(*args, True, window=window))
-            med_ref_window[name] = med(win_r)
+            step_s[name, 0] = (med(fused), med(ref))
+            step_s[name, window] = (med(win_f), med(win_r))
             rows.append(
                 (
                     f"{name}: speed-up over the reference, {window}-decision windows (demo)",
@@ -230,6 +231,7 @@ def run(
             w: product_share(model, opts, params, cfg, full, batch, rng, w) for w in (0, window)
         }
         bound = {w: ref_macs / cur_macs / fill[w] for w in (0, window)}
+        cur_w, ref_w = step_s["traveluav", window]
         notes.append(
             "traveluav is memoryless: its reference already ran as one batched pass over every "
             "(B, T) step. The training form runs the real steps only "
@@ -240,10 +242,11 @@ def run(
             "hint enter the first layer once per episode, no gradients for data inputs), so "
             f"its matrix products are {bound[0]:.2f}x / {bound[window]:.2f}x fewer (whole / "
             f"windows); they take {100 * share[0][0]:.0f}% / {100 * share[window][0]:.0f}% of "
-            f"its step ({1e3 * share[0][1]:.2f} / {1e3 * share[window][1]:.2f} ms), the rest is "
-            "the draw, the inputs, the loss, clipping and Adam. At windows 2x would need the "
-            "whole step within half the reference's, the products alone take "
-            f"{share[window][1] / (0.5 * med_ref_window['traveluav']):.0%} of that"
+            f"its step (profiled; {1e3 * share[0][0] * step_s['traveluav', 0][0]:.2f} / "
+            f"{1e3 * share[window][0] * step_s['traveluav', window][0]:.2f} ms of the steps "
+            "timed above), the rest is the draw, the inputs, the loss, clipping and Adam. At "
+            "windows 2x would need the whole step within half the reference's; the products "
+            f"alone take {share[window][0] * cur_w / (0.5 * ref_w):.0%} of that"
         )
         nk_cell = (67, 64)
         ceiling = gru_ceiling(batch, t_max, *nk_cell)
