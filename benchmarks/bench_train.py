@@ -108,17 +108,18 @@ def traveluav_multiply_adds(model) -> tuple[int, int]:
     return ref, cur
 
 
-def product_share(model, opts, params, cfg, full, batch: int, rng, window: int, n: int = 6):
+def product_share(
+    model, opts, params, cfg, full, batch: int, rng, window: int, n: int = 6
+) -> float:
     """Share of the training form's step (wall time, under the profiler) spent in matrix
-    products (torch.profiler, their self CPU time) and the products' seconds per step."""
+    products (torch.profiler, their self CPU time)."""
     from torch.profiler import ProfilerActivity, profile
 
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         per_step = _time_steps(model, opts, params, cfg, full, batch, n, rng, False, window)
     names = ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm")
     mm = sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in names)
-    mm_per_step = mm * 1e-6 / (n + 1)  # the warm-up step is profiled too
-    return mm_per_step / per_step, mm_per_step
+    return mm * 1e-6 / (n + 1) / per_step  # the warm-up step is profiled too
 
 
 def gru_ceiling(b: int, t: int, input_size: int, hidden: int, n: int = 10) -> float:
@@ -241,12 +242,12 @@ def run(
             f"({cur_macs:,} against {ref_macs:,}, forward and backward: the instruction and "
             "hint enter the first layer once per episode, no gradients for data inputs), so "
             f"its matrix products are {bound[0]:.2f}x / {bound[window]:.2f}x fewer (whole / "
-            f"windows); they take {100 * share[0][0]:.0f}% / {100 * share[window][0]:.0f}% of "
-            f"its step (profiled; {1e3 * share[0][0] * step_s['traveluav', 0][0]:.2f} / "
-            f"{1e3 * share[window][0] * step_s['traveluav', window][0]:.2f} ms of the steps "
+            f"windows); they take {100 * share[0]:.0f}% / {100 * share[window]:.0f}% of "
+            f"its step (profiled; {1e3 * share[0] * step_s['traveluav', 0][0]:.2f} / "
+            f"{1e3 * share[window] * step_s['traveluav', window][0]:.2f} ms of the steps "
             "timed above), the rest is the draw, the inputs, the loss, clipping and Adam. At "
             "windows 2x would need the whole step within half the reference's; the products "
-            f"alone take {share[window][0] * cur_w / (0.5 * ref_w):.0%} of that"
+            f"alone take {share[window] * cur_w / (0.5 * ref_w):.0%} of that"
         )
         nk_cell = (67, 64)
         ceiling = gru_ceiling(batch, t_max, *nk_cell)
