@@ -241,9 +241,26 @@ def optimisation_step(
     opt.zero_grad(set_to_none=True)
     parts["loss"].backward()
     if cfg.grad_clip > 0:
-        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        if reference:
+            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        else:
+            clip_gradients(params, cfg.grad_clip)
     opt.step()
     return {k: float(v.detach()) for k, v in parts.items()}
+
+
+def clip_gradients(params: list[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
+    """``torch.nn.utils.clip_grad_norm_`` (2-norm) for parameters on one device: the same
+    per-tensor norms, total and scaling, so the same gradients bit for bit (tests), without
+    its grouping of tensors by device and dtype on every call. Returns the total norm."""
+    grads = [p.grad for p in params if p.grad is not None]
+    if not grads:
+        return torch.zeros(())
+    total = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
+    coef = torch.clamp(max_norm / (total + 1e-6), max=1.0)
+    for g in grads:
+        g.mul_(coef)
+    return total
 
 
 def _window_starts(

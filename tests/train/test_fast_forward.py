@@ -182,3 +182,22 @@ def test_training_forward_without_views_equals_the_reference(dataset, name):
     _close(fast.stop_logit, ref.stop_logit, batch.mask)
     for key in g_ref:
         assert torch.allclose(g_fast[key], g_ref[key], atol=1e-6, rtol=1e-3), key
+
+
+@pytest.mark.parametrize("max_norm", [1e-3, 1.0, 1e6])
+def test_clip_gradients_is_torchs_clip_bit_for_bit(dataset, max_norm):
+    torch.manual_seed(4)
+    ep = [int(i) for i in dataset.episodes("train")["episode_index"]][:8]
+    model = build_model("cma", {}, dataset, episodes=ep).train()
+    batch = sequence_batch(dataset.load_batch(ep))
+    grads = []
+    for clip in (loop.clip_gradients, torch.nn.utils.clip_grad_norm_):
+        model.zero_grad()
+        out = model.forward_sequence(batch)
+        (out.waypoints[batch.mask].abs().mean() * 100).backward()
+        params = [p for p in model.parameters() if p.requires_grad]
+        total = clip(params, max_norm)
+        grads.append((float(total), [p.grad.clone() for p in params if p.grad is not None]))
+    (t_a, g_a), (t_b, g_b) = grads
+    assert t_a == t_b
+    assert len(g_a) == len(g_b) and all(torch.equal(a, b) for a, b in zip(g_a, g_b, strict=True))
