@@ -50,6 +50,8 @@ class PackedSteps:
         trimmed, non-contiguous batch first)."""
         if x is None:
             return None
+        if x.is_contiguous():  # the same rows; index_select's backward is an index_add
+            return x.reshape(-1, *x.shape[2:]).index_select(0, self.index)
         return x[self.episode, self.step]
 
     def per_episode(self, x: torch.Tensor) -> torch.Tensor:
@@ -129,9 +131,9 @@ class _PackedGRU(torch.autograd.Function):
         gi, h0 = gi.detach(), h0.detach()  # views of these would carry autograd metadata
         # One product per step gives [gi_rz + gh_rz, gh_n]: the input side of r and z and
         # both biases join the product's addend, prepared for all steps at once.
-        acc = torch.cat(
-            [gi[:, : 2 * hid] + b_hh[: 2 * hid], b_hh[2 * hid :].expand(gi.shape[0], hid)], 1
-        )
+        acc = gi.new_empty(gi.shape[0], 3 * hid)  # filled in place: no temporaries
+        torch.add(gi[:, : 2 * hid], b_hh[: 2 * hid], out=acc[:, : 2 * hid])
+        acc[:, 2 * hid :] = b_hh[2 * hid :]
         n = gi[:, 2 * hid :].clone()
         hs = torch.empty_like(n)
         # Per-step views, made once (a split is one call for all steps).
@@ -181,20 +183,29 @@ class _PackedGRU(torch.autograd.Function):
                 prev = prev[: sizes[i]]
             prev.addcmul_(dh_s[i], z_s[i])
             prev.addmm_(dgf_s[i], w_hh)
-        d_gi = d_gh.clone()
-        torch.mul(dh_all, c_n, out=d_gi[:, 2])  # the input side's n gate has no r
         d_gh2 = d_gh.view(n_all, 3 * hid)
-        return d_gi.view(n_all, 3 * hid), d_h0, d_gh2.t() @ h_prev, d_gh2.sum(0), None
+        d_w_hh, d_b_hh = d_gh2.t() @ h_prev, d_gh2.sum(0)
+        # d_gh becomes the input side's gradient in place (its n gate has no r): no copy.
+        torch.mul(dh_all, c_n, out=d_gh[:, 2])
+        return d_gh2, d_h0, d_w_hh, d_b_hh, None
 
 
 def packed_gru(gru: nn.GRU, x: torch.Tensor, steps: PackedSteps, h0: torch.Tensor | None = None):
     """Outputs (N, H) of the one-layer ``gru`` over packed inputs ``x`` (N, I) of ``steps``,
     from ``h0`` (1, B, H) in batch order or zeros: ``gru``'s outputs on those steps."""
+    gi = torch.nn.functional.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)
+    return packed_gru_gates(gru, gi, steps, h0)
+
+
+def packed_gru_gates(
+    gru: nn.GRU, gi: torch.Tensor, steps: PackedSteps, h0: torch.Tensor | None = None
+) -> torch.Tensor:
+    """:func:`packed_gru` given the input side of the gates, ``gi`` = W_ih x + b_ih (N, 3H)
+    (callers that compute it another way: blocks of the input folded into other products)."""
     if gru.num_layers != 1 or gru.bidirectional or not gru.bias:
         raise ValueError("packed_gru: one unidirectional layer with biases only")
     n0 = steps.sizes[0] if steps.sizes else 0
-    h = x.new_zeros(n0, gru.hidden_size) if h0 is None else h0[0].index_select(0, steps.order[:n0])
+    h = gi.new_zeros(n0, gru.hidden_size) if h0 is None else h0[0].index_select(0, steps.order[:n0])
     if not steps.sizes:
-        return x.new_zeros(0, gru.hidden_size)
-    gi = torch.nn.functional.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)
+        return gi.new_zeros(0, gru.hidden_size)
     return _PackedGRU.apply(gi, h, gru.weight_hh_l0, gru.bias_hh_l0, steps)

@@ -82,9 +82,12 @@ def _losses(path):
     return [float(r["loss"]) for r in csv.DictReader(open(path / "history.csv"))]
 
 
+@pytest.mark.parametrize("window", [0, 10])
 @pytest.mark.parametrize("name", ["neurokalman", "traveluav", "cma"])
-def test_same_loss_curve_as_the_reference_step(name, dataset_path, tmp_path, monkeypatch):
-    cfg = dict(model=name, data=dataset_path, steps=12, batch_size=8, log_every=1, seed=3)
+def test_same_loss_curve_as_the_reference_step(name, window, dataset_path, tmp_path, monkeypatch):
+    cfg = dict(
+        model=name, data=dataset_path, steps=12, batch_size=8, log_every=1, seed=3, window=window
+    )
     fast = train(TrainConfig(out=tmp_path / "fast", **cfg, dagger_rounds=0))
     monkeypatch.setattr(
         loop, "optimisation_step", functools.partial(loop.optimisation_step, reference=True)
@@ -98,3 +101,103 @@ def test_same_loss_curve_as_the_reference_step(name, dataset_path, tmp_path, mon
     # Float rounding only (fused Adam, reordered sums, hand-written backward passes): the
     # logged curves (6 decimals) agree to well under 1e-5.
     assert max(abs(x - y) / abs(y) for x, y in zip(a, b, strict=True)) < 1e-5, (a, b)
+
+
+@pytest.mark.parametrize("window", [0, 5, 12, 100])
+def test_draw_batch_is_take_rows_then_the_window(dataset, window):
+    """One gather per tensor gives the old draw's values and makes the same rng draws."""
+    import numpy as np
+
+    from nkbench.train.batching import take_rows
+
+    ep = [int(i) for i in dataset.episodes("train")["episode_index"]]
+    full = sequence_batch(dataset.load_batch(ep))
+    rows = [5, 0, 17, 3, 11, 2]
+    hint = torch.randint(-1, 5, (len(rows), full.mask.shape[1] + 3))
+    a_rng, b_rng = np.random.default_rng(4), np.random.default_rng(4)
+    picked = take_rows(full, rows)
+    for h in (None, hint):
+        if h is not None:
+            picked.hint = h[:, : picked.hint.shape[1]]
+        old = loop._window(picked, window, a_rng)
+        new = loop.draw_batch(full, rows, window, b_rng, hint=h)
+        for key in ("views", "position", "yaw", "hint", "prev_waypoint", "mask", "lookahead"):
+            x, y = getattr(old, key), getattr(new, key)
+            assert x.dtype == y.dtype and torch.equal(x, y), key
+        assert torch.equal(old.stop, new.stop)
+        assert new.context.instructions == old.context.instructions
+        for key in ("start_position", "start_yaw", "episode_index"):
+            assert torch.equal(getattr(old.context, key), getattr(new.context, key))
+        assert a_rng.integers(1 << 30) == b_rng.integers(1 << 30)
+
+
+@pytest.mark.parametrize("name", ["neurokalman", "traveluav", "cma"])
+def test_the_real_steps_loss_is_the_masked_loss(dataset, name):
+    """The loss on a form's flat real-step rows (hand-written backward) gives the masked
+    loss over the padded outputs and its gradients."""
+    import dataclasses
+
+    import numpy as np
+
+    torch.manual_seed(2)
+    ep = [int(i) for i in dataset.episodes("train")["episode_index"]]
+    model = build_model(name, {}, dataset, episodes=ep).train()
+    full = sequence_batch(dataset.load_batch(ep))
+    batch = loop.draw_batch(full, list(range(10)), 12, np.random.default_rng(0))
+    assert not bool(batch.mask.all())
+    cfg = TrainConfig(model=name, data="-", out="-")
+    results = []
+    for flat in (True, False):
+        model.zero_grad()
+        out = model.forward_sequence(batch)
+        assert out.real is not None
+        assert sorted(out.real.index.tolist()) == batch.mask.reshape(-1).nonzero()[:, 0].tolist()
+        if not flat:
+            out = dataclasses.replace(out, real=None)
+        parts = loop.sequence_loss(out, batch, cfg)
+        parts["loss"].backward()
+        grads = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+        results.append(({k: float(v.detach()) for k, v in parts.items()}, grads))
+    (p_flat, g_flat), (p_mask, g_mask) = results
+    assert p_flat["aux_l1"] > 0 or name != "neurokalman"
+    for key in p_mask:
+        assert p_flat[key] == pytest.approx(p_mask[key], rel=1e-6, abs=1e-7), key
+    assert g_flat.keys() == g_mask.keys()
+    for key in g_mask:
+        assert torch.allclose(g_flat[key], g_mask[key], atol=1e-7, rtol=1e-4), key
+
+
+@pytest.mark.parametrize("name", ["traveluav", "cma"])
+def test_training_forward_without_views_equals_the_reference(dataset, name):
+    """A dataset without view features: the training forms see the standardised mean views
+    (zeros), as the reference does."""
+    import dataclasses
+
+    torch.manual_seed(5)
+    ep = [int(i) for i in dataset.episodes("train")["episode_index"]][:8]
+    model = build_model(name, {}, dataset, episodes=ep).train()
+    batch = dataclasses.replace(sequence_batch(dataset.load_batch(ep)), views=None)
+    (fast, g_fast), (ref, g_ref) = _pair(model, batch)
+    _close(fast.waypoints, ref.waypoints, batch.mask)
+    _close(fast.stop_logit, ref.stop_logit, batch.mask)
+    for key in g_ref:
+        assert torch.allclose(g_fast[key], g_ref[key], atol=1e-6, rtol=1e-3), key
+
+
+@pytest.mark.parametrize("max_norm", [1e-3, 1.0, 1e6])
+def test_clip_gradients_is_torchs_clip_bit_for_bit(dataset, max_norm):
+    torch.manual_seed(4)
+    ep = [int(i) for i in dataset.episodes("train")["episode_index"]][:8]
+    model = build_model("cma", {}, dataset, episodes=ep).train()
+    batch = sequence_batch(dataset.load_batch(ep))
+    grads = []
+    for clip in (loop.clip_gradients, torch.nn.utils.clip_grad_norm_):
+        model.zero_grad()
+        out = model.forward_sequence(batch)
+        (out.waypoints[batch.mask].abs().mean() * 100).backward()
+        params = [p for p in model.parameters() if p.requires_grad]
+        total = clip(params, max_norm)
+        grads.append((float(total), [p.grad.clone() for p in params if p.grad is not None]))
+    (t_a, g_a), (t_b, g_b) = grads
+    assert t_a == t_b
+    assert len(g_a) == len(g_b) and all(torch.equal(a, b) for a, b in zip(g_a, g_b, strict=True))
