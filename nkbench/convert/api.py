@@ -476,12 +476,7 @@ def _convert(
                     fo.status, fo.error = "failed", str(e)
                     outcomes.append(fo)
                     continue
-                for r in recs:
-                    if r.episode_id not in ids and r.n_steps > 1:
-                        d = np.linalg.norm(np.diff(r.positions, axis=0), axis=1)
-                        if len(d):
-                            step_d.append(d)
-                    ids.add(r.episode_id)
+                _step_lengths(recs, ids, step_d)
                 entry.records, entry.built_views = recs, list(image_views)
             has_velocity |= track.velocities is not None
             held += track.n
@@ -569,15 +564,7 @@ def _convert(
                     fo.status, fo.error = "failed", str(e)
                     continue
             del entry
-            kept = []
-            for r in recs:
-                if r.episode_id in ids:
-                    track.warnings.append(
-                        f"episode {r.episode_id} duplicates an earlier one; skipped"
-                    )
-                    continue
-                ids.add(r.episode_id)
-                kept.append(r)
+            kept = _unique_episodes(recs, ids, track.warnings)
             del recs
             fo.episodes = len(kept)
             fo.steps = sum(r.n_steps for r in kept)
@@ -601,6 +588,30 @@ def _convert(
     result.spacing_m = spacing
     result.step_rule = step_rule
     return result
+
+
+def _step_lengths(recs: list, ids: set, out: list) -> None:
+    """Append the step lengths of the records with new ids to ``out`` (a function, so no loop
+    variable keeps a record alive in the caller)."""
+    for r in recs:
+        if r.episode_id not in ids and r.n_steps > 1:
+            d = np.linalg.norm(np.diff(r.positions, axis=0), axis=1)
+            if len(d):
+                out.append(d)
+        ids.add(r.episode_id)
+
+
+def _unique_episodes(recs: list, ids: set, warnings: list[str]) -> list:
+    """The records whose episode id is new (a function, so no loop variable keeps the last
+    record, and its arrays, alive while the rest is written)."""
+    kept = []
+    for r in recs:
+        if r.episode_id in ids:
+            warnings.append(f"episode {r.episode_id} duplicates an earlier one; skipped")
+            continue
+        ids.add(r.episode_id)
+        kept.append(r)
+    return kept
 
 
 def _episodes(

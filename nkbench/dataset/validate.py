@@ -75,6 +75,18 @@ class ValidationReport:
         }
 
 
+STEP_FLOAT_COLUMNS = [
+    "timestamp",
+    "position",
+    "orientation",
+    "velocity",
+    "waypoint",
+    "lookahead",
+    "features",
+]
+VALIDATE_BATCH_ROWS = 16_384  # steps checked at a time
+
+
 def validate(path: str | Path) -> ValidationReport:
     """Validate a dataset directory against the spec.
 
@@ -193,57 +205,108 @@ def _read(root: Path, rel: str, rep: ValidationReport) -> pa.Table | None:
     return None
 
 
+def _bad_finite_rows(col: pa.ChunkedArray | pa.Array) -> np.ndarray | None:
+    """Row numbers of ``col`` holding NaN/inf (None: not a float or float-list column)."""
+    typ = col.type
+    if pa.types.is_fixed_size_list(typ):
+        arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+        valid = np.asarray(arr.is_valid())
+        vals = arr.flatten().to_numpy(zero_copy_only=False).reshape(-1, typ.list_size)
+        bad_rows = np.flatnonzero(~np.isfinite(vals).all(axis=1))
+        # Map flattened rows of valid entries back to row numbers.
+        return np.flatnonzero(valid)[bad_rows] if not valid.all() else bad_rows
+    if pa.types.is_floating(typ):
+        v = col.to_numpy(zero_copy_only=False)
+        bad_rows = np.flatnonzero(~np.isfinite(v))
+        if col.null_count:
+            bad_rows = np.setdiff1d(bad_rows, np.flatnonzero(~np.asarray(col.is_valid())))
+        return bad_rows
+    return None
+
+
+class _FiniteCheck:
+    """NaN/inf counts and first rows of float columns, fed a table in row batches."""
+
+    def __init__(self, columns: list[str]) -> None:
+        self.columns = columns
+        self.count = {c: 0 for c in columns}
+        self.first: dict[str, int] = {}
+
+    def add(self, table: pa.Table | pa.RecordBatch, offset: int = 0) -> None:
+        for name in self.columns:
+            if name not in table.column_names:
+                continue
+            bad_rows = _bad_finite_rows(table.column(name))
+            if bad_rows is not None and len(bad_rows):
+                self.count[name] += len(bad_rows)
+                self.first.setdefault(name, offset + int(bad_rows[0]))
+
+    def report(self, file: str, rep: ValidationReport, what: str = "rows") -> None:
+        for name in self.columns:
+            if self.count[name]:
+                rep.add(
+                    file,
+                    f"column {name!r} has NaN/inf in {self.count[name]} {what} "
+                    f"(first at row {self.first[name]})",
+                )
+
+
 def _finite_problems(
     file: str, table: pa.Table, columns: list[str], rep: ValidationReport, what: str = "rows"
 ) -> None:
-    for name in columns:
-        if name not in table.column_names:
-            continue
-        col = table.column(name)
-        typ = col.type
-        if pa.types.is_fixed_size_list(typ):
-            arr = col.combine_chunks()
-            valid = np.asarray(arr.is_valid())
-            vals = arr.flatten().to_numpy(zero_copy_only=False).reshape(-1, typ.list_size)
-            bad = ~np.isfinite(vals).all(axis=1)
-            bad_rows = np.flatnonzero(bad)
-            # Map flattened rows of valid entries back to row numbers.
-            bad_rows = np.flatnonzero(valid)[bad_rows] if not valid.all() else bad_rows
-        elif pa.types.is_floating(typ):
-            v = col.to_numpy(zero_copy_only=False)
-            bad_rows = np.flatnonzero(~np.isfinite(v))
-            if col.null_count:
-                bad_rows = np.setdiff1d(bad_rows, np.flatnonzero(~np.asarray(col.is_valid())))
-        else:
-            continue
-        if len(bad_rows):
-            rep.add(
-                file,
-                f"column {name!r} has NaN/inf in {len(bad_rows)} {what} "
-                f"(first at row {int(bad_rows[0])})",
-            )
+    check = _FiniteCheck(columns)
+    check.add(table)
+    check.report(file, rep, what)
+
+
+class _ValueCheck:
+    """The spec's null, allowed-value and pattern rules of a table, fed in row batches."""
+
+    def __init__(self, spec_name: str) -> None:
+        self.spec = load_table_spec(spec_name)
+        self.nulls = {c.name: 0 for c in self.spec.columns}
+        self.values: dict[str, set] = {
+            c.name: set()
+            for c in self.spec.columns
+            if c.allowed is not None or c.pattern is not None
+        }
+
+    def add(self, table: pa.Table | pa.RecordBatch) -> None:
+        for col in self.spec.columns:
+            if col.name not in table.column_names:
+                continue
+            c = table.column(col.name)
+            self.nulls[col.name] += c.null_count
+            if col.name in self.values:
+                arr = c.combine_chunks() if isinstance(c, pa.ChunkedArray) else c
+                self.values[col.name].update(v for v in pc.unique(arr).to_pylist() if v is not None)
+
+    def report(self, file: str, columns: list[str], rep: ValidationReport) -> None:
+        for col in self.spec.columns:
+            if col.name not in columns:
+                continue
+            n = self.nulls[col.name]
+            if n and not col.nullable and col.required:
+                rep.add(file, f"column {col.name!r} has {n} nulls but is not nullable")
+            if col.allowed is not None:
+                bad = sorted(self.values[col.name] - set(col.allowed))
+                if bad:
+                    rep.add(
+                        file, f"column {col.name!r} has values {bad} outside {list(col.allowed)}"
+                    )
+            if col.pattern is not None:
+                vals = sorted(self.values[col.name], key=str)
+                bad = [v for v in vals if not re.fullmatch(col.pattern, str(v))]
+                if bad:
+                    rep.add(
+                        file, f"column {col.name!r} has values {bad[:3]} not matching {col.pattern}"
+                    )
 
 
 def _check_values(file: str, table: pa.Table, spec_name: str, rep: ValidationReport) -> None:
-    spec = load_table_spec(spec_name)
-    for col in spec.columns:
-        if col.name not in table.column_names:
-            continue
-        c = table.column(col.name)
-        if c.null_count and not col.nullable and col.required:
-            rep.add(file, f"column {col.name!r} has {c.null_count} nulls but is not nullable")
-        if col.allowed is not None:
-            vals = set(v for v in pc.unique(c.combine_chunks()).to_pylist() if v is not None)
-            bad = sorted(vals - set(col.allowed))
-            if bad:
-                rep.add(file, f"column {col.name!r} has values {bad} outside {list(col.allowed)}")
-        if col.pattern is not None:
-            vals = [v for v in pc.unique(c.combine_chunks()).to_pylist() if v is not None]
-            bad = [v for v in vals if not re.fullmatch(col.pattern, str(v))]
-            if bad:
-                rep.add(
-                    file, f"column {col.name!r} has values {bad[:3]} not matching {col.pattern}"
-                )
+    check = _ValueCheck(spec_name)
+    check.add(table)
+    check.report(file, table.column_names, rep)
 
 
 def _check_episodes(
@@ -357,40 +420,42 @@ def _check_steps(
                 rep.add(rel, "file is missing")
                 continue
             try:
-                pf = pq.ParquetFile(p)
+                # Buffered column reads: a row group's column chunks are not loaded whole.
+                pf = pq.ParquetFile(p, pre_buffer=False, buffer_size=1 << 20)
             except (OSError, pa.ArrowException) as e:
                 rep.add(rel, f"unreadable parquet ({str(e).splitlines()[0]})")
                 continue
             _check_schema(rel, pf.schema_arrow, "steps", sizes, present, rep)
+            # Row batches, so a long episode is never held whole (its row group can be a
+            # million steps); only the index columns are read whole.
+            values = _ValueCheck("steps")
+            finite = _FiniteCheck(STEP_FLOAT_COLUMNS)
+            n_rows, bad_q = pf.metadata.num_rows, 0
+            names = pf.schema_arrow.names
+            index_cols = [c for c in ("episode_index", "step", "timestamp") if c in names]
+            quat = "orientation" in names and pa.types.is_fixed_size_list(
+                pf.schema_arrow.field("orientation").type
+            )
             try:
-                t = pf.read()
+                for name in names:  # a column at a time: arrow's buffers grow with the width
+                    row = 0
+                    for batch in pf.iter_batches(batch_size=VALIDATE_BATCH_ROWS, columns=[name]):
+                        values.add(batch)
+                        finite.add(batch, row)
+                        row += batch.num_rows
+                        if quat and name == "orientation":
+                            q = fixed_list_to_numpy(batch.column(0), 4)
+                            bad = np.abs(np.linalg.norm(q, axis=1) - 1.0) > 1e-3
+                            bad_q += int((bad & np.isfinite(q).all(axis=1)).sum())
+                t = pf.read(columns=index_cols)
             except (OSError, pa.ArrowException) as e:
                 rep.add(rel, f"unreadable parquet ({str(e).splitlines()[0]})")
                 continue
-            total_steps[split] = total_steps.get(split, 0) + len(t)
-            _check_values(rel, t, "steps", rep)
-            _finite_problems(
-                rel,
-                t,
-                [
-                    "timestamp",
-                    "position",
-                    "orientation",
-                    "velocity",
-                    "waypoint",
-                    "lookahead",
-                    "features",
-                ],
-                rep,
-            )
-            if "orientation" in t.column_names and pa.types.is_fixed_size_list(
-                t.column("orientation").type
-            ):
-                q = fixed_list_to_numpy(t.column("orientation"), 4)
-                bad = np.abs(np.linalg.norm(q, axis=1) - 1.0) > 1e-3
-                bad &= np.isfinite(q).all(axis=1)
-                if bad.any():
-                    rep.add(rel, f"orientation is not a unit quaternion in {int(bad.sum())} rows")
+            total_steps[split] = total_steps.get(split, 0) + n_rows
+            values.report(rel, names, rep)
+            finite.report(rel, rep)
+            if bad_q:
+                rep.add(rel, f"orientation is not a unit quaternion in {bad_q} rows")
             _check_row_groups(rel, pf, t, ep_rows.get(rel, []), split, rep)
     for split, sinfo in splits.items():
         if sinfo.get("steps") != total_steps.get(split, 0) and all(

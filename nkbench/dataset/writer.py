@@ -391,6 +391,9 @@ class DatasetWriter:
         shutil.rmtree(self._tmp, ignore_errors=True)
 
 
+CHECK_BLOCK_ROWS = 65_536
+
+
 def check_record(rec: EpisodeRecord) -> None:
     """The validator's per-step rules on one finalized episode, before anything is written.
 
@@ -409,20 +412,28 @@ def check_record(rec: EpisodeRecord) -> None:
         "reference_path": rec.reference_path,
         "target_position": rec.target_position,
     }
+    # In blocks of rows: a million-step episode's temporaries stay small.
     for name, a in arrays.items():
         if a is None:
             continue
         a = np.asarray(a)
-        if a.size and not np.isfinite(a).all():
-            flat = a.reshape(len(a), -1) if a.ndim > 1 else a.reshape(-1, 1)
-            row = int(np.flatnonzero(~np.isfinite(flat).all(axis=1))[0]) if a.ndim else 0
-            raise DatasetError(f"{where}: {name} has NaN/inf values (first at step {row})")
-    norm = np.linalg.norm(np.asarray(rec.orientations, dtype=np.float64).reshape(-1, 4), axis=1)
-    bad = np.abs(norm - 1.0) > 1e-3
-    if bad.any():
-        raise DatasetError(
-            f"{where}: orientation is not a unit quaternion at step {int(np.flatnonzero(bad)[0])}"
-        )
+        if not a.size:
+            continue
+        flat = a.reshape(len(a), -1) if a.ndim > 1 else a.reshape(-1, 1)
+        for lo in range(0, len(flat), CHECK_BLOCK_ROWS):
+            ok = np.isfinite(flat[lo : lo + CHECK_BLOCK_ROWS]).all(axis=1)
+            if not ok.all():
+                row = lo + int(np.flatnonzero(~ok)[0]) if a.ndim else 0
+                raise DatasetError(f"{where}: {name} has NaN/inf values (first at step {row})")
+    q_all = np.asarray(rec.orientations, dtype=np.float64).reshape(-1, 4)
+    for lo in range(0, len(q_all), CHECK_BLOCK_ROWS):
+        norm = np.linalg.norm(q_all[lo : lo + CHECK_BLOCK_ROWS], axis=1)
+        bad = np.abs(norm - 1.0) > 1e-3
+        if bad.any():
+            raise DatasetError(
+                f"{where}: orientation is not a unit quaternion at step "
+                f"{lo + int(np.flatnonzero(bad)[0])}"
+            )
     d = np.diff(np.asarray(rec.timestamps, dtype=np.float64))
     if (d <= 0).any():
         raise DatasetError(
