@@ -206,6 +206,7 @@ def run(
                 args = (model, opts, params, cfg, full, batch, 2 * steps[name], rng)
                 win_f.append(_time_steps(*args, False, window=window))
                 win_r.append(_time_steps(*args, True, window=window))
+            results[f"train_speedup_{name}_windows"] = med(win_r) / med(win_f)
             step_s[name, 0] = (med(fused), med(ref))
             step_s[name, window] = (med(win_f), med(win_r))
             rows.append(

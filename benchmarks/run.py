@@ -69,21 +69,42 @@ TARGETS: dict[str, tuple[str, str, str | None, float | None, str]] = {
     ),
     "train_speedup_neurokalman": (
         "train",
-        "NeuroKalman optimisation step vs its per-step reference",
+        "NeuroKalman optimisation step vs its per-step reference, whole episodes",
+        ">=",
+        2.0,
+        "x",
+    ),
+    "train_speedup_neurokalman_windows": (
+        "train",
+        "NeuroKalman optimisation step vs its per-step reference, the demo's 40-decision windows",
         ">=",
         2.0,
         "x",
     ),
     "train_speedup_traveluav": (
         "train",
-        "TravelUAV optimisation step vs its per-step reference",
+        "TravelUAV optimisation step vs its per-step reference, whole episodes",
+        ">=",
+        2.0,
+        "x",
+    ),
+    "train_speedup_traveluav_windows": (
+        "train",
+        "TravelUAV optimisation step vs its per-step reference, the demo's 40-decision windows",
         ">=",
         2.0,
         "x",
     ),
     "train_speedup_cma": (
         "train",
-        "CMA optimisation step vs its per-step reference",
+        "CMA optimisation step vs its per-step reference, whole episodes",
+        ">=",
+        2.0,
+        "x",
+    ),
+    "train_speedup_cma_windows": (
+        "train",
+        "CMA optimisation step vs its per-step reference, the demo's 40-decision windows",
         ">=",
         2.0,
         "x",
@@ -101,7 +122,9 @@ TARGETS: dict[str, tuple[str, str, str | None, float | None, str]] = {
     "demo_peak_rss_mib": ("demo", "`nkbench demo` peak RSS", "<", 1536.0, "MiB"),
 }
 # Shown in the targets table, not written to results.json (which holds the keys only).
-TABLE_ONLY = {"train_speedup_neurokalman", "train_speedup_traveluav", "train_speedup_cma"}
+TABLE_ONLY = {
+    f"train_speedup_{m}{w}" for m in ("neurokalman", "traveluav", "cma") for w in ("", "_windows")
+}
 BEGIN, END = "<!-- nkbench-bench:begin -->", "<!-- nkbench-bench:end -->"
 _SECTION = re.compile(r"<!-- section:(\w+) -->\n(.*?)<!-- /section:\1 -->\n", re.S)
 
