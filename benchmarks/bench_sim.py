@@ -184,6 +184,18 @@ def gru_ceiling(model, b: int, iters: int = 100, repeats: int = 5) -> dict:
 CURVE_BATCHES = (1, 10, 100, 1410, 5000)
 
 
+def _share_rows(label: str, shares: dict[str, float]) -> list[tuple[str, float, str]]:
+    """The time-share rows of one closed-loop run."""
+    parts = (
+        ("render", "renderer"),
+        ("model", "model"),
+        ("sim", "sim (flight, collisions, localisation)"),
+        ("assistant", "assistant"),
+        ("record", "recording"),
+    )
+    return [(f"{label}: share in {name}", round(100 * shares[k], 1), "%") for k, name in parts]
+
+
 def drift_benchmark(
     tmp: str,
     batch: int = PAPER_TEST_SEEN,
@@ -369,11 +381,7 @@ def run(
             f"{drift['mean_steps']:.0f} / {drift['max_steps']} ({drift['active_share']:.2f})",
             "",
         ),
-        ("drift benchmark: share in renderer", round(100 * ds_share["render"], 1), "%"),
-        ("drift benchmark: share in model", round(100 * ds_share["model"], 1), "%"),
-        ("drift benchmark: share in sim", round(100 * ds_share["sim"], 1), "%"),
-        ("drift benchmark: share in assistant", round(100 * ds_share["assistant"], 1), "%"),
-        ("drift benchmark: share in recording", round(100 * ds_share["record"], 1), "%"),
+        *_share_rows("drift benchmark", ds_share),
         (f"every row active: env-steps/s, B = {batch}", round(big["rate"]), "steps/s"),
         ("env-steps/s, B = 1 (same engine)", round(one_rate), "steps/s"),
         (
@@ -397,15 +405,7 @@ def run(
             round(big["rate"] / ceiling["rows_per_s"], 3),
             "ratio",
         ),
-        ("every row active: share in renderer", round(100 * shares["render"], 1), "%"),
-        ("every row active: share in model", round(100 * shares["model"], 1), "%"),
-        (
-            "every row active: share in sim (flight, collisions, localisation)",
-            round(100 * shares["sim"], 1),
-            "%",
-        ),
-        ("every row active: share in assistant", round(100 * shares["assistant"], 1), "%"),
-        ("every row active: share in recording", round(100 * shares["record"], 1), "%"),
+        *_share_rows("every row active", shares),
         (f"wall time B = {batch} ({big['env_steps']} env-steps)", round(big["wall_s"], 2), "s"),
     ]
     for p in points:

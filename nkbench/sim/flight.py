@@ -63,7 +63,7 @@ def fly_rows(
     )
     f = world.shape[1]
     nb = _BLOCK
-    st = np.empty((nb, 9))  # px, py, pz, vx, vy, vz, gain, (unused) per row of a block
+    st = np.empty((nb, 7))  # px, py, pz, vx, vy, vz, gain of each row of a block
     ww = np.empty(nb, np.int64)
     vb = np.empty((nb, cap, 2))  # the block's velocities by (row, sub-step)
     out = 0
