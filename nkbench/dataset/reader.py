@@ -21,6 +21,7 @@ from nkbench.dataset.paths import (
     dataset_file,
     image_ref_problem,
 )
+from nkbench.dataset.table_check import table_problem
 from nkbench.errors import DatasetError, SpecError
 from nkbench.geometry import yaw_from_quat
 from nkbench.spec import HINT_WORDS, check_spec_version
@@ -151,6 +152,12 @@ class EpisodeBatch:
         return out
 
 
+def _check_damage(path: Path, t: pa.Table) -> None:
+    problem = table_problem(t)
+    if problem is not None:
+        raise DatasetError(f"{path}: {problem}")
+
+
 def _check_columns(path: Path, t: pa.Table, table: str, sizes: dict[str, int]) -> None:
     """Required columns present and every spec column of its spec type (what the readers
     convert with fixed widths); validate lists every problem, this names the first."""
@@ -205,6 +212,7 @@ class Dataset:
             self._episodes = pq.read_table(ep_path)
         except (OSError, pa.ArrowInvalid) as e:
             raise DatasetError(f"{ep_path}: unreadable ({e})") from None
+        _check_damage(ep_path, self._episodes)
         _check_columns(ep_path, self._episodes, "episodes", self._sizes())
         self._meta = self._episodes.drop_columns(["reference_path"]).to_pandas()
         self._check_episode_table(ep_path)
@@ -324,6 +332,7 @@ class Dataset:
                 t = pq.read_table(p)
             except (OSError, pa.ArrowInvalid) as e:
                 raise DatasetError(f"{p}: unreadable ({e})") from None
+            _check_damage(p, t)
             _check_columns(p, t, "steps", self._sizes())
             _check_image_refs(p, t)
             self._steps_cache[rel] = t

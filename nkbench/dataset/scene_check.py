@@ -22,6 +22,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from nkbench.dataset.table_check import table_problem
 from nkbench.errors import DatasetError
 from nkbench.spec import MAX_COORD_M, load_table_spec, parse_arrow_type
 
@@ -249,7 +250,12 @@ def scene_folder_problems(
         except (OSError, pa.ArrowException) as e:
             problems.append(("objects.parquet", f"unreadable ({str(e).splitlines()[0][:200]})"))
         else:
-            problems += [("objects.parquet", p) for p in objects_problems(objects)]
+            damage = table_problem(objects)
+            if damage is not None:
+                problems.append(("objects.parquet", damage))
+                objects = None
+            else:
+                problems += [("objects.parquet", p) for p in objects_problems(objects)]
     return problems, (meta, height, objects)
 
 

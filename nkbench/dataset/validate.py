@@ -23,6 +23,7 @@ from nkbench.dataset.info_check import info_problems
 from nkbench.dataset.paths import component_problem, confinement_problem, path_problem
 from nkbench.dataset.reader import fixed_list_to_numpy, image_ref_problems
 from nkbench.dataset.scene_check import scene_folder_problems
+from nkbench.dataset.table_check import table_problem
 from nkbench.errors import DatasetError, SpecError
 from nkbench.spec import MAX_COORD_M, check_spec_version, load_table_spec, parse_arrow_type
 from nkbench.spec.schema import METADATA_KEY
@@ -269,13 +270,22 @@ def _check_schema(
             rep.add(file, f"column {n!r} is not in the spec")
 
 
+class _Damaged(Exception):
+    """A row batch of a steps file failed Arrow's full validation (its text: the problem)."""
+
+
 def _read(root: Path, rel: str, rep: ValidationReport) -> pa.Table | None:
     try:
-        return pq.read_table(root / rel, partitioning=None)
+        t = pq.read_table(root / rel, partitioning=None)
     except FileNotFoundError:
         rep.add(rel, "file is missing")
     except (OSError, pa.ArrowException) as e:
         rep.add(rel, f"unreadable parquet ({str(e).splitlines()[0]})")
+    else:
+        problem = table_problem(t)
+        if problem is None:
+            return t
+        rep.add(rel, problem)
     return None
 
 
@@ -586,6 +596,8 @@ def _check_steps(
             values = _ValueCheck("steps")
             finite = _FiniteCheck(STEP_FLOAT_COLUMNS, _limits("steps"))
             n_rows, bad_q = pf.metadata.num_rows, 0
+            # Counted from the footer: a damaged column is its own problem, not a count's.
+            total_steps[split] = total_steps.get(split, 0) + n_rows
             names = pf.schema_arrow.names
             index_cols = [c for c in ("episode_index", "step", "timestamp") if c in names]
             quat = "orientation" in names and pa.types.is_fixed_size_list(
@@ -599,6 +611,9 @@ def _check_steps(
                 for name in names:  # a column at a time: arrow's buffers grow with the width
                     row = 0
                     for batch in pf.iter_batches(batch_size=VALIDATE_BATCH_ROWS, columns=[name]):
+                        damage = table_problem(batch)
+                        if damage is not None:
+                            raise _Damaged(damage)
                         values.add(batch)
                         finite.add(batch, row)
                         row += batch.num_rows
@@ -609,10 +624,12 @@ def _check_steps(
                         if refs and name == "image_refs":
                             bad_refs.update(image_ref_problems(batch.column(0), root))
                 t = pf.read(columns=index_cols)
+            except _Damaged as e:
+                rep.add(rel, str(e))
+                continue
             except (OSError, pa.ArrowException) as e:
                 rep.add(rel, f"unreadable parquet ({str(e).splitlines()[0]})")
                 continue
-            total_steps[split] = total_steps.get(split, 0) + n_rows
             values.report(rel, names, rep)
             finite.report(rel, rep)
             if bad_q:

@@ -18,6 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nkbench.atomic import write_parquet, write_text
+from nkbench.dataset.table_check import table_problem
 from nkbench.errors import EvalError
 from nkbench.eval.config import EvalConfig
 from nkbench.eval.plan import Plan
@@ -198,6 +199,9 @@ def finalize(
             except (OSError, pa.ArrowException) as err:
                 first = str(err).splitlines()[0] if str(err) else type(err).__name__
                 raise _corrupt(out, f"chunk {i} is unreadable: {first}") from None
+            damage = table_problem(e) or table_problem(s)
+            if damage is not None:
+                raise _corrupt(out, f"chunk {i}: {damage}")
         eps.append(e)
         steps.append(s)
     try:

@@ -21,6 +21,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from nkbench.dataset.paths import folder_file
+from nkbench.dataset.table_check import table_problem
 from nkbench.errors import ReportError, SpecError
 from nkbench.model_card import ResolvedCard
 from nkbench.spec import RESULTS_SPEC_VERSION, check_spec_version, load_table_spec
@@ -208,8 +209,15 @@ def _run_spec() -> dict[str, Any]:
     return json.loads((spec_dir() / "run.json").read_text())
 
 
+def _refuse_damage(table: pa.Table, where: str) -> None:
+    problem = table_problem(table)
+    if problem is not None:
+        raise SpecError(f"{where}: {problem}")
+
+
 def validate_episodes_table(table: pa.Table, where: str) -> None:
     """Raise SpecError unless an episodes.parquet table follows ``run_episodes``."""
+    _refuse_damage(table, where)
     spec = load_table_spec("run_episodes")
     names = set(table.column_names)
     missing = [c.name for c in spec.columns if c.required and c.name not in names]
@@ -299,6 +307,7 @@ def check_step_values(table: pa.Table, where: str) -> None:
     """Refuse a steps.parquet no run writes: NaN or infinity stored as a value (eval writes
     nulls), a path point, heading or error beyond ``MAX_RUN_VALUE``, a negative step. One
     SpecError line (the run checks the episode indices against its episodes table)."""
+    _refuse_damage(table, where)
     for name in table.column_names:
         v = _float_values(table.column(name))
         if v is None or not len(v):
@@ -542,7 +551,33 @@ def load_run(path: str | Path) -> Run:
         run.card  # noqa: B018 - read now: tables sort and format by it
     except ValueError as e:
         raise SpecError(f"{meta_path}: model.card.{e}") from None
+    problem = _settings_problem(run)
+    if problem is not None:
+        raise SpecError(f"{meta_path}: {problem}")
     return run
+
+
+def _settings_problem(run: Run) -> str | None:
+    """The first setting the report reads (the protocol's, the card's knobs) whose value
+    has the wrong type: it labels rows and splits entries, so a list or object there would
+    fail deep in a table builder."""
+    settings = run.meta["settings"]
+    for key, aliases in _PROTOCOL_ALIASES.items():
+        for alias in aliases:
+            v = settings.get(alias)
+            if v is None:
+                continue
+            if key == "fraction" and not (_number(v) and 0.0 < v <= 1.0):
+                return f"settings.{alias} = {v!r:.60}, expected a number in (0, 1] or null"
+            if key == "subset_seed" and (not isinstance(v, int) or isinstance(v, bool)):
+                return f"settings.{alias} = {v!r:.60}, expected an int or null"
+            if key == "init" and not isinstance(v, str):
+                return f"settings.{alias} = {v!r:.60}, expected a path (string) or null"
+    for knob in run.card.ablations:
+        v = run.setting(knob.name)
+        if v is not None and not (isinstance(v, str) or _number(v)):
+            return f"the {knob.name!r} setting = {v!r:.60}, expected a number or text"
+    return None
 
 
 def episode_counts(df: pd.DataFrame) -> dict[str, int]:

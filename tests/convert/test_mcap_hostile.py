@@ -92,3 +92,33 @@ def test_salvage_recovers_the_readable_prefix_of_a_cut_chunk(tmp_path, compressi
     assert 300 < f.poses < 3000
     note = next(w for w in f.warnings if "recovered" in w)
     assert f"recovered {f.poses} messages" in note and "lost" in note and " s" in note
+
+
+@pytest.mark.parametrize("damage", ["name", "cut"])
+def test_a_damaged_chunk_header_is_one_line_in_inspect_and_convert(tmp_path, damage):
+    # A chunk's compression name that is not UTF-8, or a chunk body cut inside its header,
+    # once escaped as UnicodeDecodeError / struct.error from the chunk reader.
+    from nkbench.convert.sources.mcap.records import OP_CHUNK
+
+    t, pos, q = flight(200)
+    ok = write_pose_mcap(tmp_path / "ok.mcap", t, pos, q)
+    # Statistics no file can hold: inspect reads every record instead of the summary.
+    src = _lying_statistics(ok, tmp_path / "lie.mcap")
+    data = bytearray(src.read_bytes())
+    with open(src, "rb") as f:
+        chunks = [off for op, _b, off in iter_records(f, len(data), ReadReport()) if op == OP_CHUNK]
+    at = chunks[0] + 9
+    (clen,) = struct.unpack_from("<I", data, at + 28)
+    if damage == "name":
+        assert clen > 0  # the writer compresses (zstd or lz4)
+        data[at + 32] = 0xFF
+    else:  # the record claims a body too short to hold the chunk header
+        struct.pack_into("<Q", data, chunks[0] + 1, 20)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    r = CliRunner().invoke(app, ["inspect", str(bad)])
+    assert r.exception is None or isinstance(r.exception, SystemExit), r.exception
+    assert "Traceback" not in r.output and "chunk" in r.output
+    r = CliRunner().invoke(app, ["convert", str(bad), "--out", str(tmp_path / "ds")])
+    assert r.exit_code != 0 and r.output.startswith("error: ") and len(r.output.splitlines()) == 1
+    assert not (tmp_path / "ds").exists()

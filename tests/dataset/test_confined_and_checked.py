@@ -223,3 +223,43 @@ def test_index_columns_of_a_wrong_type_are_reported_not_raised(ds):
     assert any("'reference_path' has type string" in p for p in problems), problems
     assert any("'timestamp' has type string" in p for p in problems), problems
     assert any("'row_group' has 1 nulls" in p for p in problems), problems
+
+
+# -- text that is not UTF-8 (a flipped byte in a string column): the parquet reads, its values
+# do not (a UnicodeDecodeError deep in a reader, or wrong text through pandas)
+
+
+def _not_utf8(col: pa.ChunkedArray) -> pa.Array:
+    """``col`` with a 0xFF byte before every value: bytes Arrow reads but no UTF-8 decodes."""
+    raw = pa.array(
+        [None if v is None else b"\xff" + v.encode() for v in col.to_pylist()], pa.binary()
+    )
+    return pa.Array.from_buffers(pa.string(), len(raw), raw.buffers(), raw.null_count)
+
+
+def _damage_text(path, name: str) -> None:
+    t = pq.read_table(path)
+    i = t.column_names.index(name)
+    pq.write_table(t.set_column(i, t.schema.field(name), _not_utf8(t.column(name))), path)
+
+
+@pytest.mark.parametrize("column", ["instruction", "split", "steps_file", "episode_id"])
+def test_episode_text_that_is_not_utf8_is_refused(ds, tmp_path, column):
+    _damage_text(ds / "episodes.parquet", column)
+    _refingerprint(ds)
+    problems = [p.message for p in validate(ds).problems]
+    assert any(f"column {column!r} is damaged" in p and "UTF8" in p for p in problems)
+    msg = _refused(ds, tmp_path)
+    assert "episodes.parquet" in msg and column in msg
+    with pytest.raises(NkbenchError, match=column):
+        Dataset(ds)
+
+
+def test_step_text_that_is_not_utf8_is_refused(ds, tmp_path):
+    for f in _steps_files(ds):
+        _damage_text(f, "hint")
+    _refingerprint(ds)
+    problems = [p for p in validate(ds).problems if "'hint' is damaged" in p.message]
+    assert problems and problems[0].file.startswith("steps/")
+    msg = _refused(ds, tmp_path)
+    assert "hint" in msg and ".parquet" in msg

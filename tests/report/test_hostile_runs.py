@@ -9,6 +9,7 @@ import pytest
 
 from nkbench.errors import NkbenchError
 from nkbench.report import build_report
+from nkbench.report.runs import load_run
 from tests.report.factory import RunSpec, write_run
 
 
@@ -248,3 +249,53 @@ def test_a_run_file_that_is_a_symlink_out_of_the_run_is_refused(runs, tmp_path, 
     link = tmp_path / "link"
     link.symlink_to(run)
     assert len(load_run(link).steps(["episode_index"])) > 0
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("fraction", [0.1, 0.2]),
+        ("fraction", 5.0),
+        ("data_fraction", {"x": 1}),
+        ("subset_seed", "0"),
+        ("init", 3),
+        ("memory", [5]),  # a card knob (NeuroKalman's M) read from settings
+    ],
+)
+def test_settings_the_report_reads_must_have_their_type(runs, tmp_path, key, value):
+    # A list in settings.fraction once failed deep in a table builder as a TypeError.
+    _, _, _, b = runs
+    bad = tmp_path / "bad"
+    shutil.copytree(b, bad)
+    meta = json.loads((bad / "run.json").read_text())
+    meta["settings"][key] = value
+    (bad / "run.json").write_text(json.dumps(meta))
+    with pytest.raises(NkbenchError) as e:
+        build_report([bad], tmp_path / "out", figures=False)
+    msg = _one_line(e)
+    assert "run.json" in msg and key in msg
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name", ["episodes.parquet", "steps.parquet"])
+def test_run_text_that_is_not_utf8_is_refused(runs, tmp_path, name):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    _, _, a, _ = runs
+    bad = tmp_path / "bad"
+    shutil.copytree(a, bad)
+    table = pq.read_table(bad / name)
+    col = next(f.name for f in table.schema if pa.types.is_string(f.type))
+    raw = pa.array([b"\xff" + str(v).encode() for v in table.column(col).to_pylist()])
+    text = pa.Array.from_buffers(pa.string(), len(raw), raw.buffers())
+    i = table.column_names.index(col)
+    pq.write_table(table.set_column(i, table.schema.field(col), text), bad / name)
+    with pytest.raises(NkbenchError) as e:
+        if name == "episodes.parquet":
+            build_report([bad], tmp_path / "out", figures=False)
+        else:  # the report reads no step text; the exporters and inspect read the hints
+            load_run(bad).steps(["episode_index", "hint"])
+    msg = _one_line(e)
+    assert name in msg and f"column {col!r} is damaged" in msg
+    assert not (tmp_path / "out").exists()

@@ -150,10 +150,15 @@ def iter_records(
 
 def chunk_payload(body: bytes, offset: int, *, check_crc: bool = True) -> tuple[bytes, int, int]:
     """Decompress a Chunk record body; returns (records bytes, start time, end time)."""
-    start, end, usize, ucrc = _CHUNK_HEAD.unpack_from(body, 0)
-    (clen,) = struct.unpack_from("<I", body, 28)
-    compression = body[32 : 32 + clen].decode()
-    (dlen,) = struct.unpack_from("<Q", body, 32 + clen)
+    try:
+        start, end, usize, ucrc = _CHUNK_HEAD.unpack_from(body, 0)
+        (clen,) = struct.unpack_from("<I", body, 28)
+        compression = body[32 : 32 + clen].decode()
+        (dlen,) = struct.unpack_from("<Q", body, 32 + clen)
+    except (struct.error, UnicodeDecodeError) as e:  # a short body, a damaged name
+        raise McapDamage(
+            "corrupt", offset, f"chunk at byte {offset} has a damaged header ({e})"
+        ) from None
     data_at = 40 + clen
     raw = body[data_at : data_at + dlen]
     if len(raw) != dlen:
