@@ -182,6 +182,54 @@ def gru_ceiling(model, b: int, iters: int = 100, repeats: int = 5) -> dict:
 
 
 CURVE_BATCHES = (1, 10, 100, 1410, 5000)
+TAIL_BATCHES = (1, 2, 4, 8, 16, 32, 64)  # the last rows of a shrinking batch
+
+
+def tail_regime(model, scenes: SceneSet, steps: int, repeats: int = 3) -> dict:
+    """Per-decision cost at B = 1..64, where fixed costs dominate (every row active).
+
+    Each batch size is measured ``repeats`` times, interleaved with the others, and the
+    fastest kept. Returns per-B milliseconds per decision (whole and per stage) and the
+    least-squares line ``ms = fixed + per_row * B``: ``fixed`` is what each decision pays
+    whatever its batch.
+    """
+    best: dict[int, dict] = {}
+    for _ in range(repeats):
+        for b in TAIL_BATCHES:
+            m = measure(model, scenes, b, steps)
+            if b not in best or m["wall_s"] < best[b]["wall_s"]:
+                best[b] = m
+    rows = []
+    for b in TAIL_BATCHES:
+        m = best[b]
+        decisions = m["env_steps"] / b
+        rows.append(
+            {
+                "batch": b,
+                "ms_per_decision": 1e3 * m["wall_s"] / decisions,
+                "stages_ms": {k: 1e3 * v / decisions for k, v in m["timing"].items()},
+            }
+        )
+    x = np.array([r["batch"] for r in rows], dtype=float)
+    y = np.array([r["ms_per_decision"] for r in rows])
+    per_row, fixed = np.polyfit(x, y, 1)
+    return {"rows": rows, "fixed_ms": float(fixed), "per_row_ms": float(per_row)}
+
+
+def _tail_rows(tail: dict) -> list[tuple[str, object, str]]:
+    out: list[tuple[str, object, str]] = []
+    for r in tail["rows"]:
+        stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stages_ms"].items())
+        out.append(
+            (
+                f"tail: B = {r['batch']} ms per decision ({stages})",
+                round(r["ms_per_decision"], 2),
+                "ms",
+            )
+        )
+    out.append(("tail: fixed cost per decision (line fit over B = 1..64)", round(tail["fixed_ms"], 2), "ms"))  # fmt: skip
+    out.append(("tail: cost per row per decision (same fit)", round(1e3 * tail["per_row_ms"], 1), "us"))  # fmt: skip
+    return out
 
 
 def _share_rows(label: str, shares: dict[str, float]) -> list[tuple[str, float, str]]:
@@ -354,6 +402,7 @@ def run(
         else:
             rate = measure(model, scenes, b, steps)["rate"]
         points.append({"batch": b, "env_steps_per_s": rate, "ceiling_rows_per_s": None})
+    tail = tail_regime(model, scenes, steps)
     for p in points:  # the ceiling at each batch, after the eval points (same run)
         p["ceiling_rows_per_s"] = gru_ceiling(
             model, p["batch"], iters=max(20, 20_000 // p["batch"])
@@ -419,6 +468,7 @@ def run(
                 "steps/s",
             )
         )
+    rows += _tail_rows(tail)
     from curves import write_curve
 
     paths = write_curve(
@@ -459,6 +509,9 @@ def run(
             f"1-minute load average at the end: {load:.1f} (other work on the machine slows "
             "every row alike; compare rows of one run, not runs)",
             "scaling curve: " + ", ".join(f"[{p.name}]({p.name})" for p in paths),
+            "tail: every row active, B = 1..64 measured 3 times interleaved, fastest kept; "
+            "stage times are the engine's own timers (ms per decision); the line's intercept "
+            "is the fixed cost a decision pays whatever its batch",
         ],
         "results": {
             "eval_env_steps_per_s": drift["rate"],
@@ -470,6 +523,7 @@ def run(
             "one": one_eps,
             "two_processes": two,
             "curve": points,
+            "tail": tail,
             "drift": {k: v for k, v in drift.items() if k != "shares"},
         },
     }
@@ -485,7 +539,21 @@ def main() -> None:
     ap.add_argument(
         "--drift-checkpoint", default=None, help="NeuroKalman for the drift rows (default: train)"
     )
+    ap.add_argument(
+        "--tail-only", action="store_true", help="only the B = 1..64 rows (fixed costs; ~1 min)"
+    )
     a = ap.parse_args()
+    if a.tail_only:
+        torch.set_num_threads(a.threads)
+        torch.manual_seed(0)
+        model = build_model("neurokalman", {"n_views": len(VIEW_NAMES), "feature_dim": FEATURE_DIM})
+        model.eval()
+        scenes = _scenes()
+        measure(model, scenes, 8, 3)
+        measure(model, scenes, 1, 3)  # numba's single-row layouts compiled outside the rows
+        for name, value, unit in _tail_rows(tail_regime(model, scenes, a.steps)):
+            print(f"  {name:<52} {value:>10} {unit}")
+        return
     out = run(
         a.batch, a.steps, a.checkpoint, a.threads, data=a.data, drift_checkpoint=a.drift_checkpoint
     )
