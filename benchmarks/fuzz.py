@@ -344,6 +344,19 @@ def _left_behind(work: Path, out_name: str) -> list[str]:
     return sorted(p.name for p in work.iterdir() if p.name.startswith((out_name, f".{out_name}")))
 
 
+def _where(exc: BaseException) -> str:
+    """Where a crash was raised, and the last nkbench frame on the way when that is elsewhere
+    (a library's frame alone, ``pyarrow.lib.frombytes``, does not say which reader to fix)."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    last = frames[-1]
+    at = f"{Path(last.filename).name}:{last.lineno} {last.name}"
+    ours = [f for f in frames if f"{os.sep}nkbench{os.sep}" in f.filename]
+    if ours and ours[-1] is not last:
+        f = ours[-1]
+        at += f" (from {Path(f.filename).parent.name}/{Path(f.filename).name}:{f.lineno} {f.name})"
+    return at
+
+
 def run_one(src: Path, work: Path, opts: dict, good: Path | None) -> dict:
     """Convert ``src`` (and ``good`` with --keep-going) into ``work/ds``; classify the result."""
     import contextlib
@@ -372,11 +385,10 @@ def run_one(src: Path, work: Path, opts: dict, good: Path | None) -> dict:
         except MemoryError:
             res = {"outcome": "memory", "message": "MemoryError"}
         except Exception as e:  # the thing a fuzzer is for
-            tb = traceback.extract_tb(e.__traceback__)[-1]
             res = {
                 "outcome": "crash",
                 "message": f"{type(e).__name__}: {str(e)[:200]}",
-                "where": f"{Path(tb.filename).name}:{tb.lineno} {tb.name}",
+                "where": _where(e),
             }
     noise = buf_out.getvalue() + buf_err.getvalue()
     noise += "".join(f"{w.category.__name__}: {w.message}\n" for w in caught)
@@ -805,11 +817,10 @@ def run_surface(surface: str, src: Path, work: Path, opts: dict, bases: Bases) -
     if exc is not None:
         if isinstance(exc, MemoryError):
             return {"outcome": "memory", "message": "MemoryError"}
-        tb = traceback.extract_tb(exc.__traceback__)[-1]
         return {
             "outcome": "crash",
             "message": f"{type(exc).__name__}: {str(exc)[:200]}",
-            "where": f"{Path(tb.filename).name}:{tb.lineno} {tb.name}",
+            "where": _where(exc),
         }
     if code == 0:
         res = {"outcome": "ok"}

@@ -210,7 +210,7 @@ class Dataset:
         ep_path = self.root / "episodes.parquet"
         try:
             self._episodes = pq.read_table(ep_path)
-        except (OSError, pa.ArrowInvalid) as e:
+        except (OSError, pa.ArrowException, UnicodeDecodeError) as e:
             raise DatasetError(f"{ep_path}: unreadable ({e})") from None
         _check_damage(ep_path, self._episodes)
         _check_columns(ep_path, self._episodes, "episodes", self._sizes())
@@ -330,7 +330,7 @@ class Dataset:
             p = dataset_file(self.root, rel, "episodes.parquet: steps_file")
             try:
                 t = pq.read_table(p)
-            except (OSError, pa.ArrowInvalid) as e:
+            except (OSError, pa.ArrowException, UnicodeDecodeError) as e:
                 raise DatasetError(f"{p}: unreadable ({e})") from None
             _check_damage(p, t)
             _check_columns(p, t, "steps", self._sizes())

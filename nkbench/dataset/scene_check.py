@@ -247,7 +247,7 @@ def scene_folder_problems(
     if (d / "objects.parquet").is_file():
         try:
             objects = pq.read_table(d / "objects.parquet")
-        except (OSError, pa.ArrowException) as e:
+        except (OSError, pa.ArrowException, UnicodeDecodeError) as e:
             problems.append(("objects.parquet", f"unreadable ({str(e).splitlines()[0][:200]})"))
         else:
             damage = table_problem(objects)

@@ -19,7 +19,11 @@ def table_problem(table: pa.Table | pa.RecordBatch) -> str | None:
     The check is linear in the table's bytes and cheap next to decoding it (it reads no
     values of fixed-width columns; it scans strings once).
     """
-    for name, col in zip(table.column_names, table.columns, strict=True):
+    try:
+        names = table.column_names  # decoded from the file's footer here, not on read
+    except UnicodeDecodeError:
+        return "a column name is not UTF-8 text (damaged footer)"
+    for name, col in zip(names, table.columns, strict=True):
         try:
             col.validate(full=True)
         except pa.ArrowException as e:

@@ -279,7 +279,7 @@ def _read(root: Path, rel: str, rep: ValidationReport) -> pa.Table | None:
         t = pq.read_table(root / rel, partitioning=None)
     except FileNotFoundError:
         rep.add(rel, "file is missing")
-    except (OSError, pa.ArrowException) as e:
+    except (OSError, pa.ArrowException, UnicodeDecodeError) as e:
         rep.add(rel, f"unreadable parquet ({str(e).splitlines()[0]})")
     else:
         problem = table_problem(t)
@@ -445,7 +445,7 @@ def _check_episodes(
         return None
     try:
         schema = pq.read_schema(root / rel)
-    except (OSError, pa.ArrowException) as e:
+    except (OSError, pa.ArrowException, UnicodeDecodeError) as e:
         rep.add(rel, f"unreadable parquet ({str(e).splitlines()[0]})")
         return None
     _check_schema(rel, schema, "episodes", sizes, info.get("columns", {}).get("episodes", []), rep)
@@ -566,6 +566,7 @@ def _check_steps(
     version = str(info.get("spec_version", "1.0")).split(".")
     spans = len(version) == 2 and version[1].isdigit() and int(version[1]) >= 1
     total_steps = {s: 0 for s in splits}
+    uncounted: set[str] = set()
     for rel, rows in ep_rows.items():
         problem = confinement_problem(root, rel) if isinstance(rel, str) else path_problem(rel)
         if problem is not None:
@@ -587,8 +588,9 @@ def _check_steps(
             try:
                 # Buffered column reads: a row group's column chunks are not loaded whole.
                 pf = pq.ParquetFile(p, pre_buffer=False, buffer_size=1 << 20)
-            except (OSError, pa.ArrowException) as e:
+            except (OSError, pa.ArrowException, UnicodeDecodeError) as e:
                 rep.add(rel, f"unreadable parquet ({str(e).splitlines()[0]})")
+                uncounted.add(split)  # its rows are unknown: no count to compare
                 continue
             _check_schema(rel, pf.schema_arrow, "steps", sizes, present, rep)
             # Row batches, so a long episode is never held whole (its row group can be a
@@ -627,7 +629,7 @@ def _check_steps(
             except _Damaged as e:
                 rep.add(rel, str(e))
                 continue
-            except (OSError, pa.ArrowException) as e:
+            except (OSError, pa.ArrowException, UnicodeDecodeError) as e:
                 rep.add(rel, f"unreadable parquet ({str(e).splitlines()[0]})")
                 continue
             values.report(rel, names, rep)
@@ -639,8 +641,10 @@ def _check_steps(
                 rep.add(rel, f"image_refs {min(bad_refs)}{more}")
             _check_row_groups(rel, pf, t, ep_rows.get(rel, []), split, rep, spans)
     for split, sinfo in splits.items():
-        if sinfo.get("steps") != total_steps.get(split, 0) and all(
-            (root / f).is_file() for f in sinfo.get("files", [])
+        if (
+            split not in uncounted
+            and sinfo.get("steps") != total_steps.get(split, 0)
+            and all((root / f).is_file() for f in sinfo.get("files", []))
         ):
             rep.add(
                 "meta/info.json",

@@ -123,7 +123,7 @@ def check_chunks(out: Path, partial: Path, n_chunks: int) -> None:
                 continue
             try:
                 pq.read_metadata(path)
-            except (OSError, pa.ArrowException) as e:
+            except (OSError, pa.ArrowException, UnicodeDecodeError) as e:
                 first = str(e).splitlines()[0] if str(e) else type(e).__name__
                 raise _corrupt(out, f"chunk file {path.name} is unreadable: {first}") from None
 
@@ -196,7 +196,7 @@ def finalize(
             ep_path, st_path = chunk_paths(partial, i)
             try:
                 e, s = pq.read_table(ep_path), pq.read_table(st_path)
-            except (OSError, pa.ArrowException) as err:
+            except (OSError, pa.ArrowException, UnicodeDecodeError) as err:
                 first = str(err).splitlines()[0] if str(err) else type(err).__name__
                 raise _corrupt(out, f"chunk {i} is unreadable: {first}") from None
             damage = table_problem(e) or table_problem(s)

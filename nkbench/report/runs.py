@@ -442,7 +442,7 @@ class Run:
         if want not in self._steps:
             try:
                 table = pq.read_table(p, columns=list(want))
-            except (OSError, pa.ArrowException) as e:
+            except (OSError, pa.ArrowException, UnicodeDecodeError) as e:
                 raise ReportError(f"{p}: unreadable ({e})") from None
             self._check_steps(table, p)
             self._steps[want] = table.to_pandas()
@@ -460,7 +460,7 @@ class Run:
             table = pq.read_table(
                 p, columns=list(want), filters=[("episode_index", "==", int(episode_index))]
             )
-        except (OSError, pa.ArrowException) as e:
+        except (OSError, pa.ArrowException, UnicodeDecodeError) as e:
             raise ReportError(f"{p}: unreadable ({e})") from None
         self._check_steps(table, p)
         return table
@@ -486,7 +486,7 @@ class Run:
             raise ReportError(f"{self.path}: steps.parquet is missing")
         try:
             names = pq.read_schema(p).names
-        except (OSError, pa.ArrowException) as e:
+        except (OSError, pa.ArrowException, UnicodeDecodeError) as e:
             raise ReportError(f"{p}: unreadable ({e})") from None
         spec = load_table_spec("run_steps")
         missing = [c.name for c in spec.columns if c.required and c.name not in names]
@@ -528,7 +528,7 @@ def load_run(path: str | Path) -> Run:
         raise ReportError(f"{root}: episodes.parquet is missing")
     try:
         table = pq.read_table(ep_path)
-    except (OSError, pa.ArrowException) as e:
+    except (OSError, pa.ArrowException, UnicodeDecodeError) as e:
         raise ReportError(f"{ep_path}: unreadable ({e})") from None
     validate_episodes_table(table, str(ep_path))
     check_metric_values(table, str(ep_path))

@@ -263,3 +263,23 @@ def test_step_text_that_is_not_utf8_is_refused(ds, tmp_path):
     assert problems and problems[0].file.startswith("steps/")
     msg = _refused(ds, tmp_path)
     assert "hint" in msg and ".parquet" in msg
+
+
+def _damage_column_name(path, name: str) -> None:
+    """Flip the last byte of a column name in the file's footer (not UTF-8 any more)."""
+    data = path.read_bytes()
+    assert name.encode() in data
+    path.write_bytes(data.replace(name.encode(), name.encode()[:-1] + b"\xff"))
+
+
+@pytest.mark.parametrize("where", ["episodes", "steps"])
+def test_a_column_name_that_is_not_utf8_is_refused(ds, tmp_path, where):
+    # The footer's names are decoded on open: once a UnicodeDecodeError out of validate.
+    files = [ds / "episodes.parquet"] if where == "episodes" else _steps_files(ds)
+    for f in files:
+        _damage_column_name(f, "episode_index")
+    _refingerprint(ds)
+    problems = [p for p in validate(ds).problems if "unreadable parquet" in p.message]
+    assert problems and problems[0].file.endswith(".parquet")
+    msg = _refused(ds, tmp_path)
+    assert "unreadable" in msg and ".parquet" in msg

@@ -299,3 +299,17 @@ def test_run_text_that_is_not_utf8_is_refused(runs, tmp_path, name):
     msg = _one_line(e)
     assert name in msg and f"column {col!r} is damaged" in msg
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name", ["episodes.parquet", "steps.parquet"])
+def test_a_run_column_name_that_is_not_utf8_is_refused(runs, tmp_path, name):
+    _, _, a, _ = runs
+    bad = tmp_path / "bad"
+    shutil.copytree(a, bad)
+    data = (bad / name).read_bytes()
+    (bad / name).write_bytes(data.replace(b"episode_index", b"episode_inde\xff"))
+    with pytest.raises(NkbenchError) as e:
+        build_report([bad], tmp_path / "out", figures=name == "steps.parquet")
+    msg = _one_line(e)
+    assert name in msg and ("unreadable" in msg or "not UTF-8" in msg)
+    assert not (tmp_path / "out").exists()
