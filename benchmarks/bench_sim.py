@@ -309,8 +309,11 @@ def drift_benchmark(
         asst = RunTimeAssistant("L1", eb.reference_paths, ds.view_names, targets)
         steps = [0]
 
+        marks: list[tuple[float, int]] = []  # (time at the end of a decision, rows it stepped)
+
         def progress(active_before: int, active_after: int) -> None:
             steps[0] += active_before
+            marks.append((time.perf_counter(), active_before))
 
         t0 = time.perf_counter()
         res = closed_loop(
@@ -325,7 +328,17 @@ def drift_benchmark(
             compact=compact,
         )
         wall = time.perf_counter() - t0
-        return {"rate": steps[0] / wall, "wall_s": wall, "env_steps": steps[0], "res": res}
+        ends = np.array([m[0] for m in marks])
+        spent = np.diff(np.concatenate([[t0], ends]))
+        small = np.array([m[1] for m in marks]) <= max(TAIL_BATCHES)
+        return {
+            "rate": steps[0] / wall,
+            "wall_s": wall,
+            "env_steps": steps[0],
+            "res": res,
+            "tail_decisions": int(small.sum()),
+            "tail_share": float(spent[small].sum() / wall),
+        }
 
     once(True)  # warm-up: kernels and allocations at these shapes
     runs = {True: [], False: []}
@@ -349,6 +362,8 @@ def drift_benchmark(
         "mean_steps": float(res.steps.mean()),
         "max_steps": int(res.steps.max()),
         "active_share": best[True]["env_steps"] / (batch * int(res.steps.max())),
+        "tail_decisions": best[True]["tail_decisions"],
+        "tail_share": best[True]["tail_share"],
         "shares": {k: v / total for k, v in t.items()},
         "identical": same,
         "t_data": t_data,
@@ -431,6 +446,11 @@ def run(
         (
             "drift benchmark: decisions per episode, mean / max (running share of B x max)",
             f"{drift['mean_steps']:.0f} / {drift['max_steps']} ({drift['active_share']:.2f})",
+            "",
+        ),
+        (
+            f"drift benchmark: decisions with B <= {max(TAIL_BATCHES)} (share of its wall time)",
+            f"{drift['tail_decisions']} ({100 * drift['tail_share']:.1f} %)",
             "",
         ),
         *_share_rows("drift benchmark", ds_share),
