@@ -14,6 +14,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from nkbench.dataset.arrow_damage import table_problem
 from nkbench.dataset.info_check import info_problems
 from nkbench.dataset.paths import (
     component_problem,
@@ -21,7 +22,6 @@ from nkbench.dataset.paths import (
     dataset_file,
     image_ref_problem,
 )
-from nkbench.dataset.table_check import table_problem
 from nkbench.errors import DatasetError, SpecError
 from nkbench.geometry import yaw_from_quat
 from nkbench.spec import HINT_WORDS, check_spec_version

@@ -22,7 +22,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from nkbench.dataset.table_check import table_problem
+from nkbench.dataset.arrow_damage import table_problem
 from nkbench.errors import DatasetError
 from nkbench.spec import MAX_COORD_M, load_table_spec, parse_arrow_type
 

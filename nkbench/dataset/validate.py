@@ -18,12 +18,12 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from nkbench.dataset.arrow_damage import table_problem
 from nkbench.dataset.fingerprint import ASSET_DIRS, dataset_fingerprint
 from nkbench.dataset.info_check import info_problems
 from nkbench.dataset.paths import component_problem, confinement_problem, path_problem
 from nkbench.dataset.reader import fixed_list_to_numpy, image_ref_problems
 from nkbench.dataset.scene_check import scene_folder_problems
-from nkbench.dataset.table_check import table_problem
 from nkbench.errors import DatasetError, SpecError
 from nkbench.spec import MAX_COORD_M, check_spec_version, load_table_spec, parse_arrow_type
 from nkbench.spec.schema import METADATA_KEY

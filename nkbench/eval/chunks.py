@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nkbench.atomic import write_parquet, write_text
-from nkbench.dataset.table_check import table_problem
+from nkbench.dataset.arrow_damage import table_problem
 from nkbench.errors import EvalError
 from nkbench.eval.config import EvalConfig
 from nkbench.eval.plan import Plan

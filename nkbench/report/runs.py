@@ -20,8 +20,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from nkbench.dataset.arrow_damage import table_problem
 from nkbench.dataset.paths import folder_file
-from nkbench.dataset.table_check import table_problem
 from nkbench.errors import ReportError, SpecError
 from nkbench.model_card import ResolvedCard
 from nkbench.spec import RESULTS_SPEC_VERSION, check_spec_version, load_table_spec
