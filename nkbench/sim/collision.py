@@ -5,7 +5,7 @@ sim. Two cheap exact shortcuts keep it fast without letting anything tunnel:
 
 - points higher than every obstacle of their scene (and above the ground) cannot collide,
   so only the others are looked up in the height grid (a compiled loop,
-  ``nkbench.world.kernels.stack_point_hits``);
+  ``nkbench.world.kernels.collision.stack_point_hits``);
 - when every segment is at most half a cell long, sampling both ends of each segment is
   what ``Scene.segment_hits`` does, and consecutive sub-steps share their ends, so each
   flown point is tested once. Longer segments go through ``segment_hits`` itself.
@@ -57,7 +57,7 @@ class SceneCollider:
 
     def point_hits(self, points: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """(N,) True where points (N, 3) of episode ``rows`` (N,) are inside geometry."""
-        from nkbench.world.kernels import stack_point_hits  # noqa: PLC0415 (numba: lazy)
+        from nkbench.world.kernels.collision import stack_point_hits  # noqa: PLC0415 (numba: lazy)
 
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         rows = np.asarray(rows, dtype=np.int64).reshape(-1)

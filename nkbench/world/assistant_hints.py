@@ -267,7 +267,7 @@ class ReferenceIndex:
     def look_ahead(self, positions: ArrayLike) -> NDArray[np.int64]:
         """:func:`reference_hint`'s goal index: first point at/after the nearest > 3 m away."""
         p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-        from nkbench.world.kernels import look_ahead_rows  # noqa: PLC0415 (numba: lazy)
+        from nkbench.world.kernels.lookahead import look_ahead_rows  # noqa: PLC0415 (numba: lazy)
 
         (cx, cy), rad = self._bounds[2]
         out = np.empty(len(p), np.int64)

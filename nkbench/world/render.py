@@ -194,7 +194,7 @@ def _grid(st: SceneStack) -> tuple[Any, ...]:
     """Per-scene grid constants of the compiled lookups: float32 origin, inverse resolution,
     border and largest padded index, the widths, offsets and heights of the grids, then the
     offsets, widths, heights and level of the pyramid level line-of-sight samples probe."""
-    from nkbench.world.kernels import PROBE_LEVEL  # noqa: PLC0415
+    from nkbench.world.kernels.depth import PROBE_LEVEL  # noqa: PLC0415
 
     probe = min(PROBE_LEVEL, st.mip_levels - 1)
     return (
@@ -307,7 +307,11 @@ def _march(
     :meth:`~nkbench.world.scene_stack.SceneStack.window_max` tables) cannot hit and are
     skipped.
     """
-    from nkbench.world.kernels import march_group, march_scales, march_start  # noqa: PLC0415
+    from nkbench.world.kernels.depth import (  # noqa: PLC0415
+        march_group,
+        march_scales,
+        march_start,
+    )
 
     b = len(pos)
     ox, oy, inv, pad = grid[:4]
@@ -417,12 +421,14 @@ def _render(
     # The compiled loops import numba (half a second): on first use, not with the package.
     # Between them numpy computes the functions whose bits libm does not reproduce (see
     # nkbench.world.kernels), each in one call over a flat array.
-    from nkbench.world.kernels import (  # noqa: PLC0415
+    from nkbench.world.kernels.depth import finish_depths  # noqa: PLC0415
+    from nkbench.world.kernels.noise import (  # noqa: PLC0415
         apply_noise,
-        finish_depths,
         frame_uniforms,
-        near_objects,
         outlier_poses,
+    )
+    from nkbench.world.kernels.views import (  # noqa: PLC0415
+        near_objects,
         place_channels,
         view_channels,
         view_inputs,

@@ -31,7 +31,7 @@ pkg = str(jc.PACKAGE_DIR)
 real = jc.writable
 jc.writable = lambda p: not str(p).startswith(pkg) and real(p)  # a read-only install
 import numpy as np
-from nkbench.world.kernels import frame_uniforms
+from nkbench.world.kernels.noise import frame_uniforms
 keys = np.arange(3, dtype=np.uint64)
 ctr = np.arange(6, dtype=np.uint64).reshape(2, 3)
 u1 = np.empty((3, 2, 3), np.float32)

@@ -401,7 +401,8 @@ def test_noise_glitches_and_outliers_match_counter_rng():
 
 
 def test_compiled_wrap_and_min_max_match_numpy():
-    from nkbench.world.kernels import _clip, _maximum, _minimum, _wrap  # noqa: PLC0415
+    from nkbench.world.kernels.numpy_scalars import _clip, _maximum, _minimum  # noqa: PLC0415
+    from nkbench.world.kernels.views import _wrap  # noqa: PLC0415
 
     rng = np.random.default_rng(0)
     edges = [np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 5 * np.pi, 0.0, -0.0, 1e300, np.inf, np.nan]
