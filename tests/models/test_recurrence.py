@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from nkbench.models.neurokalman import _PriorRecursion
+from nkbench.models.neurokalman_prior import PriorRecursion
 from nkbench.models.recurrence import _PackedGRU, pack_steps, packed_gru
 
 LENGTHS = (3, 7, 1, 5, 7)
@@ -108,7 +108,7 @@ def test_prior_recursion_backward_passes_gradcheck(learnable):
         if not learnable:
             full.insert(2, None)
             full.append(None)
-        return _PriorRecursion.apply(*full, sizes, 0.3)
+        return PriorRecursion.apply(*full, sizes, 0.3)
 
     inputs = [a for a in args if a is not None]
     assert torch.autograd.gradcheck(f, inputs)
