@@ -50,7 +50,8 @@ episode carries its own, so seeking anywhere shows that episode's map.
 The file also carries MCAP metadata ``nkbench.run`` (run.json's identity fields) and one
 ``nkbench.episode.<i>`` record per episode (id, time range, metrics). With ``layout``, a
 Foxglove layout (``<file stem>.layout.json``, :mod:`nkbench.report.foxglove_layout`) is
-written next to the file.
+written next to the file. The messages are built by :mod:`nkbench.report.foxglove_messages`,
+the map and views by :mod:`nkbench.report.mcap_world_messages`.
 """
 
 from __future__ import annotations
@@ -67,6 +68,8 @@ from nkbench._version import __version__
 from nkbench.atomic import atomic_path
 from nkbench.errors import ReportError, already_exists
 from nkbench.outputs import output_guard
+from nkbench.report.foxglove_messages import MessageBuilder
+from nkbench.report.mcap_world_messages import WorldMessages
 from nkbench.report.runs import Run, load_run, resolve_dataset
 
 NS = 1_000_000_000
@@ -96,16 +99,6 @@ TOPICS = (
 )
 MAP_TOPICS = ("/map/terrain", "/map/buildings", "/map/landmarks")
 VIEW_TOPICS = ("/views/rgb", "/views/depth", "/views/semantic")
-# RGBA of the scene lines (Foxglove draws them as given).
-COLORS = {
-    "reference": (0.2, 0.8, 0.2, 1.0),
-    "flown": (0.15, 0.45, 1.0, 1.0),
-    "estimated": (1.0, 0.6, 0.1, 1.0),
-    "target": (1.0, 0.1, 0.1, 0.9),
-    "start": (1.0, 1.0, 1.0, 0.9),
-    "stop": (0.8, 0.1, 0.8, 0.9),
-    "target_object": (1.0, 0.15, 0.15, 0.6),
-}
 
 
 @dataclass
@@ -119,369 +112,6 @@ class McapExportResult:
     notes: list[str] = field(default_factory=list)
     layout: Path | None = None
     size_bytes: int = 0
-
-
-def _fg() -> Any:
-    """The Foxglove protobuf classes (imported on use: only the export needs them)."""
-    try:
-        import foxglove_schemas_protobuf as fg  # noqa: F401
-        from foxglove_schemas_protobuf import (
-            Color_pb2,
-            CubePrimitive_pb2,
-            CylinderPrimitive_pb2,
-            FrameTransform_pb2,
-            Grid_pb2,
-            KeyValuePair_pb2,
-            LinePrimitive_pb2,
-            Log_pb2,
-            PackedElementField_pb2,
-            Point3_pb2,
-            Pose_pb2,
-            PoseInFrame_pb2,
-            PosesInFrame_pb2,
-            Quaternion_pb2,
-            RawImage_pb2,
-            SceneEntity_pb2,
-            SceneEntityDeletion_pb2,
-            SceneUpdate_pb2,
-            SpherePrimitive_pb2,
-            TextPrimitive_pb2,
-            Vector2_pb2,
-            Vector3_pb2,
-        )
-    except ImportError:
-        raise ReportError(
-            "the mcap export needs foxglove-schemas-protobuf (pip install foxglove-schemas-protobuf)"
-        ) from None
-    return {
-        "Color": Color_pb2.Color,
-        "Cube": CubePrimitive_pb2.CubePrimitive,
-        "Cylinder": CylinderPrimitive_pb2.CylinderPrimitive,
-        "FrameTransform": FrameTransform_pb2.FrameTransform,
-        "Grid": Grid_pb2.Grid,
-        "KeyValuePair": KeyValuePair_pb2.KeyValuePair,
-        "Line": LinePrimitive_pb2.LinePrimitive,
-        "Log": Log_pb2.Log,
-        "Point3": Point3_pb2.Point3,
-        "Pose": Pose_pb2.Pose,
-        "PoseInFrame": PoseInFrame_pb2.PoseInFrame,
-        "PackedElementField": PackedElementField_pb2.PackedElementField,
-        "PosesInFrame": PosesInFrame_pb2.PosesInFrame,
-        "Quaternion": Quaternion_pb2.Quaternion,
-        "RawImage": RawImage_pb2.RawImage,
-        "SceneEntity": SceneEntity_pb2.SceneEntity,
-        "SceneEntityDeletion": SceneEntityDeletion_pb2.SceneEntityDeletion,
-        "SceneUpdate": SceneUpdate_pb2.SceneUpdate,
-        "Sphere": SpherePrimitive_pb2.SpherePrimitive,
-        "Text": TextPrimitive_pb2.TextPrimitive,
-        "Vector2": Vector2_pb2.Vector2,
-        "Vector3": Vector3_pb2.Vector3,
-    }
-
-
-def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation by ``yaw`` about +z (ENU, counter-clockwise from +x)."""
-    return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
-
-
-class _Builder:
-    """Small constructors of Foxglove messages over numpy data."""
-
-    def __init__(self) -> None:
-        self.m = _fg()
-
-    def stamp(self, msg: Any, t_ns: int) -> Any:
-        msg.timestamp.FromNanoseconds(int(t_ns))
-        return msg
-
-    def pose(self, p: np.ndarray, yaw: float) -> Any:
-        x, y, z, w = yaw_quaternion(float(yaw))
-        m = self.m
-        return m["Pose"](
-            position=m["Vector3"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
-            orientation=m["Quaternion"](x=x, y=y, z=z, w=w),
-        )
-
-    def pose_in_frame(self, t_ns: int, frame: str, p: np.ndarray, yaw: float) -> Any:
-        msg = self.m["PoseInFrame"](frame_id=frame, pose=self.pose(p, yaw))
-        return self.stamp(msg, t_ns)
-
-    def poses(self, t_ns: int, frame: str, pts: np.ndarray, yaws: np.ndarray) -> Any:
-        msg = self.m["PosesInFrame"](
-            frame_id=frame, poses=[self.pose(p, y) for p, y in zip(pts, yaws, strict=True)]
-        )
-        return self.stamp(msg, t_ns)
-
-    def transform(self, t_ns: int, p: np.ndarray, yaw: float) -> Any:
-        x, y, z, w = yaw_quaternion(float(yaw))
-        m = self.m
-        msg = m["FrameTransform"](
-            parent_frame_id="world",
-            child_frame_id="drone",
-            translation=m["Vector3"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
-            rotation=m["Quaternion"](x=x, y=y, z=z, w=w),
-        )
-        return self.stamp(msg, t_ns)
-
-    def log(self, t_ns: int, name: str, text: str, level: int = 2) -> Any:
-        # Log.Level: 1 DEBUG, 2 INFO, 3 WARNING.
-        return self.stamp(self.m["Log"](level=level, message=text, name=name), t_ns)
-
-    def color(self, key: str) -> Any:
-        r, g, b, a = COLORS[key]
-        return self.m["Color"](r=r, g=g, b=b, a=a)
-
-    def line(self, pts: np.ndarray, key: str, thickness: float) -> Any:
-        m = self.m
-        return m["Line"](
-            type=0,  # LINE_STRIP
-            thickness=thickness,
-            scale_invariant=True,
-            points=[m["Point3"](x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in pts],
-            color=self.color(key),
-        )
-
-    def sphere(self, p: np.ndarray, key: str, size: float) -> Any:
-        m = self.m
-        return m["Sphere"](
-            pose=self.pose(p, 0.0),
-            size=m["Vector3"](x=size, y=size, z=size),
-            color=self.color(key),
-        )
-
-    def text(self, p: np.ndarray, text: str) -> Any:
-        m = self.m
-        return m["Text"](
-            pose=self.pose(p + np.array([0.0, 0.0, 3.0]), 0.0),
-            billboard=True,
-            font_size=14.0,
-            scale_invariant=True,
-            color=m["Color"](r=1.0, g=1.0, b=1.0, a=1.0),
-            text=text,
-        )
-
-
-class _World:
-    """The map and views of a run's episodes: scenes loaded once, boxes once per scene."""
-
-    def __init__(
-        self, b: _Builder, r: Run, ds: Any, meta: Any, episodes: Any, notes: list[str]
-    ) -> None:
-        from nkbench.world import SceneSet, render_config_of
-
-        self.b, self.meta = b, meta
-        ids = sorted({str(meta.at[int(i), "scene_id"]) for i in episodes})
-        self.scenes = SceneSet.from_dataset(ds, ids)
-        self.render_config = render_config_of(ds.info)  # what eval renders with
-        self.view_names = ds.view_names
-        self._boxes: dict[str, Any] = {}
-        self._building_entities: dict[str, list[Any]] = {}
-        obs = (r.meta.get("sim") or {}).get("observations", "render")
-        self.views = r.mode != "closed-loop" or obs == "render"
-        if not self.views:
-            notes.append(f"observations {obs!r}: the run saw recorded frames, no views drawn")
-        elif "render_seed" not in meta.columns or meta["render_seed"].isna().any():
-            self.views = False
-            notes.append("the dataset's episodes lack render_seed: no views drawn")
-
-    def boxes(self, scene_id: str) -> Any:
-        from nkbench.report.mcap_world import structure_boxes
-
-        if scene_id not in self._boxes:
-            sc = self.scenes[scene_id]
-            self._boxes[scene_id] = structure_boxes(sc.height, sc.origin, sc.resolution_m)
-        return self._boxes[scene_id]
-
-    def _buildings(self, scene_id: str) -> list[Any]:
-        """One entity (without its stamp) per building of the scene."""
-        if scene_id not in self._building_entities:
-            bx, m = self.boxes(scene_id), self.b.m
-            order = np.argsort(bx.building, kind="stable")
-            cuts = np.searchsorted(bx.building[order], np.arange(bx.n_buildings + 1))
-            ents = []
-            for k in range(bx.n_buildings):
-                rows = order[cuts[k] : cuts[k + 1]]
-                top = float(bx.top[rows].max())
-                g = 0.45 + 0.4 * min(top / 60.0, 1.0)  # taller is lighter
-                color = m["Color"](r=g, g=g, b=g * 1.05, a=0.92)
-                cubes = [
-                    m["Cube"](
-                        pose=self.b.pose(
-                            np.array(
-                                [
-                                    (bx.x0[q] + bx.x1[q]) / 2,
-                                    (bx.y0[q] + bx.y1[q]) / 2,
-                                    bx.top[q] / 2,
-                                ]
-                            ),
-                            0.0,
-                        ),
-                        size=m["Vector3"](
-                            x=float(bx.x1[q] - bx.x0[q]),
-                            y=float(bx.y1[q] - bx.y0[q]),
-                            z=float(bx.top[q]),
-                        ),
-                        color=color,
-                    )
-                    for q in rows
-                ]
-                ent = m["SceneEntity"](
-                    frame_id="world",
-                    id=f"building/{k}",
-                    cubes=cubes,
-                    metadata=[m["KeyValuePair"](key="top_m", value=f"{top:.1f}")],
-                )
-                ents.append(ent)
-            self._building_entities[scene_id] = ents
-        return self._building_entities[scene_id]
-
-    def map_messages(
-        self, t_ns: int, i: int, points: np.ndarray, margin_m: float
-    ) -> list[tuple[int, str, Any]]:
-        """The terrain grid, buildings and landmarks of episode ``i``'s window at ``t_ns``."""
-        from nkbench.report.mcap_world import crop_window
-        from nkbench.world.embedding import COLORS as NAMED
-
-        b, m = self.b, self.b.m
-        sid = str(self.meta.at[i, "scene_id"])
-        sc = self.scenes[sid]
-        res = sc.resolution_m
-        j0, j1, i0, i1 = crop_window(sc.shape, sc.origin, res, points, margin_m)
-        sub = np.ascontiguousarray(sc.height[j0:j1, i0:i1], dtype="<f4")
-        grid = m["Grid"](
-            frame_id="world",
-            pose=b.pose(np.array([sc.origin[0] + i0 * res, sc.origin[1] + j0 * res, 0.0]), 0.0),
-            column_count=int(sub.shape[1]),
-            cell_size=m["Vector2"](x=res, y=res),
-            row_stride=int(sub.shape[1]) * 4,
-            cell_stride=4,
-            fields=[m["PackedElementField"](name="height", offset=0, type=7)],  # FLOAT32
-            data=sub.tobytes(),
-        )
-        b.stamp(grid, t_ns)
-        # Buildings touching the window, whole.
-        bx = self.boxes(sid)
-        x_lo, y_lo = sc.origin[0] + i0 * res, sc.origin[1] + j0 * res
-        x_hi, y_hi = sc.origin[0] + i1 * res, sc.origin[1] + j1 * res
-        inside = (bx.x1 > x_lo) & (bx.x0 < x_hi) & (bx.y1 > y_lo) & (bx.y0 < y_hi)
-        ents = []
-        for k in np.unique(bx.building[inside]):
-            e = m["SceneEntity"]()
-            e.CopyFrom(self._buildings(sid)[int(k)])
-            e.timestamp.FromNanoseconds(t_ns)
-            ents.append(e)
-        delete_all = m["SceneEntityDeletion"](type=1)  # ALL: the previous episode's map
-        delete_all.timestamp.FromNanoseconds(t_ns)
-        buildings = m["SceneUpdate"](deletions=[delete_all], entities=ents)
-        # Landmarks (all of the scene's: they are seen from far) and the target object.
-        marks = []
-        for q, lm in enumerate(sc.landmarks):
-            p = np.asarray(lm["position"], dtype=np.float64)
-            h, r = float(lm["height_m"]), float(lm["radius_m"])
-            cr, cg, cb = NAMED.get(str(lm.get("color", "")).lower(), NAMED["gray"])
-            e = m["SceneEntity"](
-                frame_id="world",
-                id=f"landmark/{q}",
-                cylinders=[
-                    m["Cylinder"](
-                        pose=b.pose(p + np.array([0.0, 0.0, h / 2]), 0.0),
-                        size=m["Vector3"](x=2 * r, y=2 * r, z=h),
-                        bottom_scale=1.0,
-                        top_scale=1.0,
-                        color=m["Color"](r=cr, g=cg, b=cb, a=0.95),
-                    )
-                ],
-                texts=[b.text(p + np.array([0.0, 0.0, h]), str(lm.get("name", "landmark")))],
-                metadata=[m["KeyValuePair"](key="name", value=str(lm.get("name", "")))],
-            )
-            e.timestamp.FromNanoseconds(t_ns)
-            marks.append(e)
-        tgt = self._target_object(sc, i)
-        if tgt is not None:
-            p, r, h, text = tgt
-            r_, g_, b_, a_ = COLORS["target_object"]
-            e = m["SceneEntity"](
-                frame_id="world",
-                id="target_object",
-                cylinders=[
-                    m["Cylinder"](
-                        pose=b.pose(p, 0.0),
-                        size=m["Vector3"](x=2 * r, y=2 * r, z=h),
-                        bottom_scale=1.0,
-                        top_scale=1.0,
-                        color=m["Color"](r=r_, g=g_, b=b_, a=a_),
-                    )
-                ],
-                metadata=[m["KeyValuePair"](key="description", value=text)],
-            )
-            e.timestamp.FromNanoseconds(t_ns)
-            marks.append(e)
-        delete_marks = m["SceneEntityDeletion"](type=1)
-        delete_marks.timestamp.FromNanoseconds(t_ns)
-        landmarks = m["SceneUpdate"](deletions=[delete_marks], entities=marks)
-        return [
-            (t_ns, "/map/terrain", grid),
-            (t_ns, "/map/buildings", buildings),
-            (t_ns, "/map/landmarks", landmarks),
-        ]
-
-    def _target_object(self, sc: Any, i: int) -> tuple[np.ndarray, float, float, str] | None:
-        """(centre, radius, height, description) of the scene object at the episode's target."""
-        if "target_position" not in self.meta.columns or sc.n_objects == 0:
-            return None
-        tp = self.meta.at[i, "target_position"]
-        if tp is None or (isinstance(tp, float) and np.isnan(tp)):
-            return None
-        tp = np.asarray(tp, dtype=np.float64).reshape(3)
-        d = np.linalg.norm(sc.obj_position[:, :2] - tp[:2], axis=1)
-        q = int(np.argmin(d))
-        if d[q] > max(float(sc.obj_radius[q]), 1.0):
-            return None
-        return (
-            sc.obj_position[q],
-            float(sc.obj_radius[q]),
-            float(sc.obj_height[q]),
-            (sc.object_description(q)),
-        )
-
-    def view_messages(
-        self, i: int, st: Any, ns: np.ndarray, every: int
-    ) -> list[tuple[int, str, Any]]:
-        """The view images of every ``every``-th decision of episode ``i`` (one render call)."""
-        from nkbench.report.mcap_world import view_images
-        from nkbench.world import render_views
-        from nkbench.world.counter_rng import frame_noise_keys
-
-        if not self.views or every <= 0:
-            return []
-        rows = np.arange(0, len(st), every)
-        steps = st["step"].to_numpy(np.int64)[rows]
-        pos = np.stack(st["position"].to_numpy()[rows]).astype(np.float64)
-        yaw = st["yaw"].to_numpy(np.float64)[rows]
-        sid = str(self.meta.at[i, "scene_id"])
-        seed = int(self.meta.at[i, "render_seed"])
-        # The noise key of (render_seed, decision step), as closed-loop eval renders; the
-        # features do not depend on the target (it only feeds the visibility outputs).
-        keys = frame_noise_keys(np.full(len(rows), seed), steps)
-        sids = np.full(len(rows), sid)
-        out = render_views(self.scenes, sids, pos, yaw, keys, None, self.render_config)
-        images = view_images(out.features, self.view_names)
-        msgs = []
-        for kind, arr in images.items():
-            topic = f"/views/{kind}"
-            _, hgt, wid, _ = arr.shape
-            for k, row in enumerate(rows):
-                t = int(ns[row])
-                msg = self.b.m["RawImage"](
-                    frame_id="drone",
-                    width=wid,
-                    height=hgt,
-                    encoding="rgb8",
-                    step=wid * 3,
-                    data=arr[k].tobytes(),
-                )
-                msgs.append((t, topic, self.b.stamp(msg, t)))
-        return msgs
 
 
 def _decision_times(steps: Any, mode: str, dt: float, ds_times: np.ndarray | None) -> np.ndarray:
@@ -581,7 +211,7 @@ def _write_mcap(
         if p.exists() and p.is_dir():
             raise ReportError(f"{p}: is a directory; --out names the .mcap file to write")
     ds = resolve_dataset(r, dataset, strict=True)
-    b = _Builder()
+    b = MessageBuilder()
     steps = r.steps()
     by_ep = dict(tuple(steps.groupby("episode_index", sort=True)))
     meta = ds.episodes().set_index("episode_index")
@@ -600,7 +230,7 @@ def _write_mcap(
         eps = eps[eps["episode_index"].isin(wanted)]
     world = None
     if ds.has_scenes and len(eps):
-        world = _World(b, r, ds, meta, eps["episode_index"], notes)
+        world = WorldMessages(b, r, ds, meta, eps["episode_index"], notes)
     else:
         notes.append("the dataset has no scenes: no map and no views")
     counts = {t: 0 for t in TOPICS}
@@ -669,7 +299,7 @@ def _write_mcap(
 
 
 def _episode_messages(
-    b: _Builder,
+    b: MessageBuilder,
     r: Run,
     ds: Any,
     meta: Any,
@@ -679,7 +309,7 @@ def _episode_messages(
     t0: float,
     dt: float,
     prev_ids: list[str],
-    world: _World | None = None,
+    world: WorldMessages | None = None,
     view_every: int = 1,
     map_margin_m: float = MAP_MARGIN_M,
 ) -> tuple[list[tuple[int, str, Any]], float, list[str]]:
