@@ -218,7 +218,7 @@ def test_symlink_loops_end(tmp_path, traj):
 
 
 def test_view_names_cannot_leave_out(tmp_path):
-    from nkbench.convert.sources.mcap.reader import view_name_of
+    from nkbench.convert.sources.mcap.handlers import view_name_of
 
     with pytest.raises(ConvertError, match="not a plain name"):
         convert_logs(
