@@ -108,7 +108,7 @@ class Seed:
 def corpus(formats: set[str] | None = None) -> list[Seed]:
     """The sample logs of every format in examples/logs and examples/synth_logs (each format's
     files, sorted)."""
-    from nkbench.convert.api import detect_format
+    from nkbench.convert.source_files import detect_format
     from nkbench.convert.sources.traveluav_folder import is_episode_dir
 
     seeds: list[Seed] = []

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from nkbench.convert.api import detect_format, read_track, track_summary
+from nkbench.convert.source_files import detect_format, read_track, track_summary
 from nkbench.convert.sources.mcap.poses import FAST_KINDS, SCHEMA_TO_KIND
 from nkbench.convert.sources.mcap.records import (
     OP_CHANNEL,

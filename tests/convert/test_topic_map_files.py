@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from nkbench.convert import convert_logs
-from nkbench.convert.api import load_topic_map
+from nkbench.convert.source_files import load_topic_map
 from nkbench.dataset import Dataset
 from nkbench.errors import ConvertError
 
