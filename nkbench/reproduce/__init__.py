@@ -13,7 +13,8 @@ from pathlib import Path
 
 from nkbench.reproduce.cost import Estimate, estimate
 from nkbench.reproduce.jobs import Job, JobGraph, expand_plan, job_id
-from nkbench.reproduce.plan import Plan, PlanError, load_plan, parse_plan
+from nkbench.reproduce.plan import load_plan, parse_plan
+from nkbench.reproduce.plan_types import Plan, PlanError
 from nkbench.reproduce.scheduler import Reporter, RunSummary, run_graph
 from nkbench.reproduce.store import VOLATILE_KEYS, execute_job, read_done
 

@@ -295,7 +295,7 @@ def _ablation_claims(fx: _Effects, roles: dict[str, Any], abl: dict[str, Any]) -
     claims: list[Claim] = []
 
     def abl_variant(dim: str, value: Any) -> str:
-        from nkbench.reproduce.plan import ablation_name
+        from nkbench.reproduce.plan_checks import ablation_name
 
         return ablation_name(base, dim, value)
 

@@ -17,14 +17,14 @@ from typing import Any
 
 from nkbench._version import __version__
 from nkbench.reproduce.kinds import KINDS
-from nkbench.reproduce.plan import (
+from nkbench.reproduce.plan_checks import check_seed_count
+from nkbench.reproduce.plan_types import (
     MAX_SEEDS,  # noqa: F401  (re-exported: callers read jobs.MAX_SEEDS)
     SPLITS,
     EvalGrid,
     Plan,
     PlanError,
     Variant,
-    check_seed_count,
 )
 from nkbench.train.config import TrainConfig
 

@@ -20,7 +20,7 @@ from nkbench.errors import NkbenchError
 from nkbench.outputs import output_lock
 from nkbench.reproduce.backends import make_backend
 from nkbench.reproduce.jobs import Job, JobGraph
-from nkbench.reproduce.plan import Plan
+from nkbench.reproduce.plan_types import Plan
 from nkbench.reproduce.store import link_report, read_done
 
 STATES = ("queued", "running", "done", "cached", "failed", "skipped")
