@@ -58,7 +58,8 @@ def _time_steps(
     the loop's (``draw_batch``), or for the reference the one before it (``take_rows`` of the
     whole padded episodes, then the crop)."""
     from nkbench.train.batching import take_rows
-    from nkbench.train.loop import _window, draw_batch, optimisation_step
+    from nkbench.train.loop import optimisation_step
+    from nkbench.train.windows import _window, draw_batch
 
     def draw(rows):
         if reference:
@@ -83,7 +84,7 @@ def _time_steps(
 def _window_mask(full, rows: list[int], window: int, rng) -> torch.Tensor:
     """The mask of a batch drawn and cropped as ``_time_steps`` draws it."""
     from nkbench.train.batching import take_rows
-    from nkbench.train.loop import _window
+    from nkbench.train.windows import _window
 
     return _window(take_rows(full, rows), window, rng).mask
 
@@ -302,7 +303,7 @@ def run(
     notes += [
         f"{threads} torch thread(s), {repeats} interleaved repeats of {steps} steps, medians",
         f"whole episodes (the target's rows), and the demo's {window}-decision training "
-        "windows (the draw inside the timing: `nkbench.train.loop.draw_batch`, one gather of "
+        "windows (the draw inside the timing: `nkbench.train.windows.draw_batch`, one gather of "
         "the kept steps; the reference's `take_rows` then `_window`)",
         "target: each model >= 2x its per-step reference per optimisation step",
         f"1-minute load average at the end: {os.getloadavg()[0]:.1f} (other work on the machine "

@@ -21,7 +21,7 @@ _LAZY = {
     "to_device": "nkbench.train.batching",
     "trim_steps": "nkbench.train.batching",
     "with_observed_pose": "nkbench.train.batching",
-    "sequence_loss": "nkbench.train.loop",
+    "sequence_loss": "nkbench.train.loss",
     "total_steps": "nkbench.train.loop",
     "train": "nkbench.train.loop",
 }

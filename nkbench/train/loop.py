@@ -21,7 +21,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from nkbench.config import to_dict
 from nkbench.dataset import Dataset
@@ -31,7 +30,6 @@ from nkbench.errors import DatasetError, TrainError
 from nkbench.models import (
     NavModule,
     SequenceBatch,
-    SequenceOutput,
     build_model,
     load_weights,
     model_class,
@@ -39,116 +37,21 @@ from nkbench.models import (
     read_checkpoint_config,
     save_checkpoint,
 )
-from nkbench.models.base import RealSteps
 from nkbench.models.checkpoint import build_for_weights, checkpoint_hash
-from nkbench.models.contract import select_context
 from nkbench.outputs import output_guard
 from nkbench.replay.inputs import sequence_batch
 from nkbench.train.batching import to_device, with_observed_pose
 from nkbench.train.config import TrainConfig, train_config_from_sets  # noqa: F401  (re-exported)
 from nkbench.train.hints import draw_levels, level_hints
 from nkbench.train.localization_noise import NOISE_MODES, perturb_positions
+from nkbench.train.loss import sequence_loss
 from nkbench.train.result import TrainResult
 from nkbench.train.selection import SelectionRule, Stopper, Validator, better
 from nkbench.train.subsets import select_subset, subset_digest
+from nkbench.train.windows import draw_batch
 from nkbench.vocab import LEVELS
 
-AUX_WAYPOINT_KEYS = ("prior_waypoints", "measurement_waypoints")
 Progress = Callable[[int, int, dict[str, float]], None]
-
-
-def sequence_loss(
-    out: SequenceOutput, batch: SequenceBatch, cfg: TrainConfig
-) -> dict[str, torch.Tensor]:
-    """The training loss and its parts (means over real steps).
-
-    A model's own training term (``out.aux["extra_loss"]``, a scalar: NeuroKalman's sigma
-    calibration) is added to the loss and reported as ``extra_loss``.
-    """
-    parts = _sequence_loss(out, batch, cfg)
-    extra = out.aux.get("extra_loss")
-    if extra is not None:
-        parts = {**parts, "loss": parts["loss"] + extra, "extra_loss": extra}
-    return parts
-
-
-def _sequence_loss(
-    out: SequenceOutput, batch: SequenceBatch, cfg: TrainConfig
-) -> dict[str, torch.Tensor]:
-    real = out.real
-    if (
-        real is not None
-        and "inner_waypoints" not in out.aux
-        and all(k in real.aux for k in AUX_WAYPOINT_KEYS if k in out.aux)
-    ):
-        return _real_steps_loss(real, batch, cfg)
-    m = batch.mask
-    wp = out.aux.get("inner_waypoints", out.waypoints)  # wrappers train their inner model
-    target = batch.lookahead
-    wp_l1 = (wp - target).abs()[m].mean()
-    pos_w = torch.tensor(cfg.stop_pos_weight, device=wp.device)
-    stop = F.binary_cross_entropy_with_logits(
-        out.stop_logit[m], batch.stop[m].float(), pos_weight=pos_w
-    )
-    aux = torch.zeros((), device=wp.device)
-    for key in AUX_WAYPOINT_KEYS:
-        if key in out.aux:
-            aux = aux + (out.aux[key] - target).abs()[m].mean()
-    loss = wp_l1 + cfg.stop_weight * stop + cfg.aux_weight * aux
-    ade = (wp - target).norm(dim=-1)[m].mean()
-    return {"loss": loss, "wp_l1": wp_l1, "stop_bce": stop, "aux_l1": aux, "ade": ade}
-
-
-def _real_steps_loss(
-    real: RealSteps, batch: SequenceBatch, cfg: TrainConfig
-) -> dict[str, torch.Tensor]:
-    """``sequence_loss`` on a form's flat real-step rows: the same means over the same steps
-    (summed in another order), with the labels gathered to those rows instead of boolean
-    masks over the padded (B, T) tensors, and a hand-written backward (:class:`_RealLoss`)."""
-    target = batch.lookahead.reshape(-1, *batch.lookahead.shape[2:]).index_select(0, real.index)
-    label = batch.stop.reshape(-1).index_select(0, real.index).float()
-    aux = [real.aux[k] for k in AUX_WAYPOINT_KEYS if k in real.aux]
-    weights = (float(cfg.stop_pos_weight), float(cfg.stop_weight), float(cfg.aux_weight))
-    parts = _RealLoss.apply(real.waypoints, real.stop_logit, target, label, weights, *aux)
-    return dict(zip(("loss", "wp_l1", "stop_bce", "aux_l1", "ade"), parts, strict=True))
-
-
-class _RealLoss(torch.autograd.Function):
-    """The loss and its parts on flat rows; only the loss is differentiated, by the chain
-    rule of L1 (sign / count) and of torch's BCE-with-logits with a positive weight."""
-
-    @staticmethod
-    def forward(ctx, wp, stop_logit, target, label, weights, *aux):  # type: ignore[override]
-        pos_weight, stop_weight, aux_weight = weights
-        diff = wp - target
-        wp_l1 = diff.abs().mean()
-        pos_w = torch.tensor(pos_weight, device=wp.device)
-        stop = F.binary_cross_entropy_with_logits(stop_logit, label, pos_weight=pos_w)
-        aux_diffs = [a - target for a in aux]
-        loss = wp_l1 + stop_weight * stop
-        aux_l1 = torch.zeros((), device=wp.device)
-        if aux_diffs:
-            for d in aux_diffs:
-                aux_l1 = aux_l1 + d.abs().mean()
-            loss = loss + aux_weight * aux_l1
-        sq = diff.square().view(-1, 3)  # the norm over the last 3 as slices: faster on CPU
-        ade = (sq[:, 0] + sq[:, 1] + sq[:, 2]).sqrt().mean()
-        ctx.save_for_backward(diff, stop_logit, label, *aux_diffs)
-        ctx.weights = weights
-        ctx.mark_non_differentiable(wp_l1, stop, aux_l1, ade)
-        return loss, wp_l1, stop, aux_l1, ade
-
-    @staticmethod
-    def backward(ctx, g, *_unused):  # type: ignore[override]
-        diff, stop_logit, label, *aux_diffs = ctx.saved_tensors
-        pos_weight, stop_weight, aux_weight = ctx.weights
-        d_wp = torch.sgn(diff).mul_(g / diff.numel())  # sgn: sign's faster twin on CPU
-        t = label * pos_weight
-        d_stop = ((t + 1 - label) * torch.sigmoid(stop_logit) - t).mul_(
-            g * stop_weight / stop_logit.numel()
-        )
-        d_aux = [torch.sgn(d).mul_(g * aux_weight / d.numel()) for d in aux_diffs]
-        return d_wp, d_stop, None, None, None, *d_aux
 
 
 def make_optimizer(
@@ -209,93 +112,6 @@ def clip_gradients(params: list[torch.nn.Parameter], max_norm: float) -> torch.T
     for g in grads:
         g.mul_(coef)
     return total
-
-
-def _window_starts(
-    lengths: np.ndarray, t: int, window: int, rng: np.random.Generator
-) -> np.ndarray | None:
-    """Random start of each episode's ``window``-step crop (None: no crop); the one place the
-    draw consumes ``rng``, so both draws below make the same draws."""
-    if window <= 0 or t <= window:
-        return None
-    return np.array([rng.integers(0, max(int(n) - window, 0) + 1) for n in lengths])
-
-
-def _window(batch: SequenceBatch, window: int, rng: np.random.Generator) -> SequenceBatch:
-    """Random ``window``-step crop of each episode (episodes shorter than it stay whole).
-
-    The reference draw (after ``take_rows``); training draws with :func:`draw_batch`."""
-    t = batch.position.shape[1]
-    start = _window_starts(batch.mask.sum(1).cpu().numpy(), t, window, rng)
-    if start is None:
-        return batch
-    idx = torch.as_tensor(start[:, None] + np.arange(window)[None, :], device=batch.mask.device)
-    idx = idx.clamp(max=t - 1)
-
-    def g(x):
-        if x is None:
-            return None
-        ix = idx.view(*idx.shape, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:])
-        return torch.gather(x, 1, ix)
-
-    in_range = torch.as_tensor(start[:, None] + np.arange(window)[None, :] < t, device=idx.device)
-    return SequenceBatch(
-        views=g(batch.views),
-        position=g(batch.position),
-        yaw=g(batch.yaw),
-        hint=g(batch.hint),
-        prev_waypoint=g(batch.prev_waypoint),
-        mask=g(batch.mask) & in_range,
-        context=batch.context,
-        lookahead=g(batch.lookahead),
-        stop=g(batch.stop),
-    )
-
-
-def draw_batch(
-    full: SequenceBatch,
-    rows: list[int],
-    window: int,
-    rng: np.random.Generator,
-    hint: torch.Tensor | None = None,
-) -> SequenceBatch:
-    """``_window(take_rows(full, rows), window, rng)`` (with ``hint`` (B, >= T) replacing the
-    rows' hints) as one gather per tensor of the steps it keeps: the same values and the
-    same draws from ``rng``, without copying the rows' whole padded episodes first."""
-    dev = full.mask.device
-    r = torch.as_tensor(rows, dtype=torch.long, device=dev)
-    t_all = full.mask.shape[1]
-    lengths = full.mask.index_select(0, r).sum(1)
-    t = max(int(lengths.max()) if len(rows) else 0, 1)  # take_rows' trim
-    start = _window_starts(lengths.cpu().numpy(), t, window, rng)
-    if start is None:
-        steps = torch.arange(t, device=dev).expand(len(rows), t)
-        in_range = None
-    else:
-        ix = start[:, None] + np.arange(window)[None, :]
-        steps = torch.as_tensor(ix, device=dev).clamp(max=t - 1)
-        in_range = torch.as_tensor(ix < t, device=dev)
-    flat = (r[:, None] * t_all + steps).reshape(-1)
-    shape = tuple(steps.shape)
-
-    def g(x):
-        if x is None:
-            return None
-        return x.reshape(-1, *x.shape[2:]).index_select(0, flat).view(*shape, *x.shape[2:])
-
-    mask = g(full.mask)
-    hints = g(full.hint) if hint is None else torch.gather(hint[:, :t].to(dev), 1, steps)
-    return SequenceBatch(
-        views=g(full.views),
-        position=g(full.position),
-        yaw=g(full.yaw),
-        hint=hints,
-        prev_waypoint=g(full.prev_waypoint),
-        mask=mask if in_range is None else mask & in_range,
-        context=select_context(full.context, list(rows)),
-        lookahead=g(full.lookahead),
-        stop=g(full.stop),
-    )
 
 
 def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule, dict[str, Any]]:

@@ -11,6 +11,8 @@ import pytest
 import torch
 
 import nkbench.train.loop as loop
+import nkbench.train.loss as train_loss
+import nkbench.train.windows as windows
 from nkbench.models import build_model
 from nkbench.replay.inputs import sequence_batch
 from nkbench.train import TrainConfig, train
@@ -119,8 +121,8 @@ def test_draw_batch_is_take_rows_then_the_window(dataset, window):
     for h in (None, hint):
         if h is not None:
             picked.hint = h[:, : picked.hint.shape[1]]
-        old = loop._window(picked, window, a_rng)
-        new = loop.draw_batch(full, rows, window, b_rng, hint=h)
+        old = windows._window(picked, window, a_rng)
+        new = windows.draw_batch(full, rows, window, b_rng, hint=h)
         for key in ("views", "position", "yaw", "hint", "prev_waypoint", "mask", "lookahead"):
             x, y = getattr(old, key), getattr(new, key)
             assert x.dtype == y.dtype and torch.equal(x, y), key
@@ -143,7 +145,7 @@ def test_the_real_steps_loss_is_the_masked_loss(dataset, name):
     ep = [int(i) for i in dataset.episodes("train")["episode_index"]]
     model = build_model(name, {}, dataset, episodes=ep).train()
     full = sequence_batch(dataset.load_batch(ep))
-    batch = loop.draw_batch(full, list(range(10)), 12, np.random.default_rng(0))
+    batch = windows.draw_batch(full, list(range(10)), 12, np.random.default_rng(0))
     assert not bool(batch.mask.all())
     cfg = TrainConfig(model=name, data="-", out="-")
     results = []
@@ -154,7 +156,7 @@ def test_the_real_steps_loss_is_the_masked_loss(dataset, name):
         assert sorted(out.real.index.tolist()) == batch.mask.reshape(-1).nonzero()[:, 0].tolist()
         if not flat:
             out = dataclasses.replace(out, real=None)
-        parts = loop.sequence_loss(out, batch, cfg)
+        parts = train_loss.sequence_loss(out, batch, cfg)
         parts["loss"].backward()
         grads = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
         results.append(({k: float(v.detach()) for k, v in parts.items()}, grads))
