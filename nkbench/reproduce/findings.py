@@ -91,7 +91,7 @@ class RunIndex:
 
     def episodes(self, path: str) -> pd.DataFrame:
         if path not in self._cache:
-            from nkbench.report.runs import check_metric_values, validate_episodes_table
+            from nkbench.report.run_checks import check_metric_values, validate_episodes_table
 
             ep_path = Path(path) / "episodes.parquet"
             table = pq.read_table(ep_path)
