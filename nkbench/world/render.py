@@ -427,9 +427,9 @@ def _render(
         frame_uniforms,
         outlier_poses,
     )
+    from nkbench.world.kernels.place import place_channels  # noqa: PLC0415
     from nkbench.world.kernels.views import (  # noqa: PLC0415
         near_objects,
-        place_channels,
         view_channels,
         view_inputs,
     )

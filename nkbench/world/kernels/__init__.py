@@ -9,9 +9,9 @@ compiled passes). tests/world/test_render_oracle.py checks the renderer's passes
 the whole-array numpy formulation, bit for bit.
 
 The loops live in one module per pass or query: ``depth`` (the depth rays' marching),
-``views`` (the object, landmark, target and place channels), ``noise`` (the counter-keyed
-noise), ``lookahead`` (the assistant's reference look-ahead), ``collision`` (the point
-collision test); ``numpy_scalars`` holds numpy's scalar ``maximum`` / ``minimum`` / ``clip``
+``views`` (the object, landmark and target channels), ``place`` (the place channels),
+``noise`` (the counter-keyed noise), ``lookahead`` (the assistant's reference look-ahead),
+``collision`` (the point collision test); ``numpy_scalars`` holds numpy's scalar ``maximum`` / ``minimum`` / ``clip``
 they share. Import the module you need: each compiles (and caches, ``cache=True``) its own
 loops. numba's cache of a loop is keyed on its own file only: after editing
 ``numpy_scalars``, touch ``depth.py`` and ``views.py`` (or clear their ``__pycache__``) so
