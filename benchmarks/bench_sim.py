@@ -253,8 +253,9 @@ def drift_benchmark(
 ) -> dict:
     """Closed-loop eval on the drift benchmark, with and without dropping finished episodes.
 
-    The ``small`` preset's test_seen episodes (synth maps, the eval's default sim: up to 200
-    decisions, detector stop, L1), repeated to ``batch`` rows, each copy with its own episode
+    The ``small`` preset's test_seen episodes (synth maps, the sim and views eval builds,
+    ``dataset_flight``: the default sim flying the dataset's ``fly``, up to 200 decisions,
+    detector stop, L1), repeated to ``batch`` rows, each copy with its own episode
     index (its own sim and localisation noise) and render seed. NeuroKalman trained as the
     drift study trains it (``train_steps`` optimisation steps on the preset's training split,
     seed 0, 40-decision windows, 2 DAgger rounds of 96 episodes) unless ``checkpoint`` is
@@ -263,8 +264,8 @@ def drift_benchmark(
     """
     from nkbench.dataset import Dataset
     from nkbench.replay import context_of, goal_positions
+    from nkbench.sim.scene_flight import dataset_flight
     from nkbench.train.loop import TrainConfig, train
-    from nkbench.world import render_config_of
 
     t0 = time.perf_counter()
     if data is None:
@@ -299,13 +300,11 @@ def drift_benchmark(
     ctx.episode_index = torch.arange(batch)
     targets = goal_positions(eb)
     scenes = SceneSet.from_dataset(ds)
-    scene_ids = eb.meta["scene_id"].astype(str).to_numpy()
-    seeds = eb.meta["render_seed"].to_numpy(np.int64) + 100_003 * copy
-    stack = scenes.stack
+    # Each copy renders with its own seed; the views and sim are eval's (sim/scene_flight.py).
+    meta = eb.meta.assign(render_seed=eb.meta["render_seed"].to_numpy(np.int64) + 100_003 * copy)
 
     def once(compact: bool) -> dict:
-        sim = KinematicSim(SimConfig(), SceneCollider(stack, stack.index_of(scene_ids)))
-        prov = RenderProvider(scenes, scene_ids, seeds, targets, render_config_of(ds.info))
+        prov, sim = dataset_flight(ds, meta, targets, scenes)
         asst = RunTimeAssistant("L1", eb.reference_paths, ds.view_names, targets)
         steps = [0]
 
