@@ -60,22 +60,12 @@ def expert_odometry_error(
     estimate), so this is the drift a perfect pilot accumulates on the benchmark's episodes.
     Statistics at decision t use the episodes still flying there.
     """
-    from nkbench.models import build_model
-    from nkbench.replay import closed_loop, context_of
+    from nkbench.replay.expert_flight import fly_expert
     from nkbench.sim.localization import LocalizationConfig
-    from nkbench.sim.scene_flight import dataset_flight
 
     loc = localization or LocalizationConfig(mode="odometry")
     idx = episodes if episodes is not None else ds.episodes(split)["episode_index"].tolist()
-    batch = ds.load_batch(idx)
-    meta = batch.meta
-    ctx = context_of(batch, seed)
-    targets = ctx.target_positions.numpy().astype(np.float64)
-    # The dataset's sim, as eval flies it (its ``fly``, not the default's).
-    provider, sim = dataset_flight(ds, meta, targets)
-    model = build_model("expert", {}, ds)
-    model.eval()
-    res = closed_loop(model, ctx, sim, provider, targets, localization=loc, seed=seed)
+    res = fly_expert(ds, idx, loc, seed)
     err = np.linalg.norm(res.est_position - res.position, axis=2)  # (T, B)
     at: dict[int, dict[str, float]] = {}
     for t in decisions:

@@ -121,7 +121,7 @@ def _build(cfg: TrainConfig, ds: Dataset, subset: list[int]) -> tuple[NavModule,
     init_name = init_cfg.get("model")
     init_meta = {"path": str(cfg.init), "sha256": checkpoint_hash(cfg.init), "model": init_name}
     cls = model_class(cfg.model)
-    wraps = "inner" in {f.name for f in dataclasses.fields(cls.config_class)}
+    wraps = bool(getattr(cls.card, "wraps", False))  # the card's fact, not a config field
     if init_name != cfg.model and wraps and cfg.model_config.get("inner", init_name) == init_name:
         # A wrapper (post-KF) around a trained model: its weights become the inner model's.
         values = {
