@@ -161,7 +161,7 @@ def run(
     from nkbench.replay.inputs import sequence_batch
     from nkbench.train.loop import with_stop_radius
 
-    window = PLANS["small"].train_window
+    window = int(PLANS["small"].train["window"])
     torch.set_num_threads(threads)
     steps = steps or {"neurokalman": 6, "traveluav": 20, "cma": 10}
     med = statistics.median
