@@ -35,6 +35,7 @@ from nkbench.convert.sources.mcap.records import (
     OP_MESSAGE_INDEX,
     OP_METADATA,
     OP_SCHEMA,
+    ChunkMessages,
     McapDamage,
     ReadReport,
     chunk_payload,
@@ -218,16 +219,7 @@ class McapScan:
         )
         got = sum(self.counts.values()) - sum(before.values())
         times = [t for ts in found.times.values() for t in ts]
-        if found.offsets:
-            buf = np.frombuffer(data, dtype=np.uint8)
-            for ch, offs in found.offsets.items():
-                self.handlers[ch].feed(
-                    data,
-                    buf,
-                    np.asarray(offs, dtype=np.int64),
-                    np.asarray(found.ends[ch], dtype=np.int64),
-                    np.asarray(found.times[ch], dtype=np.int64),
-                )
+        self._feed(data, found)
         share = len(data) / usize if usize else 0.0
         if times:
             t0, t1 = min(times), max(times)
@@ -265,6 +257,10 @@ class McapScan:
             found = walk_chunk(
                 data, self.handlers, self.counts, self._on_schema, self._on_channel, offset
             )
+        self._feed(data, found)
+
+    def _feed(self, data: bytes, found: ChunkMessages) -> None:
+        """Hand each channel's messages that a chunk walk or index found to its handler."""
         if not found.offsets:
             return
         buf = np.frombuffer(data, dtype=np.uint8)
